@@ -1,0 +1,39 @@
+# hierltl: set up, test, demo and bench from a bare Python.
+PYTHON ?= python3
+VENV   ?= .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+
+.PHONY: install test test-slow demo bench lint clean
+
+install: $(STAMP)
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -e '.[dev]'
+	@if [ "$$(uname -s)-$$(uname -m)" = "Linux-x86_64" ]; then \
+	  $(BIN)/python -m pip install -q -e '.[spot]' \
+	  || echo "note: the 'spot' extra did not install (its wheel needs glibc >= 2.34); hierltl uses its builtin LTL backend"; \
+	fi
+	@touch $(STAMP)
+
+test: install
+	$(BIN)/python -m pytest -q -m "not slow" -p no:cacheprovider
+
+test-slow: install
+	$(BIN)/python -m pytest -q -m slow -p no:cacheprovider
+
+demo: install
+	$(BIN)/hierltl simulate problems/office.yaml
+	$(BIN)/hierltl plot problems/office.yaml -o runs/office/mission.png
+
+bench: install
+	@for b in bench/bench_*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done
+
+lint: install
+	$(BIN)/ruff check hierlt cli tests bench
+	$(BIN)/mypy hierlt
+
+clean:
+	rm -rf runs .pytest_cache .hypothesis
