@@ -172,7 +172,8 @@ class SynthesisConfig:
     global_bounds: bool = False
     route_alternatives: int = 3
     intersample: bool = False
-    max_depth: int = 12
+    max_depth: int = 10
+    max_symbols: int = 2_000_000
 
 
 @dataclass(frozen=True)
@@ -291,7 +292,7 @@ _SCHEMA: dict[str, Any] = {
     "synthesis": {"initial_split": None, "split": None, "valid_set": None, "reorient": None,
                   "max_iterations": None, "control": None, "substeps": None,
                   "global_bounds": None, "route_alternatives": None, "intersample": None,
-                  "max_depth": None},
+                  "max_depth": None, "max_symbols": None},
     "simulation": {"seed": None, "cycles": None, "runs": None},
 }
 _REQUIRED = ("name", "state", "input", "dynamics", "tau", "workspace", "spec")
@@ -349,7 +350,8 @@ def _check_keys(r: _Reader, path: tuple[Any, ...], value: Mapping[str, Any],
     for key in value:
         if key not in allowed:
             close = difflib.get_close_matches(str(key), list(allowed), n=1)
-            hint = f"; did you mean '{close[0]}'?" if close else f"; expected one of {', '.join(allowed)}"
+            hint = (f"; did you mean '{close[0]}'?" if close
+                    else f"; expected one of {', '.join(allowed)}")
             raise r.fail((*path, key), f"unknown key '{key}'{hint}")
 
 
@@ -656,7 +658,8 @@ def _synthesis(r: _Reader, raw: Any, problem_names: dict[str, Sequence[str]],
         route_alternatives=_integer(r, (*path, "route_alternatives"),
                                     raw.get("route_alternatives", 3)),
         intersample=_boolean(r, (*path, "intersample"), raw.get("intersample", False)),
-        max_depth=_integer(r, (*path, "max_depth"), raw.get("max_depth", 12)),
+        max_depth=_integer(r, (*path, "max_depth"), raw.get("max_depth", 10)),
+        max_symbols=_integer(r, (*path, "max_symbols"), raw.get("max_symbols", 2_000_000)),
     )
 
 

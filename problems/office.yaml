@@ -39,6 +39,8 @@ spec:
   start: p1
   transitions: all
   exclude: [[p1, p3], [p1, p4]]
+  beta: 10      # suffix weight; P-MAS-TG's default, which the paper used. With beta = 1
+                # the optimum is p1 (p2 p4 p3)^w (cost 70 < 104), see README.
 synthesis:
   initial_split: {theta: 4}
   split: all

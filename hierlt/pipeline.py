@@ -1,0 +1,427 @@
+"""The stages of hierlt and their artifacts.
+
+The functions :func:`plan`, :func:`route`, :func:`synthesize` and
+:func:`simulate` compute one stage each and return its result; they touch no
+file. :class:`Run` adds the HDF5 artifacts of an output folder: it loads a
+stage that is fresh, reruns one that is missing or stale (its problem
+sections or its upstream artifact changed), and reports what it did through
+a callback, since nothing in the library prints.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import artifacts
+from .errors import ArtifactError, InputError, Unsatisfiable
+from .planning import Plan, RoiSystem, build_roi_system
+from .planning import plan as plan_lasso
+from .problem import Problem
+from .refinement import Progress, RouteResult, StepController
+from .routing import Grid, all_region_routes
+from .synthesis import Certificate, SynthesisResult, certify, route_name, synthesize_routes
+
+__all__ = [
+    "PlanResult",
+    "RouteSet",
+    "plan",
+    "route",
+    "synthesize",
+    "simulate",
+    "Run",
+    "STAGES",
+    "plan_payload",
+    "synth_payload",
+    "read_synth",
+]
+
+STAGES = ("plan", "route", "synth", "sim")
+_UPSTREAM = {"plan": None, "route": "plan", "synth": "route", "sim": "synth"}
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    """Layer 1: the optimal accepting lasso and how it was found.
+
+    Attributes
+    ----------
+    plan : Plan
+    backend : str
+        LTL backend that translated the formula.
+    hoa : str
+        The Büchi automaton in HOA v1.
+    automaton_states : int
+    roi : RoiSystem or None
+        S_Pi (None when read back from ``plan.h5``).
+    seconds : float
+    """
+
+    plan: Plan
+    backend: str
+    hoa: str
+    automaton_states: int
+    roi: RoiSystem | None = None
+    seconds: float = 0.0
+
+
+@dataclass(frozen=True)
+class RouteSet:
+    """Layer 2: one cell route per pair of the plan.
+
+    Attributes
+    ----------
+    routes : dict of str to ndarray of int, shape (r+1, w)
+        ``"p1->p2"`` -> cells, in the plan's pair order.
+    costs : dict of str to float
+    seconds : float
+    """
+
+    routes: dict[str, np.ndarray]
+    costs: dict[str, float] = field(default_factory=dict)
+    seconds: float = 0.0
+
+    def pair_routes(self) -> dict[tuple[str, str], tuple[tuple[int, ...], ...]]:
+        """Routes keyed by region pair, as tuples of cells."""
+        return {tuple(k.split("->")): tuple(map(tuple, v.tolist()))  # type: ignore[misc]
+                for k, v in self.routes.items()}
+
+
+def _grid(problem: Problem) -> Grid:
+    ws = problem.workspace
+    return Grid(ws.cells, ws.obstacles, problem.routing.obstacle_penalty)
+
+
+def plan(problem: Problem, *, backend: str | None = None) -> PlanResult:
+    """Layer 1: translate the formula, build S_Pi x A, find the optimal lasso.
+
+    Parameters
+    ----------
+    problem : Problem
+    backend : {"auto", "spot", "builtin"}, optional
+        Overrides ``spec.backend``.
+
+    Raises
+    ------
+    Unsatisfiable
+        No accepting lasso from the start region (the message also names the
+        pairs that have no route in the workspace).
+    NoRoute
+        An explicit S_Pi edge whose regions cannot be joined.
+    """
+    from .ltl import translate
+
+    t0 = time.perf_counter()
+    spec = problem.spec
+    grid = _grid(problem)
+    regions = problem.workspace.region_cells
+    pair_routes = all_region_routes(grid, regions)
+    roi = build_roi_system(regions, pair_routes, spec.transitions, spec.exclude, spec.directed,
+                           grid=grid)
+    buchi = translate(spec.formula, backend=backend or spec.backend)
+    try:
+        lasso = plan_lasso(buchi, roi, spec.start, spec.beta)
+    except Unsatisfiable as err:
+        if roi.unreachable:
+            pairs = ", ".join(f"{a}->{b}" for a, b in roi.unreachable)
+            raise Unsatisfiable(f"{err}; pairs with no route in the workspace: {pairs}") from err
+        raise
+    return PlanResult(lasso, buchi.backend, buchi.to_hoa(name=spec.formula), buchi.n_states, roi,
+                      time.perf_counter() - t0)
+
+
+def route(problem: Problem, planned: PlanResult | Plan) -> RouteSet:
+    """Layer 2: a shortest route of cells for each pair of the plan.
+
+    Each route avoids the obstacles and the cells of the other regions, and
+    is the same route whose length weighted S_Pi in layer 1.
+
+    Raises
+    ------
+    NoRoute
+        A pair of the plan cannot be joined (names the pair).
+    """
+    from .routing import route as shortest
+    from .routing import route_cost
+
+    t0 = time.perf_counter()
+    lasso = planned.plan if isinstance(planned, PlanResult) else planned
+    grid = _grid(problem)
+    cells = problem.workspace.region_cells
+    out: dict[str, np.ndarray] = {}
+    costs: dict[str, float] = {}
+    for a, b in lasso.pairs:
+        avoid = frozenset(c for n, c in cells.items() if n not in (a, b))
+        r = shortest(grid, cells[a], cells[b], avoid=avoid)
+        out[route_name((a, b))] = np.array(r, dtype=np.int64)
+        costs[route_name((a, b))] = float(route_cost(grid, r))
+    return RouteSet(out, costs, time.perf_counter() - t0)
+
+
+def synthesize(problem: Problem, routes: RouteSet, **kwargs: Any) -> SynthesisResult:
+    """Layer 3: abstraction refinement on every route, then the certificate.
+
+    Keyword arguments go to :func:`hierlt.synthesis.synthesize_routes`
+    (``jobs``, ``time_limit``, ``progress``, ``executor``, ``on_route``).
+    """
+    return synthesize_routes(problem, routes.routes, **kwargs)
+
+
+def simulate(problem: Problem, planned: PlanResult | Plan, routes: RouteSet,
+             synth: SynthesisResult, **kwargs: Any) -> Any:
+    """Closed loop of the true system under random disturbances; see :mod:`hierlt.simulation`."""
+    from .simulation import simulate as run_closed_loop
+
+    lasso = planned.plan if isinstance(planned, PlanResult) else planned
+    return run_closed_loop(problem, lasso, routes, synth, **kwargs)
+
+
+# ---------------------------------------------------------------------------
+# Payloads
+# ---------------------------------------------------------------------------
+
+def _strs(values: Any) -> np.ndarray:
+    return np.array([str(v) for v in values], dtype=object)
+
+
+def plan_payload(res: PlanResult, problem: Problem) -> dict[str, Any]:
+    """The ``plan.h5`` tree (see docs/artifacts.md)."""
+    p = res.plan
+    tree: dict[str, Any] = {
+        "plan": {"encoding-type": "hierlt.plan.lasso", "formula": problem.spec.formula,
+                 "start": problem.spec.start, "beta": problem.spec.beta, "cost": p.cost,
+                 "prefix_cost": p.prefix_cost, "suffix_cost": p.suffix_cost,
+                 "seconds": res.seconds,
+                 "prefix": _strs(p.prefix), "suffix": _strs(p.suffix),
+                 "pairs": _strs([x for ab in p.pairs for x in ab]).reshape(-1, 2)},
+        "automaton": {"encoding-type": "hierlt.plan.automaton", "backend": res.backend,
+                      "states": res.automaton_states, "hoa": res.hoa},
+        "product": {"encoding-type": "hierlt.plan.product", "states": p.product_states,
+                    "edges": p.product_edges},
+    }
+    if res.roi is not None:
+        e = res.roi.edges
+        tree["roi"] = {"encoding-type": "hierlt.plan.roi",
+                       "src": _strs([x.src for x in e]), "dst": _strs([x.dst for x in e]),
+                       "weight": np.array([x.weight for x in e], dtype=float),
+                       "gap": np.array([x.gap for x in e], dtype=np.int64),
+                       "dropped": [list(x) for x in res.roi.dropped],
+                       "unreachable": [list(x) for x in res.roi.unreachable]}
+    return tree
+
+
+def _plan_from(tree: Mapping[str, Any]) -> PlanResult:
+    p = tree["plan"]
+    pairs = tuple((str(a), str(b)) for a, b in np.asarray(p["pairs"]).reshape(-1, 2))
+    lasso = Plan(tuple(map(str, p["prefix"])), tuple(map(str, p["suffix"])), float(p["cost"]),
+                 float(p["prefix_cost"]), float(p["suffix_cost"]), pairs,
+                 int(tree["product"]["states"]), int(tree["product"]["edges"]))
+    a = tree["automaton"]
+    return PlanResult(lasso, str(a["backend"]), str(a["hoa"]), int(a["states"]), None,
+                      float(p.get("seconds", 0.0)))
+
+
+def _route_payload(rs: RouteSet, problem: Problem) -> dict[str, Any]:
+    return {"routes": {"encoding-type": "hierlt.route.set",
+                       "dims": list(problem.workspace.dims),
+                       **{name: {"encoding-type": "hierlt.route.route", "cells": cells,
+                                 "src": name.split("->")[0], "dst": name.split("->")[1],
+                                 "cost": rs.costs.get(name, float(len(cells) - 1))}
+                          for name, cells in rs.routes.items()}},
+            "seconds": rs.seconds}
+
+
+def _routes_from(tree: Mapping[str, Any]) -> RouteSet:
+    groups = {k: v for k, v in tree["routes"].items() if isinstance(v, Mapping)}
+    return RouteSet({k: np.asarray(v["cells"], dtype=np.int64) for k, v in groups.items()},
+                    {k: float(v["cost"]) for k, v in groups.items()},
+                    float(tree.get("seconds", 0.0)))
+
+
+def synth_payload(res: SynthesisResult, problem: Problem) -> dict[str, Any]:
+    """The ``synth.h5`` tree (see docs/artifacts.md)."""
+    routes: dict[str, Any] = {"encoding-type": "hierlt.synth.routes"}
+    for name, r in res.routes.items():
+        cert = res.certificates.get(name)
+        routes[name] = {
+            "encoding-type": "hierlt.synth.route",
+            "route": np.asarray(r.route, dtype=np.int64),
+            "success": bool(r.success), "status": r.status, "message": r.message,
+            "iterations": int(r.iterations), "reach_pairs": int(r.reach_pairs),
+            "seconds": float(r.seconds), "empty_steps": list(r.empty_steps),
+            "certificate_ok": bool(cert.ok) if cert else False,
+            "certificate_checked": int(cert.checked) if cert else 0,
+            "certificate_message": cert.message if cert else "not certified",
+            "steps": {"encoding-type": "hierlt.synth.steps",
+                      **{f"{k:04d}": {"encoding-type": "hierlt.synth.step",
+                                      "cell": list(s.cell), "lower": s.lower, "upper": s.upper,
+                                      "level": s.level.astype(np.int8),
+                                      "index": s.index.astype(np.int64),
+                                      "depth": s.depth.astype(np.int16),
+                                      "valid": s.valid.astype(np.bool_),
+                                      "control": s.control.astype(np.int32)}
+                         for k, s in enumerate(r.steps)}},
+        }
+    cfg = problem.synthesis
+    return {
+        "inputs": {"encoding-type": "hierlt.synth.inputs", "names": list(problem.input_names),
+                   "values": problem.input_values},
+        "state": {"encoding-type": "hierlt.synth.state", "names": list(problem.state_names),
+                  "lower": problem.state_lower, "upper": problem.state_upper,
+                  "periodic": problem.periodic.astype(np.bool_)},
+        "config": {"encoding-type": "hierlt.synth.config", "valid_set": cfg.valid_set,
+                   "split": cfg.split, "workspace_dims": list(problem.workspace.dims),
+                   "tau": problem.tau, "intersample": cfg.intersample},
+        "routes": routes,
+        "seconds": float(res.seconds),
+    }
+
+
+def read_synth(tree: Mapping[str, Any]) -> SynthesisResult:
+    """Rebuild a :class:`SynthesisResult` from a ``synth.h5`` payload tree."""
+    routes: dict[str, RouteResult] = {}
+    certs: dict[str, Certificate] = {}
+    for name, g in tree["routes"].items():
+        if not isinstance(g, Mapping):
+            continue
+        steps = []
+        for key in sorted(k for k, v in g["steps"].items() if isinstance(v, Mapping)):
+            s = g["steps"][key]
+            steps.append(StepController(
+                tuple(int(c) for c in s["cell"]), np.asarray(s["lower"], float),
+                np.asarray(s["upper"], float), np.asarray(s["level"], np.int64),
+                np.asarray(s["index"], np.int64), np.asarray(s["depth"], np.int64),
+                np.asarray(s["valid"], bool), np.asarray(s["control"], np.int64)))
+        routes[name] = RouteResult(np.asarray(g["route"], np.int64), steps, bool(g["success"]),
+                                   str(g["status"]), str(g["message"]), int(g["iterations"]),
+                                   int(g["reach_pairs"]), float(g["seconds"]),
+                                   tuple(g.get("empty_steps", ())))
+        if g["success"]:
+            certs[name] = Certificate(bool(g["certificate_ok"]), int(g["certificate_checked"]),
+                                      0 if g["certificate_ok"] else 1,
+                                      str(g["certificate_message"]))
+    return SynthesisResult(routes, certs, float(tree.get("seconds", 0.0)))
+
+
+# ---------------------------------------------------------------------------
+# Run: artifacts, staleness and reruns
+# ---------------------------------------------------------------------------
+
+class Run:
+    """A problem and its output folder of stage artifacts.
+
+    Parameters
+    ----------
+    problem : Problem
+    out : str or Path, optional
+        Output folder (default ``runs/<name>/``).
+    force : bool
+        Rerun the requested stage even if its artifact is fresh.
+    notify : callable, optional
+        ``notify(message)`` for what the run does (reruns, loads, writes).
+    """
+
+    FILES = {"plan": "plan.h5", "route": "route.h5", "synth": "synth.h5", "sim": "sim.h5"}
+
+    def __init__(self, problem: Problem, out: str | Path | None = None, *, force: bool = False,
+                 notify: Callable[[str], None] | None = None) -> None:
+        self.problem = problem
+        self.out = Path(out) if out is not None else Path("runs") / problem.name
+        self.force = force
+        self.notify = notify or (lambda msg: None)
+        self._cache: dict[str, tuple[Any, str]] = {}
+
+    def path(self, stage: str) -> Path:
+        return self.out / self.FILES[stage]
+
+    def status(self, stage: str) -> str:
+        """``fresh``, ``missing`` or ``stale: <why>`` for a stage's artifact."""
+        path = self.path(stage)
+        if not path.exists():
+            return "missing"
+        try:
+            art = artifacts.read(path, stage)
+        except ArtifactError as err:
+            return f"stale: {err}"
+        if art.meta.inputs_sha256 != self.problem.stage_hash(stage):
+            return "stale: the problem sections it depends on changed"
+        up = _UPSTREAM[stage]
+        if up is not None:
+            up_status = self.status(up)
+            if up_status != "fresh":
+                return f"stale: upstream {self.FILES[up]} is {up_status.split(':')[0]}"
+            if art.meta.upstream_sha256 != artifacts.read(self.path(up), up).content_sha256:
+                return f"stale: upstream {self.FILES[up]} changed"
+        return "fresh"
+
+    def _load_or(self, stage: str, compute: Callable[[], Any], to_tree: Callable[[Any], dict],
+                 from_tree: Callable[[Mapping[str, Any]], Any], force: bool) -> Any:
+        if stage in self._cache and not force:
+            return self._cache[stage][0]
+        state = self.status(stage)
+        if state == "fresh" and not force:
+            art = artifacts.read(self.path(stage), stage)
+            self.notify(f"using {self.path(stage)}")
+            value = from_tree(art.payload)
+            self._cache[stage] = (value, art.content_sha256)
+            return value
+        if state != "missing" and not force:
+            self.notify(f"{self.FILES[stage]} is {state}; rerunning {stage}")
+        value = compute()
+        self.save(stage, value, to_tree)
+        return value
+
+    def save(self, stage: str, value: Any, to_tree: Callable[[Any], dict]) -> Path:
+        """Write a stage's artifact atomically and remember its content hash."""
+        up = _UPSTREAM[stage]
+        upstream = self._cache[up][1] if up is not None and up in self._cache else ""
+        tree = to_tree(value)
+        meta = artifacts.Meta(stage, self.problem.stage_hash(stage), upstream, self.problem.name)
+        path = artifacts.write(self.path(stage), tree, meta)
+        self._cache[stage] = (value, artifacts.content_hash(tree))
+        self.notify(f"wrote {path}")
+        return path
+
+    def plan(self, *, backend: str | None = None, force: bool | None = None) -> PlanResult:
+        """Layer 1, loaded from ``plan.h5`` when fresh."""
+        return self._load_or("plan", lambda: plan(self.problem, backend=backend),
+                             lambda v: plan_payload(v, self.problem), _plan_from,
+                             self.force if force is None else force)
+
+    def route(self, *, force: bool | None = None) -> RouteSet:
+        """Layer 2 for the plan's pairs, loaded from ``route.h5`` when fresh."""
+        planned = self.plan(force=False)
+        return self._load_or("route", lambda: route(self.problem, planned),
+                             lambda v: _route_payload(v, self.problem), _routes_from,
+                             self.force if force is None else force)
+
+    def synthesize(self, *, force: bool | None = None, jobs: int | None = None,
+                   time_limit: float | None = None,
+                   progress: Callable[[str, Progress], None] | None = None) -> SynthesisResult:
+        """Layer 3 on every route, loaded from ``synth.h5`` when fresh.
+
+        A synthesis that failed on some route is still saved (the partial
+        partitions are kept) and returned; the caller decides the exit code.
+        """
+        routes = self.route(force=False)
+        return self._load_or("synth", lambda: synthesize(self.problem, routes, jobs=jobs,
+                                                         time_limit=time_limit,
+                                                         progress=progress),
+                             lambda v: synth_payload(v, self.problem), read_synth,
+                             self.force if force is None else force)
+
+    def verify(self) -> dict[str, Certificate]:
+        """Re-check every route's controller stored in ``synth.h5``."""
+        art = artifacts.read(self.path("synth"), "synth")
+        res = read_synth(art.payload)
+        if art.meta.inputs_sha256 != self.problem.stage_hash("synth"):
+            raise InputError(f"{self.path('synth')} was made for other problem settings; "
+                             f"rerun synthesize")
+        return {name: certify(self.problem, r.route, r.steps) if r.success else
+                Certificate(False, 0, 1, f"no controller ({r.status}: {r.message})")
+                for name, r in res.routes.items()}

@@ -1,0 +1,607 @@
+"""Layer 3: abstraction refinement along one route (Algorithm 1 of the paper).
+
+For a route ``sigma_0 ... sigma_r`` of workspace cells, each step ``k < r``
+holds a partition of the box ``sigma_k x (other dimensions)`` into symbols.
+A symbol is an axis-aligned box kept as integers: per dimension a refinement
+``level`` and a position ``index``, so that its width is
+``extent / (initial_split * 2**level)``. Integer boxes make the valid-set
+coverage test exact: footprints of symbols of any depth are unions of cells
+of the finest dyadic grid of the step, and a summed-area table of the
+*invalid* fine cells answers "does this reach box meet an invalid place?" in
+O(1) per box, vectorized over all boxes.
+
+Validity (``ValidSet`` in the paper): symbol ``s`` of step ``k`` is valid if,
+for some input ``u`` (the first in U_a order, as in the paper), the reach box
+``R(s, u)`` lies in the state space, inside the next cell ``sigma_{k+1}``,
+and meets only valid places of step ``k+1`` -- valid symbols in ``full``
+mode, valid positions (some valid symbol over them, any value of the other
+dimensions) in ``projection`` mode (the paper's V_2D). Step ``r`` is valid
+everywhere.
+
+Reach boxes are computed lazily, input by input, in vectorized batches, and
+cached per (symbol, input); splitting a symbol computes only its children.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .errors import InputError
+from .problem import Problem
+
+__all__ = [
+    "Layer3",
+    "StepPartition",
+    "StepController",
+    "RouteResult",
+    "Progress",
+    "refine_route",
+    "Coverage",
+]
+
+log = logging.getLogger(__name__)
+
+_EPS = 1e-9  # relative slack of the fine-grid index maps; always widens the query
+
+
+@dataclass(frozen=True)
+class Progress:
+    """A progress report of one route, passed to the ``progress`` callback."""
+
+    iteration: int
+    step: int
+    steps: int
+    symbols: int
+    valid: int
+    reach_pairs: int
+    elapsed: float
+
+
+class Layer3:
+    """Everything about a problem that layer 3 needs, built once.
+
+    Parameters
+    ----------
+    problem : Problem
+        The validated problem.
+    reach : object, optional
+        Anything with ``reach(lower, upper, inputs)`` (and ``tube`` when
+        ``synthesis.intersample`` is on); by default a
+        :class:`hierlt.reach.ReachSystem` built from the problem.
+    """
+
+    def __init__(self, problem: Problem, reach: Any = None) -> None:
+        self.problem = problem
+        cfg = problem.synthesis
+        self.config = cfg
+        self.n = len(problem.state)
+        self.lower = problem.state_lower
+        self.upper = problem.state_upper
+        self.periodic = problem.periodic
+        self.inputs = problem.input_values  # (M, p)
+        self.ws = problem.workspace
+        self.axes = np.array(self.ws.axes)
+        self.is_ws = np.zeros(self.n, dtype=bool)
+        self.is_ws[self.axes] = True
+        split = dict(cfg.initial_split)
+        self.init = np.array([1 if self.is_ws[i] else split.get(s.name, 1)
+                              for i, s in enumerate(problem.state)], dtype=np.int64)
+        self.grid_dims = self.axes if cfg.valid_set == "projection" else np.arange(self.n)
+        self.reach = reach if reach is not None else make_reach(problem)
+        self.free = self.ws.free_mask()
+
+    def step_box(self, cell: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds of ``cell x (other dimensions)`` in the full state space, shape (n,) each."""
+        lo, hi = self.lower.copy(), self.upper.copy()
+        clo, chi = self.ws.cell_box(cell)
+        lo[self.axes], hi[self.axes] = clo, chi
+        return lo, hi
+
+
+def make_reach(problem: Problem) -> Any:
+    """The :class:`hierlt.reach.ReachSystem` of a problem, from its synthesis options."""
+    from .dynamics import Dynamics
+    from .reach import ReachConfig, ReachSystem
+
+    dyn = Dynamics.from_expressions(problem.state_names, problem.input_names,
+                                    problem.disturbance_names, dict(problem.dynamics))
+    kw: dict[str, Any] = {"tau": problem.tau, "global_bounds": problem.synthesis.global_bounds}
+    if problem.synthesis.substeps is not None:
+        kw["substeps"] = problem.synthesis.substeps
+    return ReachSystem(dyn, problem.d_lower, problem.d_upper, problem.state_lower,
+                       problem.state_upper, ReachConfig(**kw))
+
+
+@dataclass
+class StepPartition:
+    """The refined partition of one step of a route.
+
+    Attributes
+    ----------
+    cell : tuple of int
+        The workspace cell sigma_k.
+    box_lower, box_upper : ndarray, shape (n,)
+        The step's box in the full state space.
+    init : ndarray of int, shape (n,)
+        Initial number of pieces per dimension.
+    level : ndarray of int, shape (N, n)
+        Refinement level of each symbol per dimension.
+    index : ndarray of int, shape (N, n)
+        Position of each symbol on the grid of its level.
+    depth : ndarray of int, shape (N,)
+        Number of splits from the initial partition.
+    valid : ndarray of bool, shape (N,)
+    control : ndarray of int, shape (N,)
+        Index into U_a of the chosen input, -1 where invalid.
+    """
+
+    cell: tuple[int, ...]
+    box_lower: np.ndarray
+    box_upper: np.ndarray
+    init: np.ndarray
+    level: np.ndarray
+    index: np.ndarray
+    depth: np.ndarray
+    valid: np.ndarray
+    control: np.ndarray
+    reach_lo: np.ndarray = field(repr=False)   # (N, M, n) cache, NaN = not computed
+    reach_hi: np.ndarray = field(repr=False)
+    admissible: np.ndarray = field(repr=False)  # (N, M) intersample check result
+    refinements: int = 0
+    touched: int = 0
+
+    @classmethod
+    def initial(cls, cell: Sequence[int], lo: np.ndarray, hi: np.ndarray,
+                init: np.ndarray, n_inputs: int) -> StepPartition:
+        index = np.array(list(itertools.product(*[range(k) for k in init])), dtype=np.int64)
+        N, n = index.shape
+        return cls(tuple(int(c) for c in cell), lo, hi, init.copy(),
+                   np.zeros((N, n), dtype=np.int64), index, np.zeros(N, dtype=np.int64),
+                   np.zeros(N, dtype=bool), np.full(N, -1, dtype=np.int64),
+                   np.full((N, n_inputs, n), np.nan), np.full((N, n_inputs, n), np.nan),
+                   np.ones((N, n_inputs), dtype=bool))
+
+    @property
+    def size(self) -> int:
+        return len(self.valid)
+
+    def width(self) -> np.ndarray:
+        """Symbol widths, shape (N, n)."""
+        return (self.box_upper - self.box_lower) / (self.init * (2 ** self.level))
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Float boxes of the symbols, two arrays of shape (N, n)."""
+        w = self.width()
+        lo = self.box_lower + self.index * w
+        hi = self.box_lower + (self.index + 1) * w
+        last = self.index + 1 == self.init * (2 ** self.level)  # close the box exactly
+        hi = np.where(last, self.box_upper, hi)
+        return lo, hi
+
+    def split(self, which: np.ndarray, rule: str) -> None:
+        """Replace the symbols ``which`` (bool mask, shape (N,)) by their children."""
+        if not which.any():
+            return
+        keep = ~which
+        lvl, idx, dep = self.level[which], self.index[which], self.depth[which]
+        n = lvl.shape[1]
+        if rule == "all":
+            offsets = np.array(list(itertools.product((0, 1), repeat=n)), dtype=np.int64)
+            c_lvl = np.repeat(lvl + 1, len(offsets), axis=0)
+            c_idx = (np.repeat(idx * 2, len(offsets), axis=0) + np.tile(offsets, (len(idx), 1)))
+        else:  # longest, relative to the step box: the dimension with the fewest pieces
+            d = np.argmin(self.init * (2 ** lvl), axis=1)
+            bump = np.zeros_like(lvl)
+            bump[np.arange(len(d)), d] = 1
+            c_lvl = np.repeat(lvl + bump, 2, axis=0)
+            c_idx = np.repeat(idx + bump * idx, 2, axis=0)
+            c_idx[1::2] += bump
+        k = len(c_lvl) // len(lvl)
+        M = self.reach_lo.shape[1]
+        nc = len(c_lvl)
+        self.level = np.vstack([self.level[keep], c_lvl])
+        self.index = np.vstack([self.index[keep], c_idx])
+        self.depth = np.concatenate([self.depth[keep], np.repeat(dep + 1, k)])
+        self.valid = np.concatenate([self.valid[keep], np.zeros(nc, dtype=bool)])
+        self.control = np.concatenate([self.control[keep], np.full(nc, -1, dtype=np.int64)])
+        self.reach_lo = np.concatenate([self.reach_lo[keep], np.full((nc, M, n), np.nan)])
+        self.reach_hi = np.concatenate([self.reach_hi[keep], np.full((nc, M, n), np.nan)])
+        self.admissible = np.concatenate([self.admissible[keep], np.ones((nc, M), dtype=bool)])
+
+
+@dataclass(frozen=True)
+class StepController:
+    """The controller of one step, without the refinement caches.
+
+    Attributes
+    ----------
+    cell : tuple of int
+        The workspace cell sigma_k.
+    lower, upper : ndarray, shape (N, n)
+        The symbols.
+    level, index : ndarray of int, shape (N, n)
+        Their integer description (see :class:`StepPartition`).
+    depth : ndarray of int, shape (N,)
+    valid : ndarray of bool, shape (N,)
+    control : ndarray of int, shape (N,)
+        Index into U_a, -1 where invalid.
+    """
+
+    cell: tuple[int, ...]
+    lower: np.ndarray
+    upper: np.ndarray
+    level: np.ndarray
+    index: np.ndarray
+    depth: np.ndarray
+    valid: np.ndarray
+    control: np.ndarray
+
+    @property
+    def size(self) -> int:
+        return len(self.valid)
+
+    @classmethod
+    def of(cls, step: StepPartition) -> StepController:
+        lo, hi = step.bounds()
+        return cls(step.cell, lo, hi, step.level, step.index, step.depth, step.valid,
+                   step.control)
+
+
+class Coverage:
+    """Exact test "the box meets only valid places" against one step's partition.
+
+    The valid footprints (over ``dims``) are painted on the finest dyadic grid
+    of the step; a summed-area table of the invalid fine cells counts, for a
+    batch of boxes, the invalid fine cells each box meets (closed boxes; a box
+    that touches a fine cell's facet counts as meeting it).
+
+    Parameters
+    ----------
+    step : StepPartition or None
+        ``None`` means the final cell: everything is valid.
+    dims : ndarray of int
+        The state dimensions the coverage lives on.
+    periodic : ndarray of bool, shape (n,)
+    """
+
+    def __init__(self, step: StepPartition | None, dims: np.ndarray, periodic: np.ndarray,
+                 lo: np.ndarray, hi: np.ndarray) -> None:
+        self.dims = dims
+        self.lo, self.hi = lo[dims], hi[dims]
+        self.periodic = periodic[dims]
+        if step is None:
+            self.res = np.ones(len(dims), dtype=np.int64)
+            self.sat = np.zeros((2,) * len(dims), dtype=np.int64)
+            return
+        lvl = step.level[:, dims]
+        top = lvl.max(axis=0)
+        init = step.init[dims]
+        self.res = init * (2 ** top)
+        if np.prod(self.res) > 2**26:
+            raise InputError(f"valid-set grid of cell {list(step.cell)} would need "
+                             f"{int(np.prod(self.res))} fine cells; lower synthesis.max_depth")
+        mask = np.zeros(tuple(self.res), dtype=bool)
+        v_lvl, v_idx = lvl[step.valid], step.index[step.valid][:, dims]
+        for L in np.unique(v_lvl, axis=0):
+            sel = (v_lvl == L).all(axis=1)
+            coarse = np.zeros(tuple(init * (2 ** L)), dtype=bool)
+            coarse[tuple(v_idx[sel].T)] = True
+            for ax, f in enumerate(2 ** (top - L)):
+                if f > 1:
+                    coarse = np.repeat(coarse, f, axis=ax)
+            mask |= coarse
+        sat = (~mask).astype(np.int64)
+        for ax in range(sat.ndim):
+            sat = np.cumsum(sat, axis=ax)
+        self.sat = np.pad(sat, [(1, 0)] * sat.ndim)
+
+    def _count(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Invalid fine cells in index boxes [a, b] (inclusive), shapes (K, d) -> (K,)."""
+        total = np.zeros(len(a), dtype=np.int64)
+        d = a.shape[1]
+        for corner in itertools.product((0, 1), repeat=d):
+            idx = tuple(np.where(c, b[:, i] + 1, a[:, i]) for i, c in enumerate(corner))
+            sign = (-1) ** (d - sum(corner))
+            total += sign * self.sat[idx]
+        return total
+
+    def clear(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """True where the boxes meet no invalid place.
+
+        Parameters
+        ----------
+        lo, hi : ndarray, shape (K, n)
+            Boxes in the full state space, already checked to lie inside the
+            step's box along the non-periodic grid dimensions.
+
+        Returns
+        -------
+        ndarray of bool, shape (K,)
+        """
+        K = len(lo)
+        if K == 0 or (self.res == 1).all() and self.sat[(-1,) * self.sat.ndim] == 0:
+            return np.ones(K, dtype=bool)
+        h = (self.hi - self.lo) / self.res
+        a = np.ceil((lo[:, self.dims] - self.lo) / h - _EPS).astype(np.int64) - 1
+        b = np.floor((hi[:, self.dims] - self.lo) / h + _EPS).astype(np.int64)
+        # Ranges per dimension: up to two (a wrapped periodic range), as [start, stop] pairs.
+        ranges: list[list[tuple[np.ndarray, np.ndarray, np.ndarray]]] = []
+        for i in range(len(self.dims)):
+            r = self.res[i]
+            ai, bi = a[:, i], b[:, i]
+            if not self.periodic[i]:
+                ranges.append([(np.clip(ai, 0, r - 1), np.clip(bi, 0, r - 1),
+                                np.ones(K, dtype=bool))])
+                continue
+            full = bi - ai + 1 >= r
+            shift = np.floor_divide(ai, r) * r
+            ai, bi = ai - shift, bi - shift  # ai in [0, r)
+            wraps = ~full & (bi >= r)
+            first = (np.where(full, 0, ai), np.where(full | wraps, r - 1, bi), np.ones(K, bool))
+            second = (np.zeros(K, dtype=np.int64), np.clip(bi - r, 0, r - 1), wraps)
+            ranges.append([first, second])
+        bad = np.zeros(K, dtype=np.int64)
+        for combo in itertools.product(*ranges):
+            use = np.logical_and.reduce([c[2] for c in combo])
+            if not use.any():
+                continue
+            aa = np.stack([c[0] for c in combo], axis=1)[use]
+            bb = np.stack([c[1] for c in combo], axis=1)[use]
+            bad[use] += self._count(aa, bb)
+        return bad == 0
+
+
+@dataclass(frozen=True)
+class RouteResult:
+    """The outcome of Algorithm 1 on one route (a result, also when it failed).
+
+    Attributes
+    ----------
+    route : ndarray of int, shape (r+1, w)
+    steps : list of StepController
+        Controllers of steps 0 .. r-1.
+    success : bool
+    status : str
+        ``solved``, ``max_iterations``, ``time_limit``, ``max_depth`` or ``stuck``.
+    message : str
+    iterations : int
+    reach_pairs : int
+    seconds : float
+    empty_steps : tuple of int
+        Steps whose valid set was empty when the run stopped.
+    """
+
+    route: np.ndarray
+    steps: list[StepController]
+    success: bool
+    status: str
+    message: str
+    iterations: int
+    reach_pairs: int
+    seconds: float
+    empty_steps: tuple[int, ...] = ()
+
+    @property
+    def symbols(self) -> int:
+        return sum(s.size for s in self.steps)
+
+    @property
+    def valid_symbols(self) -> int:
+        return sum(int(s.valid.sum()) for s in self.steps)
+
+
+class _Refiner:
+    """State of Algorithm 1 on one route."""
+
+    def __init__(self, l3: Layer3, route: np.ndarray) -> None:
+        self.l3 = l3
+        self.route = np.asarray(route, dtype=np.int64)
+        M = len(l3.inputs)
+        self.steps = []
+        for cell in self.route[:-1]:
+            lo, hi = l3.step_box(cell)
+            self.steps.append(StepPartition.initial(cell, lo, hi, l3.init, M))
+        self.final_box = l3.step_box(self.route[-1])
+        self._coverage: dict[int, Coverage] = {}
+        self.reach_pairs = 0
+        self.clock = 0
+
+    def coverage(self, k: int) -> Coverage:
+        """Coverage of step ``k`` (the target of step ``k-1``), cached until it changes."""
+        if k not in self._coverage:
+            step = self.steps[k] if k < len(self.steps) else None
+            lo, hi = (step.box_lower, step.box_upper) if step else self.final_box
+            self._coverage[k] = Coverage(step, self.l3.grid_dims, self.l3.periodic, lo, hi)
+        return self._coverage[k]
+
+    def _compute(self, step: StepPartition, rows: np.ndarray, m: int) -> None:
+        """Fill the reach cache of symbols ``rows`` for input ``m``."""
+        lo, hi = step.bounds()
+        u = np.broadcast_to(self.l3.inputs[m], (len(rows), self.l3.inputs.shape[1]))
+        rlo, rhi = self.l3.reach.reach(lo[rows], hi[rows], np.ascontiguousarray(u))
+        step.reach_lo[rows, m], step.reach_hi[rows, m] = rlo, rhi
+        if self.l3.config.intersample:
+            tlo, thi = self.l3.reach.tube(lo[rows], hi[rows], np.ascontiguousarray(u))
+            step.admissible[rows, m] = tube_admissible(self.l3.problem, tlo, thi)
+        self.reach_pairs += len(rows)
+
+    def target_ok(self, k: int, rlo: np.ndarray, rhi: np.ndarray) -> np.ndarray:
+        """Validity of reach boxes (K, n) of step ``k`` against step ``k+1``."""
+        l3 = self.l3
+        tgt = self.steps[k + 1] if k + 1 < len(self.steps) else None
+        tlo, thi = (tgt.box_lower, tgt.box_upper) if tgt else self.final_box
+        inside = np.ones(len(rlo), dtype=bool)
+        bounded = ~l3.periodic
+        inside &= (rlo[:, bounded] >= tlo[bounded]).all(axis=1)
+        inside &= (rhi[:, bounded] <= thi[bounded]).all(axis=1)
+        ok = inside.copy()
+        if ok.any():
+            ok[ok] = self.coverage(k + 1).clear(rlo[ok], rhi[ok])
+        return ok
+
+    def valid_set(self, k: int) -> bool:
+        """Recompute V(sigma_k) (only invalid symbols can change); True if it grew."""
+        step = self.steps[k]
+        grew = False
+        for m in range(len(self.l3.inputs)):
+            todo = np.flatnonzero(~step.valid)
+            if len(todo) == 0:
+                break
+            missing = todo[np.isnan(step.reach_lo[todo, m, 0])]
+            if len(missing):
+                self._compute(step, missing, m)
+            ok = self.target_ok(k, step.reach_lo[todo, m], step.reach_hi[todo, m])
+            ok &= step.admissible[todo, m]
+            if ok.any():
+                hit = todo[ok]
+                step.valid[hit] = True
+                step.control[hit] = m
+                grew = True
+        if grew:
+            self._coverage.pop(k, None)
+            # valid symbols keep only their chosen input's reach box (memory)
+        return grew
+
+    def pick(self, k: int) -> int | None:
+        """The oldest among the least refined steps k..r-1 that still have invalid symbols."""
+        best, key = None, None
+        for j in range(k, len(self.steps)):
+            s = self.steps[j]
+            splittable = ~s.valid & (s.depth < self.l3.config.max_depth)
+            if not splittable.any():
+                continue
+            cand = (s.refinements, s.touched)
+            if key is None or cand < key:
+                best, key = j, cand
+        return best
+
+    def refine(self, j: int) -> None:
+        step = self.steps[j]
+        which = ~step.valid & (step.depth < self.l3.config.max_depth)
+        step.split(which, self.l3.config.split)
+        step.refinements += 1
+        self.clock += 1
+        step.touched = self.clock
+        self._coverage.pop(j, None)
+
+
+def refine_route(
+    l3: Layer3,
+    route: np.ndarray,
+    *,
+    max_iterations: int | None = None,
+    deadline: float | None = None,
+    progress: Callable[[Progress], None] | None = None,
+) -> RouteResult:
+    """Run Algorithm 1 on one route.
+
+    Parameters
+    ----------
+    l3 : Layer3
+        The problem's layer-3 context.
+    route : ndarray of int, shape (r+1, w)
+        Cells sigma_0 .. sigma_r (a stay is two equal cells).
+    max_iterations : int, optional
+        Refinement budget (default ``synthesis.max_iterations``).
+    deadline : float, optional
+        ``time.monotonic()`` value after which the run stops with status ``time_limit``.
+    progress : callable, optional
+        Called with a :class:`Progress` after every iteration.
+
+    Returns
+    -------
+    RouteResult
+        ``success`` is True when ``V(sigma_0) = P_a(sigma_0)``.
+    """
+    t0 = time.perf_counter()
+    budget = l3.config.max_iterations if max_iterations is None else max_iterations
+    R = _Refiner(l3, route)
+    r = len(R.steps)
+    iterations = 0
+    status, message = "solved", "every symbol of the first cell is valid"
+
+    def report(k: int) -> None:
+        if progress is not None:
+            progress(Progress(iterations, k, r, sum(s.size for s in R.steps),
+                              sum(int(s.valid.sum()) for s in R.steps), R.reach_pairs,
+                              time.perf_counter() - t0))
+
+    def done(k: int) -> bool:
+        s = R.steps[k]
+        return bool(s.valid.all()) if k == 0 else bool(s.valid.any())
+
+    for k in range(r - 1, -1, -1):
+        R.clock += 1
+        R.steps[k].touched = R.clock
+        R.valid_set(k)
+        report(k)
+        while not done(k):
+            if iterations >= budget:
+                status, message = "max_iterations", f"ran out of {budget} iterations"
+                break
+            if deadline is not None and time.monotonic() > deadline:
+                status, message = "time_limit", "ran out of time"
+                break
+            if sum(s.size for s in R.steps) > l3.config.max_symbols:
+                status, message = "max_symbols", (f"the partition exceeds synthesis.max_symbols "
+                                                   f"= {l3.config.max_symbols}")
+                break
+            j = R.pick(k)
+            if j is None:
+                status, message = "max_depth", (f"every invalid symbol of steps {k}..{r - 1} "
+                                                f"is at synthesis.max_depth")
+                break
+            R.refine(j)
+            iterations += 1
+            for l in range(j, k - 1, -1):
+                grew = R.valid_set(l)
+                if not grew and l < j:
+                    break  # nothing upstream can change
+            report(k)
+        if status != "solved":
+            break
+    empty = tuple(k for k, s in enumerate(R.steps) if not s.valid.any())
+    return RouteResult(R.route, [StepController.of(s) for s in R.steps], status == "solved",
+                       status, message, iterations, R.reach_pairs, time.perf_counter() - t0, empty)
+
+
+def tube_admissible(problem: Problem, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Intersample check: trajectory enclosures stay in Z and meet no obstacle cell.
+
+    Parameters
+    ----------
+    problem : Problem
+    lo, hi : ndarray, shape (K, n)
+        Enclosures of the trajectories over [0, tau].
+
+    Returns
+    -------
+    ndarray of bool, shape (K,)
+    """
+    bounded = ~problem.periodic
+    ok = (lo[:, bounded] >= problem.state_lower[bounded]).all(axis=1) & \
+         (hi[:, bounded] <= problem.state_upper[bounded]).all(axis=1)
+    ws = problem.workspace
+    axes = list(ws.axes)
+    size = ws.cell_size
+    a = np.ceil((lo[:, axes] - np.array(ws.lower)) / size - _EPS).astype(np.int64) - 1
+    b = np.floor((hi[:, axes] - np.array(ws.lower)) / size + _EPS).astype(np.int64)
+    cells = np.array(ws.cells)
+    a, b = np.clip(a, 0, cells - 1), np.clip(b, 0, cells - 1)
+    blocked = (~ws.free_mask()).astype(np.int64)
+    for ax in range(blocked.ndim):
+        blocked = np.cumsum(blocked, axis=ax)
+    sat = np.pad(blocked, [(1, 0)] * blocked.ndim)
+    d = a.shape[1]
+    count = np.zeros(len(lo), dtype=np.int64)
+    for corner in itertools.product((0, 1), repeat=d):
+        idx = tuple(np.where(c, b[:, i] + 1, a[:, i]) for i, c in enumerate(corner))
+        count += (-1) ** (d - sum(corner)) * sat[idx]
+    return ok & (count == 0)
