@@ -508,6 +508,7 @@ def _workspace(r: _Reader, raw: Any, state: tuple[StateVar, ...]) -> Workspace:
                     if name in regions:
                         raise r.fail(mpath, f"region {name} is defined twice in the map")
                     regions[name] = cell
+        regions = dict(sorted(regions.items()))
     for k, obs in enumerate(raw.get("obstacles") or []):
         opath = (*path, "obstacles", k)
         if isinstance(obs, list):

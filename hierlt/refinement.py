@@ -121,7 +121,7 @@ def make_reach(problem: Problem) -> Any:
 
 @dataclass
 class StepPartition:
-    """The refined partition of one step of a route.
+    """The refined partition of one step of a route, with its reach cache.
 
     Attributes
     ----------
@@ -135,11 +135,27 @@ class StepPartition:
         Refinement level of each symbol per dimension.
     index : ndarray of int, shape (N, n)
         Position of each symbol on the grid of its level.
+    lower, upper : ndarray, shape (N, n)
+        The symbols as float boxes.
     depth : ndarray of int, shape (N,)
         Number of splits from the initial partition.
     valid : ndarray of bool, shape (N,)
     control : ndarray of int, shape (N,)
         Index into U_a of the chosen input, -1 where invalid.
+    pending : ndarray of int, shape (K,)
+        Symbols that were invalid at the last split, the only ones with a reach
+        cache; ``p_live`` tells which of them are still invalid.
+    p_lo, p_hi : ndarray, shape (M, K, n)
+        Their reach boxes per input (input-major, so a batch is contiguous),
+        meaningful where ``p_have``.
+    p_have : ndarray of bool, shape (M, K)
+    p_ok : ndarray of bool, shape (M, K)
+        Intersample admissibility of each (input, symbol).
+    p_seen : ndarray of int, shape (K,)
+        Version of the target's valid set they were last checked against.
+    p_live : ndarray of bool, shape (K,)
+    version : int
+        Bumped whenever the valid set of this step grows.
     """
 
     cell: tuple[int, ...]
@@ -148,12 +164,19 @@ class StepPartition:
     init: np.ndarray
     level: np.ndarray
     index: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
     depth: np.ndarray
     valid: np.ndarray
     control: np.ndarray
-    reach_lo: np.ndarray = field(repr=False)   # (N, M, n) cache, NaN = not computed
-    reach_hi: np.ndarray = field(repr=False)
-    admissible: np.ndarray = field(repr=False)  # (N, M) intersample check result
+    pending: np.ndarray
+    p_lo: np.ndarray = field(repr=False)
+    p_hi: np.ndarray = field(repr=False)
+    p_have: np.ndarray = field(repr=False)
+    p_ok: np.ndarray = field(repr=False)
+    p_seen: np.ndarray = field(repr=False)
+    p_live: np.ndarray = field(repr=False)
+    version: int = 0
     refinements: int = 0
     touched: int = 0
 
@@ -162,40 +185,30 @@ class StepPartition:
                 init: np.ndarray, n_inputs: int) -> StepPartition:
         index = np.array(list(itertools.product(*[range(k) for k in init])), dtype=np.int64)
         N, n = index.shape
-        return cls(tuple(int(c) for c in cell), lo, hi, init.copy(),
-                   np.zeros((N, n), dtype=np.int64), index, np.zeros(N, dtype=np.int64),
+        level = np.zeros((N, n), dtype=np.int64)
+        step = cls(tuple(int(c) for c in cell), lo, hi, init.copy(), level, index,
+                   *_boxes(lo, hi, init, level, index), np.zeros(N, dtype=np.int64),
                    np.zeros(N, dtype=bool), np.full(N, -1, dtype=np.int64),
-                   np.full((N, n_inputs, n), np.nan), np.full((N, n_inputs, n), np.nan),
-                   np.ones((N, n_inputs), dtype=bool))
+                   *_pending(np.arange(N), n_inputs, n))
+        return step
 
     @property
     def size(self) -> int:
         return len(self.valid)
 
-    def width(self) -> np.ndarray:
-        """Symbol widths, shape (N, n)."""
-        return (self.box_upper - self.box_lower) / (self.init * (2 ** self.level))
-
-    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        """Float boxes of the symbols, two arrays of shape (N, n)."""
-        w = self.width()
-        lo = self.box_lower + self.index * w
-        hi = self.box_lower + (self.index + 1) * w
-        last = self.index + 1 == self.init * (2 ** self.level)  # close the box exactly
-        hi = np.where(last, self.box_upper, hi)
-        return lo, hi
-
-    def split(self, which: np.ndarray, rule: str) -> None:
-        """Replace the symbols ``which`` (bool mask, shape (N,)) by their children."""
-        if not which.any():
-            return
-        keep = ~which
+    def split(self, max_depth: int, rule: str) -> int:
+        """Split every pending symbol below ``max_depth``; return how many were split."""
+        rows = np.flatnonzero(self.p_live & (self.depth[self.pending] < max_depth))
+        if len(rows) == 0:
+            return 0
+        which = np.zeros(self.size, dtype=bool)
+        which[self.pending[rows]] = True
         lvl, idx, dep = self.level[which], self.index[which], self.depth[which]
         n = lvl.shape[1]
         if rule == "all":
             offsets = np.array(list(itertools.product((0, 1), repeat=n)), dtype=np.int64)
             c_lvl = np.repeat(lvl + 1, len(offsets), axis=0)
-            c_idx = (np.repeat(idx * 2, len(offsets), axis=0) + np.tile(offsets, (len(idx), 1)))
+            c_idx = np.repeat(idx * 2, len(offsets), axis=0) + np.tile(offsets, (len(idx), 1))
         else:  # longest, relative to the step box: the dimension with the fewest pieces
             d = np.argmin(self.init * (2 ** lvl), axis=1)
             bump = np.zeros_like(lvl)
@@ -203,17 +216,49 @@ class StepPartition:
             c_lvl = np.repeat(lvl + bump, 2, axis=0)
             c_idx = np.repeat(idx + bump * idx, 2, axis=0)
             c_idx[1::2] += bump
-        k = len(c_lvl) // len(lvl)
-        M = self.reach_lo.shape[1]
         nc = len(c_lvl)
-        self.level = np.vstack([self.level[keep], c_lvl])
-        self.index = np.vstack([self.index[keep], c_idx])
-        self.depth = np.concatenate([self.depth[keep], np.repeat(dep + 1, k)])
+        c_lo, c_hi = _boxes(self.box_lower, self.box_upper, self.init, c_lvl, c_idx)
+        keep = ~which
+        # renumber: kept symbols first, then the children
+        new_id = np.cumsum(keep) - 1
+        stay = np.flatnonzero(self.p_live & (self.depth[self.pending] >= max_depth))
+        old = self.pending[stay]
+        M = self.p_lo.shape[0]
+        self.level = np.concatenate([self.level[keep], c_lvl])
+        self.index = np.concatenate([self.index[keep], c_idx])
+        self.lower = np.concatenate([self.lower[keep], c_lo])
+        self.upper = np.concatenate([self.upper[keep], c_hi])
+        self.depth = np.concatenate([self.depth[keep], np.repeat(dep + 1, nc // len(lvl))])
         self.valid = np.concatenate([self.valid[keep], np.zeros(nc, dtype=bool)])
         self.control = np.concatenate([self.control[keep], np.full(nc, -1, dtype=np.int64)])
-        self.reach_lo = np.concatenate([self.reach_lo[keep], np.full((nc, M, n), np.nan)])
-        self.reach_hi = np.concatenate([self.reach_hi[keep], np.full((nc, M, n), np.nan)])
-        self.admissible = np.concatenate([self.admissible[keep], np.ones((nc, M), dtype=bool)])
+        first = int(keep.sum())
+        kids = np.arange(first, first + nc)
+        p_new = _pending(kids, M, n)
+        self.pending = np.concatenate([new_id[old], p_new[0]])
+        self.p_lo = np.concatenate([self.p_lo[:, stay], p_new[1]], axis=1)
+        self.p_hi = np.concatenate([self.p_hi[:, stay], p_new[2]], axis=1)
+        self.p_have = np.concatenate([self.p_have[:, stay], p_new[3]], axis=1)
+        self.p_ok = np.concatenate([self.p_ok[:, stay], p_new[4]], axis=1)
+        self.p_seen = np.concatenate([self.p_seen[stay], p_new[5]])
+        self.p_live = np.concatenate([self.p_live[stay], p_new[6]])
+        return len(rows)
+
+
+def _boxes(lo: np.ndarray, hi: np.ndarray, init: np.ndarray, level: np.ndarray,
+           index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Float boxes of integer symbols, two arrays of shape (N, n)."""
+    pieces = init * (2 ** level)
+    w = (hi - lo) / pieces
+    blo = lo + index * w
+    bhi = np.where(index + 1 == pieces, hi, lo + (index + 1) * w)  # close the box exactly
+    return blo, bhi
+
+
+def _pending(ids: np.ndarray, M: int, n: int) -> tuple[np.ndarray, ...]:
+    K = len(ids)
+    return (ids, np.empty((M, K, n)), np.empty((M, K, n)), np.zeros((M, K), dtype=bool),
+            np.ones((M, K), dtype=bool), np.full(K, -1, dtype=np.int64),
+            np.ones(K, dtype=bool))
 
 
 @dataclass(frozen=True)
@@ -249,9 +294,8 @@ class StepController:
 
     @classmethod
     def of(cls, step: StepPartition) -> StepController:
-        lo, hi = step.bounds()
-        return cls(step.cell, lo, hi, step.level, step.index, step.depth, step.valid,
-                   step.control)
+        return cls(step.cell, step.lower, step.upper, step.level, step.index, step.depth,
+                   step.valid, step.control)
 
 
 class Coverage:
@@ -422,60 +466,71 @@ class _Refiner:
         return self._coverage[k]
 
     def _compute(self, step: StepPartition, rows: np.ndarray, m: int) -> None:
-        """Fill the reach cache of symbols ``rows`` for input ``m``."""
-        lo, hi = step.bounds()
-        u = np.broadcast_to(self.l3.inputs[m], (len(rows), self.l3.inputs.shape[1]))
-        rlo, rhi = self.l3.reach.reach(lo[rows], hi[rows], np.ascontiguousarray(u))
-        step.reach_lo[rows, m], step.reach_hi[rows, m] = rlo, rhi
+        """Fill the reach cache of pending rows ``rows`` for input ``m``."""
+        ids = step.pending[rows]
+        u = np.broadcast_to(self.l3.inputs[m], (len(ids), self.l3.inputs.shape[1]))
+        u = np.ascontiguousarray(u)
+        lo, hi = step.lower[ids], step.upper[ids]
+        rlo, rhi = self.l3.reach.reach(lo, hi, u)
+        step.p_lo[m, rows], step.p_hi[m, rows] = rlo, rhi
+        step.p_have[m, rows] = True
         if self.l3.config.intersample:
-            tlo, thi = self.l3.reach.tube(lo[rows], hi[rows], np.ascontiguousarray(u))
-            step.admissible[rows, m] = tube_admissible(self.l3.problem, tlo, thi)
+            tlo, thi = self.l3.reach.tube(lo, hi, u)
+            step.p_ok[m, rows] = tube_admissible(self.l3.problem, tlo, thi)
         self.reach_pairs += len(rows)
+
+    def target_version(self, k: int) -> int:
+        return self.steps[k + 1].version if k + 1 < len(self.steps) else 0
 
     def target_ok(self, k: int, rlo: np.ndarray, rhi: np.ndarray) -> np.ndarray:
         """Validity of reach boxes (K, n) of step ``k`` against step ``k+1``."""
         l3 = self.l3
         tgt = self.steps[k + 1] if k + 1 < len(self.steps) else None
         tlo, thi = (tgt.box_lower, tgt.box_upper) if tgt else self.final_box
-        inside = np.ones(len(rlo), dtype=bool)
         bounded = ~l3.periodic
-        inside &= (rlo[:, bounded] >= tlo[bounded]).all(axis=1)
-        inside &= (rhi[:, bounded] <= thi[bounded]).all(axis=1)
-        ok = inside.copy()
-        if ok.any():
+        ok = (rlo[:, bounded] >= tlo[bounded]).all(axis=1) & \
+             (rhi[:, bounded] <= thi[bounded]).all(axis=1)
+        if tgt is not None and ok.any():
             ok[ok] = self.coverage(k + 1).clear(rlo[ok], rhi[ok])
         return ok
 
     def valid_set(self, k: int) -> bool:
-        """Recompute V(sigma_k) (only invalid symbols can change); True if it grew."""
+        """Update V(sigma_k): check the pending symbols that have not been checked
+        against the current valid set of step k+1; True if V(sigma_k) grew."""
         step = self.steps[k]
-        grew = False
+        version = self.target_version(k)
+        rows = np.flatnonzero(step.p_live & (step.p_seen != version))
+        step.p_seen[rows] = version
+        hits: list[np.ndarray] = []
+        chosen: list[np.ndarray] = []
         for m in range(len(self.l3.inputs)):
-            todo = np.flatnonzero(~step.valid)
-            if len(todo) == 0:
+            if len(rows) == 0:
                 break
-            missing = todo[np.isnan(step.reach_lo[todo, m, 0])]
+            missing = rows[~step.p_have[m, rows]]
             if len(missing):
                 self._compute(step, missing, m)
-            ok = self.target_ok(k, step.reach_lo[todo, m], step.reach_hi[todo, m])
-            ok &= step.admissible[todo, m]
+            ok = self.target_ok(k, step.p_lo[m, rows], step.p_hi[m, rows]) & step.p_ok[m, rows]
             if ok.any():
-                hit = todo[ok]
-                step.valid[hit] = True
-                step.control[hit] = m
-                grew = True
-        if grew:
-            self._coverage.pop(k, None)
-            # valid symbols keep only their chosen input's reach box (memory)
-        return grew
+                hits.append(rows[ok])
+                chosen.append(np.full(int(ok.sum()), m))
+                rows = rows[~ok]
+        if not hits:
+            return False
+        h, c = np.concatenate(hits), np.concatenate(chosen)
+        ids = step.pending[h]
+        step.valid[ids] = True
+        step.control[ids] = c
+        step.p_live[h] = False
+        step.version += 1
+        self._coverage.pop(k, None)
+        return True
 
     def pick(self, k: int) -> int | None:
         """The oldest among the least refined steps k..r-1 that still have invalid symbols."""
         best, key = None, None
         for j in range(k, len(self.steps)):
             s = self.steps[j]
-            splittable = ~s.valid & (s.depth < self.l3.config.max_depth)
-            if not splittable.any():
+            if not (s.p_live & (s.depth[s.pending] < self.l3.config.max_depth)).any():
                 continue
             cand = (s.refinements, s.touched)
             if key is None or cand < key:
@@ -484,8 +539,7 @@ class _Refiner:
 
     def refine(self, j: int) -> None:
         step = self.steps[j]
-        which = ~step.valid & (step.depth < self.l3.config.max_depth)
-        step.split(which, self.l3.config.split)
+        step.split(self.l3.config.max_depth, self.l3.config.split)
         step.refinements += 1
         self.clock += 1
         step.touched = self.clock

@@ -1,0 +1,1 @@
+"""The hierltl command line (a thin typer layer over :mod:`hierlt`)."""
