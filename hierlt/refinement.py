@@ -327,6 +327,7 @@ class Coverage:
         lvl = step.level[:, dims]
         top = lvl.max(axis=0)
         init = step.init[dims]
+        self.init_dims = init
         self.res = init * (2 ** top)
         if np.prod(self.res) > 2**26:
             raise InputError(f"valid-set grid of cell {list(step.cell)} would need "
@@ -345,6 +346,23 @@ class Coverage:
         for ax in range(sat.ndim):
             sat = np.cumsum(sat, axis=ax)
         self.sat = np.pad(sat, [(1, 0)] * sat.ndim)
+
+    def complete(self) -> bool:
+        """True if every place of the step is valid."""
+        return bool(self.sat[(-1,) * self.sat.ndim] == 0)
+
+    def covered(self, level: np.ndarray, index: np.ndarray) -> np.ndarray:
+        """True where the footprint of a symbol (integer form, (K, n)) is all valid.
+
+        The footprint is the exact block of fine cells of the symbol (its
+        interior), unlike :meth:`clear`, which treats boxes as closed.
+        """
+        if len(level) == 0:
+            return np.zeros(0, dtype=bool)
+        top = np.log2(self.res // self.init_dims).astype(np.int64)
+        f = 2 ** (top - level[:, self.dims])
+        a = index[:, self.dims] * f
+        return self._count(a, a + f - 1) == 0
 
     def _count(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         """Invalid fine cells in index boxes [a, b] (inclusive), shapes (K, d) -> (K,)."""
@@ -523,6 +541,12 @@ class _Refiner:
         step.p_live[h] = False
         step.version += 1
         self._coverage.pop(k, None)
+        if self.l3.config.valid_set == "projection":
+            # A symbol over positions that are all valid already cannot enlarge V_2D:
+            # never check or split it again.
+            live = np.flatnonzero(step.p_live)
+            ids = step.pending[live]
+            step.p_live[live[self.coverage(k).covered(step.level[ids], step.index[ids])]] = False
         return True
 
     def pick(self, k: int) -> int | None:
@@ -579,7 +603,7 @@ def refine_route(
     R = _Refiner(l3, route)
     r = len(R.steps)
     iterations = 0
-    status, message = "solved", "every symbol of the first cell is valid"
+    status, message = "solved", "the valid set covers the first cell"
 
     def report(k: int) -> None:
         if progress is not None:
@@ -589,7 +613,11 @@ def refine_route(
 
     def done(k: int) -> bool:
         s = R.steps[k]
-        return bool(s.valid.all()) if k == 0 else bool(s.valid.any())
+        if k > 0:
+            return bool(s.valid.any())
+        if l3.config.valid_set == "projection":  # V_2D(sigma_0) covers the cell
+            return R.coverage(0).complete()
+        return bool(s.valid.all())
 
     for k in range(r - 1, -1, -1):
         R.clock += 1

@@ -249,7 +249,8 @@ def certify(problem: Problem, route: np.ndarray, steps: Sequence[StepController]
     reach box ``R(s, u)`` (recomputed, no cache) must lie in the state space
     and in cell ``sigma_{k+1}``, and meet only valid places of step ``k+1``
     (symbols in ``full`` mode, positions in ``projection`` mode). Every
-    symbol of step 0 must be valid, and each step's symbols must tile its box.
+    place of step 0 must be valid (every symbol in ``full`` mode, every position
+    in ``projection`` mode), and each step's symbols must tile its box.
 
     Parameters
     ----------
@@ -275,9 +276,13 @@ def certify(problem: Problem, route: np.ndarray, steps: Sequence[StepController]
     inputs = problem.input_values
     dims = list(problem.workspace.axes) if cfg.valid_set == "projection" else \
         list(range(len(problem.state)))
-    if not steps[0].valid.all():
-        return Certificate(False, 0, 1, "not every symbol of the first cell is valid",
-                           (0, int(np.flatnonzero(~steps[0].valid)[0])))
+    first = _step_box(problem, route[0])
+    if cfg.valid_set == "projection":  # every position of sigma_0 has a valid symbol
+        start_ok = _FloatCoverage(steps[0], dims, periodic, first).covers(*first)
+    else:
+        start_ok = bool(steps[0].valid.all())
+    if not start_ok:
+        return Certificate(False, 0, 1, "the valid set does not cover the first cell", (0, 0))
     checked = 0
     for k, step in enumerate(steps):
         box = _step_box(problem, route[k])
