@@ -1,0 +1,142 @@
+"""Algorithm 1 on cases whose answer is known by hand, and the coverage test."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+from hierlt.problem import parse_problem
+from hierlt.refinement import Coverage, Layer3, StepPartition, refine_route
+from hierlt.synthesis import certify
+
+LINE = """
+name: line
+state: {x: {range: [0, 4]}}
+input: {u: [0.5, 1.0, 1.5]}
+disturbance: {d: [-0.05, 0.05]}
+dynamics: {x: u + d}
+tau: 1
+workspace: {dims: [x], cells: [4], regions: {a: [0], b: [3]}}
+spec: {formula: "F b", start: a}
+synthesis: {valid_set: full, max_iterations: 20}
+"""
+
+
+@pytest.fixture(scope="module")
+def line():
+    return parse_problem(LINE, file="line.yaml")
+
+
+def test_line_controller_known_by_hand(line):
+    """x' = u + d moves [a, b] to [a + u - 0.05, b + u + 0.05] exactly.
+
+    A quarter of a cell is the coarsest symbol that fits in the next cell:
+    [0, .25] needs u = 1.5, [.25, .75] u = 1.0, and [.75, 1] takes u = 0.5,
+    the first valid input in U_a order (1.0 would also do for none of them
+    but the middle ones). Two splits per step, from the last step backwards.
+    """
+    res = refine_route(Layer3(line), np.array([[0], [1], [2], [3]]))
+    assert res.success, res.message
+    for k, step in enumerate(res.steps):
+        order = np.argsort(step.lower[:, 0])
+        np.testing.assert_allclose(step.lower[order, 0], k + np.array([0, .25, .5, .75]))
+        assert step.valid.all()
+        assert step.control[order].tolist() == [2, 1, 1, 0]
+    assert res.iterations == 6
+    assert certify(line, res.route, res.steps).ok
+
+
+def test_line_budget_runs_out(line):
+    res = refine_route(Layer3(line), np.array([[0], [1], [2], [3]]), max_iterations=1)
+    assert not res.success and res.status == "max_iterations"
+    assert res.steps[0].size >= 1 and 0 in res.empty_steps
+
+
+def test_line_stay(line):
+    """A stay (σ, σ): remain in the cell for one step.
+
+    Every input moves right by at least 0.45, so only symbols within [1, 1.45]
+    can stay (with u = 0.5); full mode needs them all, and the route fails.
+    """
+    res = refine_route(Layer3(line), np.array([[1], [1]]), max_iterations=10)
+    assert not res.success
+    step = res.steps[0]
+    assert step.valid.any()
+    assert (step.upper[step.valid, 0] <= 1.45 + 1e-9).all()
+
+
+def test_tampered_controller_fails_certificate(line):
+    res = refine_route(Layer3(line), np.array([[0], [1], [2], [3]]))
+    bad = list(res.steps)
+    order = np.argsort(bad[1].lower[:, 0])
+    control = bad[1].control.copy()
+    control[order[0]] = 0  # [1, 1.25] with u = 0.5 lands at [1.45, 1.8]: outside cell 2
+    bad[1] = type(bad[1])(**{**bad[1].__dict__, "control": control})
+    cert = certify(line, res.route, bad)
+    assert not cert.ok and cert.failure == (1, int(order[0]))
+
+
+def _step(levels: list[tuple[int, ...]], valid: list[bool], init=(1, 4)) -> StepPartition:
+    """A hand-made partition of [0, 1] x [-pi, pi] (theta periodic)."""
+    lo, hi = np.array([0.0, -np.pi]), np.array([1.0, np.pi])
+    s = StepPartition.initial((0,), lo, hi, np.array(init), 1)
+    s.level = np.array([lv[:2] for lv in levels], dtype=np.int64)
+    s.index = np.array([lv[2:] for lv in levels], dtype=np.int64)
+    s.valid = np.array(valid)
+    return s
+
+
+def test_coverage_wraps_around_pi():
+    # theta in 4 pieces; only the piece [pi/2, pi] is valid.
+    s = _step([(0, 0, 0, k) for k in range(4)], [False, False, False, True])
+    cov = Coverage(s, np.arange(2), np.array([False, True]), s.box_lower, s.box_upper)
+    box = lambda t0, t1: (np.array([[0.2, t0]]), np.array([[0.4, t1]]))  # noqa: E731
+    assert cov.clear(*box(2.0, 3.0))[0]
+    assert not cov.clear(*box(2.0, 3.3))[0]            # crosses +pi into the piece at -pi
+    assert cov.clear(*box(2.0 - 2 * np.pi, 3.0 - 2 * np.pi))[0]  # same box, one period down
+    assert not cov.clear(*box(-3.3, -3.0))[0]  # wraps below -pi: meets [pi/2, pi] and [-pi, -pi/2]
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_coverage_matches_brute_force(seed):
+    """Random dyadic partitions of [0,1]^2 and random boxes, against point sampling of a fine grid."""
+    rng = np.random.default_rng(seed)
+    cells = [(0, 0, 0, 0)]
+    for _ in range(6):  # split random leaves
+        i = rng.integers(len(cells))
+        lx, ly, ix, iy = cells.pop(i)
+        cells += [(lx + 1, ly + 1, 2 * ix + a, 2 * iy + b) for a, b in itertools.product((0, 1), (0, 1))]
+    valid = rng.random(len(cells)) < 0.6
+    s = _step(cells, list(valid), init=(1, 1))
+    s.box_lower, s.box_upper = np.zeros(2), np.ones(2)
+    cov = Coverage(s, np.arange(2), np.array([False, False]), s.box_lower, s.box_upper)
+    lo = rng.random((200, 2)) * 0.9
+    hi = lo + rng.random((200, 2)) * 0.3
+    hi = np.minimum(hi, 1.0)
+    got = cov.clear(lo, hi)
+    # brute force: a box is clear iff no invalid closed symbol meets it
+    lvl = np.array([c[:2] for c in cells])
+    idx = np.array([c[2:] for c in cells])
+    w = 1.0 / 2 ** lvl
+    slo, shi = idx * w, (idx + 1) * w
+    meets = ((lo[:, None, :] <= shi[None]) & (hi[:, None, :] >= slo[None])).all(axis=2)
+    want = ~(meets & ~valid[None]).any(axis=1)
+    assert (got == want).all()
+
+
+def test_split_all_and_longest_tile_the_cell():
+    lo, hi = np.array([0.0, -np.pi]), np.array([1.0, np.pi])
+    for rule, kids in (("all", 4), ("longest", 2)):
+        s = StepPartition.initial((0,), lo, hi, np.array([1, 4]), 3)
+        n0 = s.size
+        s.split(10, rule)
+        assert s.size == n0 * kids
+        vol = np.prod(s.upper - s.lower, axis=1).sum()
+        assert vol == pytest.approx(np.prod(hi - lo))
+        assert len(s.pending) == s.size and s.p_lo.shape == (3, s.size, 2)
+    # longest splits the dimension with the fewest pieces: x (1 piece) before theta (4)
+    s = StepPartition.initial((0,), lo, hi, np.array([1, 4]), 1)
+    s.split(10, "longest")
+    assert (s.level[:, 0] == 1).all() and (s.level[:, 1] == 0).all()
