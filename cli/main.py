@@ -46,15 +46,27 @@ def _guard(debug: bool) -> Iterator[None]:
     except HierltError as e:
         if debug or os.environ.get("HIERLTL_DEBUG"):
             raise
-        err.print(f"[bold red]error:[/] {e}", markup=True, highlight=False)
+        # The message is plain text: "[lo, hi]" or "[/x]" must not be read as markup.
+        err.print(f"[bold red]error:[/] {_esc(str(e))}", markup=True, highlight=False)
         raise typer.Exit(e.exit_code) from None
+    except OSError as e:
+        # e.g. an --out folder that is a file or not writable: bad input, not a crash.
+        if debug or os.environ.get("HIERLTL_DEBUG"):
+            raise
+        where = f"{e.filename}: " if e.filename else ""
+        err.print(f"[bold red]error:[/] {_esc(where + (e.strerror or str(e)))}", markup=True,
+                  highlight=False)
+        raise typer.Exit(2) from None
     except KeyboardInterrupt:
         err.print("interrupted")
         raise typer.Exit(130) from None
 
 
 def _esc(text: str) -> str:
-    return text.replace("[", r"\[")
+    """Escape rich markup in plain text (file names, messages, formulas)."""
+    from rich.markup import escape
+
+    return escape(str(text))
 
 
 def _run(problem_file: Path, out_dir: Path | None, force: bool, quiet: bool, as_json: bool):
@@ -110,7 +122,7 @@ def check(problem: ProblemArg, as_json: JsonOpt = False, debug: DebugOpt = False
         if as_json:
             _emit(summary)
             return
-        out.print(f"[bold]{p.name}[/]: {problem} is valid")
+        out.print(f"[bold]{_esc(p.name)}[/]: {_esc(str(problem))} is valid")
         state = ", ".join(f"{s.name} in [{s.lo:g}, {s.hi:g}]" + (" (periodic)" if s.periodic else "")
                           for s in p.state)
         out.print(f"  state     {state}")
@@ -119,7 +131,7 @@ def check(problem: ProblemArg, as_json: JsonOpt = False, debug: DebugOpt = False
         out.print(f"  regions   {', '.join(f'{n} {list(c)}' for n, c in ws.regions)}")
         out.print(f"  inputs    {len(p.input_values)} = " +
                   " x ".join(f"{n}({len(v)})" for n, v in p.inputs))
-        out.print(f"  formula   {p.spec.formula}   (start {p.spec.start})")
+        out.print(f"  formula   {_esc(p.spec.formula)}   (start {p.spec.start})")
         table = Table(title="Jacobian sparsity of f (x = structurally nonzero)", box=None)
         table.add_column("")
         for c in summary["jacobian_sparsity"]["columns"]:
@@ -335,9 +347,17 @@ def synthesize(
                                              "(default: number of cores).")] = None,
     time_limit: Annotated[float | None, typer.Option(help="Seconds for the whole "
                                                       "synthesis.")] = None,
+    resume: Annotated[bool, typer.Option("--resume", help="Continue from the checkpoints "
+                                         "of an interrupted run.")] = False,
+    checkpoint_every: Annotated[float, typer.Option(help="Seconds between checkpoints of a "
+                                                    "running route.")] = 30.0,
     as_json: JsonOpt = False, quiet: QuietOpt = False, debug: DebugOpt = False,
 ) -> None:
-    """Layer 3: abstraction refinement per route, then the certificate (synth.h5)."""
+    """Layer 3: abstraction refinement per route, then the certificate (synth.h5).
+
+    Every route is checkpointed as soon as it is done; --resume picks up an
+    interrupted run (even one killed with kill -9) where it stopped.
+    """
     with _guard(debug):
         if jobs is not None and jobs < 1:
             raise InputError("--jobs must be >= 1")
@@ -345,12 +365,15 @@ def synthesize(
             raise InputError("--time-limit must be > 0")
         run = _run(problem, out_dir, force, quiet, as_json)
         bar, update = _progress_display(quiet or as_json)
+        if checkpoint_every <= 0:
+            raise InputError("--checkpoint-every must be > 0")
+        kw = {"force": force or resume, "jobs": jobs, "time_limit": time_limit,
+              "resume": resume, "checkpoint_every": checkpoint_every}
         if bar is not None:
             with bar:
-                res = run.synthesize(force=force, jobs=jobs, time_limit=time_limit,
-                                     progress=update)
+                res = run.synthesize(progress=update, **kw)
         else:
-            res = run.synthesize(force=force, jobs=jobs, time_limit=time_limit)
+            res = run.synthesize(**kw)
         if as_json:
             _emit(_synth_json(res, run.path("synth")))
         elif not quiet:
@@ -390,22 +413,23 @@ def show(file: Annotated[Path, typer.Argument(help="A hierlt HDF5 artifact.")],
             _emit(s)
             return
         a = s["attrs"]
-        out.print(f"[bold]{file}[/]  {a.get('encoding-type', '?')} v{a.get('encoding-version', '?')}"
-                  f"  (hierlt {a.get('hierlt-version', '?')}, schema {a.get('schema-version', '?')})")
+        head = (f"{a.get('encoding-type', '?')} v{a.get('encoding-version', '?')}  (hierlt "
+                f"{a.get('hierlt-version', '?')}, schema {a.get('schema-version', '?')})")
+        out.print(f"[bold]{_esc(str(file))}[/]  {_esc(head)}")
         for key in ("problem", "created", "inputs-sha256", "upstream-sha256", "content-sha256"):
             if key in a:
-                out.print(f"  {key:16} {a[key]}")
+                out.print(f"  {key:16} {_esc(str(a[key]))}")
         for name, attrs in s["groups"].items():
             if name.count("/") > 2:
                 continue
             extra = {k: v for k, v in attrs.items() if not k.startswith("encoding")
                      and not k.endswith(".json") and len(str(v)) < 80}
-            out.print(f"  /{name}  [dim]{attrs.get('encoding-type', '')}[/] "
-                      + " ".join(f"{k}={v}" for k, v in list(extra.items())[:8]))
+            out.print(f"  /{_esc(name)}  [dim]{_esc(str(attrs.get('encoding-type', '')))}[/] "
+                      + _esc(" ".join(f"{k}={v}" for k, v in list(extra.items())[:8])))
         shown = 0
         for name, d in s["datasets"].items():
             if shown < 40:
-                out.print(f"    {name}  {tuple(d['shape'])} {d['dtype']}")
+                out.print(f"    {_esc(name)}  {tuple(d['shape'])} {d['dtype']}")
             shown += 1
         if shown > 40:
             out.print(f"    ... and {shown - 40} more datasets (use --json)")

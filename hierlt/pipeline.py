@@ -23,9 +23,17 @@ from .errors import ArtifactError, InputError, Unsatisfiable
 from .planning import Plan, RoiSystem, build_roi_system
 from .planning import plan as plan_lasso
 from .problem import Problem
-from .refinement import Progress, RouteResult, StepController
+from .refinement import Progress, RouteResult
 from .routing import Grid, all_region_routes
-from .synthesis import Certificate, SynthesisResult, certify, route_name, synthesize_routes
+from .synthesis import (
+    Certificate,
+    SynthesisResult,
+    certify,
+    route_from_tree,
+    route_name,
+    route_tree,
+    synthesize_routes,
+)
 
 __all__ = [
     "PlanResult",
@@ -247,26 +255,7 @@ def synth_payload(res: SynthesisResult, problem: Problem) -> dict[str, Any]:
     """The ``synth.h5`` tree (see docs/artifacts.md)."""
     routes: dict[str, Any] = {"encoding-type": "hierlt.synth.routes"}
     for name, r in res.routes.items():
-        cert = res.certificates.get(name)
-        routes[name] = {
-            "encoding-type": "hierlt.synth.route",
-            "route": np.asarray(r.route, dtype=np.int64),
-            "success": bool(r.success), "status": r.status, "message": r.message,
-            "iterations": int(r.iterations), "reach_pairs": int(r.reach_pairs),
-            "seconds": float(r.seconds), "empty_steps": list(r.empty_steps),
-            "certificate_ok": bool(cert.ok) if cert else False,
-            "certificate_checked": int(cert.checked) if cert else 0,
-            "certificate_message": cert.message if cert else "not certified",
-            "steps": {"encoding-type": "hierlt.synth.steps",
-                      **{f"{k:04d}": {"encoding-type": "hierlt.synth.step",
-                                      "cell": list(s.cell), "lower": s.lower, "upper": s.upper,
-                                      "level": s.level.astype(np.int8),
-                                      "index": s.index.astype(np.int64),
-                                      "depth": s.depth.astype(np.int16),
-                                      "valid": s.valid.astype(np.bool_),
-                                      "control": s.control.astype(np.int32)}
-                         for k, s in enumerate(r.steps)}},
-        }
+        routes[name] = route_tree(r, res.certificates.get(name))
     cfg = problem.synthesis
     return {
         "inputs": {"encoding-type": "hierlt.synth.inputs", "names": list(problem.input_names),
@@ -287,24 +276,10 @@ def read_synth(tree: Mapping[str, Any]) -> SynthesisResult:
     routes: dict[str, RouteResult] = {}
     certs: dict[str, Certificate] = {}
     for name, g in tree["routes"].items():
-        if not isinstance(g, Mapping):
-            continue
-        steps = []
-        for key in sorted(k for k, v in g["steps"].items() if isinstance(v, Mapping)):
-            s = g["steps"][key]
-            steps.append(StepController(
-                tuple(int(c) for c in s["cell"]), np.asarray(s["lower"], float),
-                np.asarray(s["upper"], float), np.asarray(s["level"], np.int64),
-                np.asarray(s["index"], np.int64), np.asarray(s["depth"], np.int64),
-                np.asarray(s["valid"], bool), np.asarray(s["control"], np.int64)))
-        routes[name] = RouteResult(np.asarray(g["route"], np.int64), steps, bool(g["success"]),
-                                   str(g["status"]), str(g["message"]), int(g["iterations"]),
-                                   int(g["reach_pairs"]), float(g["seconds"]),
-                                   tuple(g.get("empty_steps", ())))
-        if g["success"]:
-            certs[name] = Certificate(bool(g["certificate_ok"]), int(g["certificate_checked"]),
-                                      0 if g["certificate_ok"] else 1,
-                                      str(g["certificate_message"]))
+        if isinstance(g, Mapping):
+            routes[name], cert = route_from_tree(g)
+            if cert is not None:
+                certs[name] = cert
     return SynthesisResult(routes, certs, float(tree.get("seconds", 0.0)))
 
 
@@ -400,20 +375,36 @@ class Run:
                              lambda v: _route_payload(v, self.problem), _routes_from,
                              self.force if force is None else force)
 
+    @property
+    def checkpoint_dir(self) -> Path:
+        """Per-route checkpoints of a running synthesis, removed once synth.h5 is written."""
+        return self.out / ".synth-checkpoints"
+
     def synthesize(self, *, force: bool | None = None, jobs: int | None = None,
-                   time_limit: float | None = None,
+                   time_limit: float | None = None, resume: bool = False,
+                   checkpoint_every: float = 30.0,
                    progress: Callable[[str, Progress], None] | None = None) -> SynthesisResult:
         """Layer 3 on every route, loaded from ``synth.h5`` when fresh.
 
-        A synthesis that failed on some route is still saved (the partial
+        Every route is checkpointed as soon as it is done, and a running route
+        every ``checkpoint_every`` seconds; ``resume`` continues from them. A
+        synthesis that failed on some route is still saved (the partial
         partitions are kept) and returned; the caller decides the exit code.
         """
+        import shutil
+
         routes = self.route(force=False)
-        return self._load_or("synth", lambda: synthesize(self.problem, routes, jobs=jobs,
-                                                         time_limit=time_limit,
-                                                         progress=progress),
-                             lambda v: synth_payload(v, self.problem), read_synth,
-                             self.force if force is None else force)
+
+        def compute() -> SynthesisResult:
+            return synthesize(self.problem, routes, jobs=jobs, time_limit=time_limit,
+                              progress=progress, checkpoint_dir=self.checkpoint_dir,
+                              resume=resume, checkpoint_every=checkpoint_every,
+                              notify=self.notify)
+
+        res = self._load_or("synth", compute, lambda v: synth_payload(v, self.problem),
+                            read_synth, self.force if force is None else force)
+        shutil.rmtree(self.checkpoint_dir, ignore_errors=True)
+        return res
 
     def verify(self) -> dict[str, Certificate]:
         """Re-check every route's controller stored in ``synth.h5``."""

@@ -42,6 +42,7 @@ __all__ = [
     "StepController",
     "RouteResult",
     "Progress",
+    "RefinerState",
     "refine_route",
     "Coverage",
 ]
@@ -438,6 +439,9 @@ class RouteResult:
     seconds : float
     empty_steps : tuple of int
         Steps whose valid set was empty when the run stopped.
+    alternative : int
+        Which route of the pair this is: 0 the shortest, k the k-th
+        alternative tried by plan revision.
     """
 
     route: np.ndarray
@@ -449,6 +453,7 @@ class RouteResult:
     reach_pairs: int
     seconds: float
     empty_steps: tuple[int, ...] = ()
+    alternative: int = 0
 
     @property
     def symbols(self) -> int:
@@ -457,6 +462,54 @@ class RouteResult:
     @property
     def valid_symbols(self) -> int:
         return sum(int(s.valid.sum()) for s in self.steps)
+
+
+@dataclass(frozen=True)
+class RefinerState:
+    """A resumable snapshot of Algorithm 1, taken between two iterations.
+
+    The reach caches are not kept: on resume, the invalid symbols of the
+    steps already visited are known to be invalid against the current valid
+    sets (that is the loop invariant), and their reach boxes are recomputed
+    only if a target grows. So a resumed run makes the same decisions as an
+    uninterrupted one.
+
+    Attributes
+    ----------
+    route : ndarray of int, shape (r+1, w)
+    k : int
+        The step the outer loop of Algorithm 1 is at (its valid set computed).
+    iterations, clock, reach_pairs : int
+    seconds : float
+        Time spent before the snapshot.
+    steps : list of dict
+        Per step: ``level``, ``index``, ``depth``, ``valid``, ``control``
+        arrays and the ``refinements``, ``touched`` and ``version`` counters.
+    """
+
+    route: np.ndarray
+    k: int
+    iterations: int
+    clock: int
+    reach_pairs: int
+    seconds: float
+    steps: list[dict[str, Any]]
+
+    def to_payload(self) -> dict[str, Any]:
+        return {"route": self.route, "k": self.k, "iterations": self.iterations,
+                "clock": self.clock, "reach_pairs": self.reach_pairs, "seconds": self.seconds,
+                "steps": {f"{i:04d}": dict(st) for i, st in enumerate(self.steps)}}
+
+    @classmethod
+    def from_payload(cls, tree: dict[str, Any]) -> RefinerState:
+        steps = [tree["steps"][key] for key in sorted(tree["steps"])
+                 if isinstance(tree["steps"][key], dict)]
+        return cls(np.asarray(tree["route"]), int(tree["k"]), int(tree["iterations"]),
+                   int(tree["clock"]), int(tree["reach_pairs"]), float(tree["seconds"]),
+                   [{key: st[key] for key in _STATE_KEYS} for st in steps])
+
+
+_STATE_KEYS = ("level", "index", "depth", "valid", "control", "refinements", "touched", "version")
 
 
 class _Refiner:
@@ -549,6 +602,35 @@ class _Refiner:
             step.p_live[live[self.coverage(k).covered(step.level[ids], step.index[ids])]] = False
         return True
 
+    def snapshot(self, k: int, iterations: int, seconds: float) -> RefinerState:
+        steps = [{"level": st.level.astype(np.int8), "index": st.index, "depth": st.depth,
+                  "valid": st.valid, "control": st.control, "refinements": st.refinements,
+                  "touched": st.touched, "version": st.version} for st in self.steps]
+        return RefinerState(self.route, k, iterations, self.clock, self.reach_pairs, seconds,
+                            steps)
+
+    def restore(self, state: RefinerState) -> None:
+        M, n = len(self.l3.inputs), self.l3.n
+        for step, saved in zip(self.steps, state.steps, strict=True):
+            step.level = np.asarray(saved["level"], dtype=np.int64)
+            step.index = np.asarray(saved["index"], dtype=np.int64)
+            step.lower, step.upper = _boxes(step.box_lower, step.box_upper, step.init,
+                                            step.level, step.index)
+            step.depth = np.asarray(saved["depth"], dtype=np.int64)
+            step.valid = np.asarray(saved["valid"], dtype=bool).copy()
+            step.control = np.asarray(saved["control"], dtype=np.int64).copy()
+            step.refinements, step.touched = int(saved["refinements"]), int(saved["touched"])
+            step.version = int(saved["version"])
+            (step.pending, step.p_lo, step.p_hi, step.p_have, step.p_ok, step.p_seen,
+             step.p_live) = _pending(np.flatnonzero(~step.valid), M, n)
+        for l, step in enumerate(self.steps):
+            if l >= state.k:  # visited: its invalid symbols are invalid against the current targets
+                step.p_seen[:] = self.target_version(l)
+            if self.l3.config.valid_set == "projection" and step.valid.any():
+                ids = step.pending
+                step.p_live &= ~self.coverage(l).covered(step.level[ids], step.index[ids])
+        self.clock, self.reach_pairs = state.clock, state.reach_pairs
+
     def pick(self, k: int) -> int | None:
         """The oldest among the least refined steps k..r-1 that still have invalid symbols."""
         best, key = None, None
@@ -577,6 +659,9 @@ def refine_route(
     max_iterations: int | None = None,
     deadline: float | None = None,
     progress: Callable[[Progress], None] | None = None,
+    resume: RefinerState | None = None,
+    checkpoint: Callable[[RefinerState], None] | None = None,
+    checkpoint_every: float = 30.0,
 ) -> RouteResult:
     """Run Algorithm 1 on one route.
 
@@ -592,17 +677,29 @@ def refine_route(
         ``time.monotonic()`` value after which the run stops with status ``time_limit``.
     progress : callable, optional
         Called with a :class:`Progress` after every iteration.
+    resume : RefinerState, optional
+        Continue from this snapshot (of the same route and problem).
+    checkpoint : callable, optional
+        Called with a :class:`RefinerState` every ``checkpoint_every`` seconds.
+    checkpoint_every : float
+        Seconds between two checkpoints.
 
     Returns
     -------
     RouteResult
         ``success`` is True when ``V(sigma_0) = P_a(sigma_0)``.
     """
-    t0 = time.perf_counter()
     budget = l3.config.max_iterations if max_iterations is None else max_iterations
     R = _Refiner(l3, route)
     r = len(R.steps)
-    iterations = 0
+    iterations, first = 0, r - 1
+    if resume is not None:
+        if not np.array_equal(resume.route, R.route) or len(resume.steps) != r:
+            raise InputError("the checkpoint belongs to another route")
+        R.restore(resume)
+        iterations, first = resume.iterations, resume.k
+    t0 = time.perf_counter() - (resume.seconds if resume is not None else 0.0)
+    last_save = time.perf_counter()
     status, message = "solved", "the valid set covers the first cell"
 
     def report(k: int) -> None:
@@ -619,12 +716,16 @@ def refine_route(
             return R.coverage(0).complete()
         return bool(s.valid.all())
 
-    for k in range(r - 1, -1, -1):
-        R.clock += 1
-        R.steps[k].touched = R.clock
-        R.valid_set(k)
-        report(k)
+    for k in range(first, -1, -1):
+        if resume is None or k < first:
+            R.clock += 1
+            R.steps[k].touched = R.clock
+            R.valid_set(k)
+            report(k)
         while not done(k):
+            if checkpoint is not None and time.perf_counter() - last_save > checkpoint_every:
+                checkpoint(R.snapshot(k, iterations, time.perf_counter() - t0))
+                last_save = time.perf_counter()
             if iterations >= budget:
                 status, message = "max_iterations", f"ran out of {budget} iterations"
                 break

@@ -12,17 +12,29 @@ runs the same check on a ``synth.h5`` read back from disk.
 
 from __future__ import annotations
 
+import hashlib
 import os
 import time
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import Executor, ProcessPoolExecutor
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from . import artifacts
+from .errors import ArtifactError
 from .problem import Problem
-from .refinement import Layer3, Progress, RouteResult, StepController, make_reach, refine_route
+from .refinement import (
+    Layer3,
+    Progress,
+    RefinerState,
+    RouteResult,
+    StepController,
+    make_reach,
+    refine_route,
+)
 
 __all__ = [
     "Certificate",
@@ -30,6 +42,8 @@ __all__ = [
     "synthesize_routes",
     "certify",
     "route_name",
+    "route_tree",
+    "route_from_tree",
 ]
 
 
@@ -78,6 +92,106 @@ class SynthesisResult:
 # Parallel refinement
 # ---------------------------------------------------------------------------
 
+# ---------------------------------------------------------------------------
+# One route as an artifact tree (synth.h5 and the checkpoints share it)
+# ---------------------------------------------------------------------------
+
+def route_tree(r: RouteResult, cert: Certificate | None) -> dict[str, Any]:
+    """The ``synth.h5`` group of one route (see docs/artifacts.md)."""
+    return {
+        "encoding-type": "hierlt.synth.route",
+        "route": np.asarray(r.route, dtype=np.int64),
+        "success": bool(r.success), "status": r.status, "message": r.message,
+        "iterations": int(r.iterations), "reach_pairs": int(r.reach_pairs),
+        "seconds": float(r.seconds), "empty_steps": [int(k) for k in r.empty_steps],
+        "alternative": int(r.alternative),
+        "certificate_ok": bool(cert.ok) if cert else False,
+        "certificate_checked": int(cert.checked) if cert else 0,
+        "certificate_message": cert.message if cert else "not certified",
+        "steps": {"encoding-type": "hierlt.synth.steps",
+                  **{f"{k:04d}": {"encoding-type": "hierlt.synth.step",
+                                  "cell": [int(c) for c in s.cell],
+                                  "lower": s.lower, "upper": s.upper,
+                                  "level": s.level.astype(np.int8),
+                                  "index": s.index.astype(np.int64),
+                                  "depth": s.depth.astype(np.int16),
+                                  "valid": s.valid.astype(np.bool_),
+                                  "control": s.control.astype(np.int32)}
+                     for k, s in enumerate(r.steps)}},
+    }
+
+
+def route_from_tree(g: Mapping[str, Any]) -> tuple[RouteResult, Certificate | None]:
+    """Inverse of :func:`route_tree`."""
+    steps = []
+    for key in sorted(k for k, v in g["steps"].items() if isinstance(v, Mapping)):
+        s = g["steps"][key]
+        steps.append(StepController(
+            tuple(int(c) for c in s["cell"]), np.asarray(s["lower"], float),
+            np.asarray(s["upper"], float), np.asarray(s["level"], np.int64),
+            np.asarray(s["index"], np.int64), np.asarray(s["depth"], np.int64),
+            np.asarray(s["valid"], bool), np.asarray(s["control"], np.int64)))
+    res = RouteResult(np.asarray(g["route"], np.int64), steps, bool(g["success"]),
+                      str(g["status"]), str(g["message"]), int(g["iterations"]),
+                      int(g["reach_pairs"]), float(g["seconds"]),
+                      tuple(int(k) for k in g.get("empty_steps", ())),
+                      int(g.get("alternative", 0)))
+    cert = None
+    if g["success"]:
+        cert = Certificate(bool(g["certificate_ok"]), int(g["certificate_checked"]),
+                           0 if g["certificate_ok"] else 1, str(g["certificate_message"]))
+    return res, cert
+
+
+class _Checkpoints:
+    """Per-route checkpoint files in one folder: ``<route>.done.h5`` for a finished
+    route, ``<route>.partial.h5`` for a snapshot of a running one."""
+
+    def __init__(self, folder: Path, problem: Problem) -> None:
+        self.folder = folder
+        self.key = problem.stage_hash("synth")
+        self.problem = problem.name
+
+    def _path(self, name: str, kind: str) -> Path:
+        return self.folder / f"{name.replace('->', '__to__')}.{kind}.h5"
+
+    def _meta(self, route: np.ndarray) -> artifacts.Meta:
+        digest = hashlib.sha256(np.ascontiguousarray(route, dtype=np.int64).tobytes()).hexdigest()
+        return artifacts.Meta("checkpoint", self.key, digest, self.problem)
+
+    def save_done(self, name: str, res: RouteResult, cert: Certificate | None) -> None:
+        artifacts.write(self._path(name, "done"), {"route": route_tree(res, cert)},
+                        self._meta(res.route))
+        self._path(name, "partial").unlink(missing_ok=True)
+
+    def save_partial(self, name: str, state: RefinerState) -> None:
+        artifacts.write(self._path(name, "partial"), {"state": state.to_payload()},
+                        self._meta(state.route))
+
+    def _load(self, name: str, kind: str, route: np.ndarray) -> dict[str, Any] | None:
+        path = self._path(name, kind)
+        if not path.exists():
+            return None
+        try:
+            art = artifacts.read(path, "checkpoint")
+        except ArtifactError:
+            return None
+        want = self._meta(route)
+        if (art.meta.inputs_sha256, art.meta.upstream_sha256) != (want.inputs_sha256,
+                                                                  want.upstream_sha256):
+            return None
+        return art.payload
+
+    def load_done(self, name: str, route: np.ndarray
+                  ) -> tuple[RouteResult, Certificate | None] | None:
+        tree = self._load(name, "done", route)
+        return route_from_tree(tree["route"]) if tree else None
+
+    def load_partial(self, name: str, route: np.ndarray) -> RefinerState | None:
+        tree = self._load(name, "partial", route)
+        return RefinerState.from_payload(tree["state"]) if tree else None
+
+
 _WORKER_L3: dict[str, Layer3] = {}
 
 
@@ -89,13 +203,28 @@ def _layer3(problem: Problem) -> Layer3:
     return _WORKER_L3[key]
 
 
-def _solve(problem: Problem, route: np.ndarray, deadline: float | None,
-           queue: Any = None, name: str = "") -> RouteResult:
+def _solve(problem: Problem, route: np.ndarray, deadline: float | None, queue: Any = None,
+           name: str = "", folder: Path | None = None, resume: bool = False,
+           every: float = 30.0, local: Callable[[str, Progress], None] | None = None,
+           ) -> tuple[RouteResult, Certificate | None, bool]:
+    """Solve (or resume) one route and certify it; returns (result, certificate, resumed)."""
+    store = _Checkpoints(folder, problem) if folder is not None else None
+    state = store.load_partial(name, route) if store is not None and resume else None
+
     def progress(p: Progress) -> None:
         if queue is not None:
             queue.put((name, p))
+        if local is not None:
+            local(name, p)
 
-    return refine_route(_layer3(problem), route, deadline=deadline, progress=progress)
+    res = refine_route(_layer3(problem), route, deadline=deadline, progress=progress,
+                       resume=state,
+                       checkpoint=(lambda st: store.save_partial(name, st)) if store else None,
+                       checkpoint_every=every)
+    cert = certify(problem, res.route, res.steps) if res.success else None
+    if store is not None:
+        store.save_done(name, res, cert)
+    return res, cert, state is not None
 
 
 def synthesize_routes(
@@ -106,7 +235,10 @@ def synthesize_routes(
     time_limit: float | None = None,
     progress: Callable[[str, Progress], None] | None = None,
     executor: Executor | None = None,
-    on_route: Callable[[str, RouteResult], None] | None = None,
+    checkpoint_dir: str | Path | None = None,
+    resume: bool = False,
+    checkpoint_every: float = 30.0,
+    notify: Callable[[str], None] | None = None,
 ) -> SynthesisResult:
     """Run Algorithm 1 on every route, then certify each controller.
 
@@ -117,14 +249,21 @@ def synthesize_routes(
         Route name (``"p1->p2"``) to its cells.
     jobs : int, optional
         Worker processes (default: the number of cores; 1 runs in-process).
+        The results do not depend on it.
     time_limit : float, optional
         Seconds for the whole synthesis.
     progress : callable, optional
         ``progress(name, Progress)`` after every refinement iteration.
     executor : Executor, optional
-        Use this executor instead of a local process pool.
-    on_route : callable, optional
-        Called with ``(name, result)`` as soon as a route is done (checkpointing).
+        Use this executor (for example a ``dask.distributed`` client's) instead
+        of a local process pool.
+    checkpoint_dir : str or Path, optional
+        Folder for per-route checkpoints: each route is saved as soon as it is
+        done, and a running route every ``checkpoint_every`` seconds.
+    resume : bool
+        Continue from the checkpoints in ``checkpoint_dir``.
+    notify : callable, optional
+        ``notify(message)`` for resumed routes.
 
     Returns
     -------
@@ -133,36 +272,54 @@ def synthesize_routes(
     t0 = time.perf_counter()
     deadline = None if time_limit is None else time.monotonic() + time_limit
     jobs = jobs or os.cpu_count() or 1
+    folder = Path(checkpoint_dir) if checkpoint_dir is not None else None
+    store = _Checkpoints(folder, problem) if folder is not None else None
     results: dict[str, RouteResult] = {}
+    certificates: dict[str, Certificate] = {}
+    todo = {}
+    for name, route in routes.items():
+        route = np.asarray(route, dtype=np.int64)
+        done = store.load_done(name, route) if store is not None and resume else None
+        if done is not None:
+            results[name], cert = done
+            if cert is not None:
+                certificates[name] = cert
+            if notify:
+                notify(f"{name}: resumed from its finished checkpoint")
+        else:
+            todo[name] = route
 
-    def finish(name: str, res: RouteResult) -> None:
-        results[name] = res
-        if on_route is not None:
-            on_route(name, res)
+    def finish(name: str, out: tuple[RouteResult, Certificate | None, bool]) -> None:
+        results[name] = out[0]
+        if out[1] is not None:
+            certificates[name] = out[1]
+        if out[2] and notify:
+            notify(f"{name}: resumed from its checkpoint at iteration "
+                   f"{out[0].iterations}")
 
-    if executor is None and (jobs == 1 or len(routes) == 1):
-        for name, route in routes.items():
-            res = refine_route(_layer3(problem), route, deadline=deadline,
-                               progress=(lambda p, n=name: progress(n, p)) if progress else None)
-            finish(name, res)
-    else:
+    if executor is None and (jobs == 1 or len(todo) <= 1):
+        for name, route in todo.items():
+            finish(name, _solve(problem, route, deadline, None, name, folder, resume,
+                                checkpoint_every, progress))
+    elif todo:
         import multiprocessing as mp
         from concurrent.futures import FIRST_COMPLETED, wait
 
         own = executor is None
         manager = mp.Manager() if own and progress is not None else None
         queue = manager.Queue() if manager is not None else None
-        pool = executor or ProcessPoolExecutor(max_workers=min(jobs, len(routes)),
+        pool = executor or ProcessPoolExecutor(max_workers=min(jobs, len(todo)),
                                                mp_context=mp.get_context("spawn"))
         try:
-            futures = {pool.submit(_solve, problem, np.asarray(route), deadline, queue, name): name
-                       for name, route in routes.items()}
+            futures = {pool.submit(_solve, problem, route, deadline, queue, name, folder,
+                                   resume, checkpoint_every): name
+                       for name, route in todo.items()}
             pending = set(futures)
             while pending:
-                done, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+                finished, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
                 while queue is not None and not queue.empty():
                     progress(*queue.get())  # type: ignore[misc]
-                for fut in done:
+                for fut in finished:
                     finish(futures[fut], fut.result())
         finally:
             if own:
@@ -170,9 +327,8 @@ def synthesize_routes(
             if manager is not None:
                 manager.shutdown()
     ordered = {name: results[name] for name in routes}
-    certificates = {name: certify(problem, res.route, res.steps)
-                    for name, res in ordered.items() if res.success}
-    return SynthesisResult(ordered, certificates, time.perf_counter() - t0)
+    return SynthesisResult(ordered, {n: certificates[n] for n in routes if n in certificates},
+                           time.perf_counter() - t0)
 
 
 # ---------------------------------------------------------------------------

@@ -140,3 +140,24 @@ def test_split_all_and_longest_tile_the_cell():
     s = StepPartition.initial((0,), lo, hi, np.array([1, 4]), 1)
     s.split(10, "longest")
     assert (s.level[:, 0] == 1).all() and (s.level[:, 1] == 0).all()
+
+
+def _same(a, b):
+    assert a.success == b.success and a.iterations == b.iterations
+    for sa, sb in zip(a.steps, b.steps, strict=True):
+        for key in ("lower", "upper", "valid", "control", "depth"):
+            np.testing.assert_array_equal(getattr(sa, key), getattr(sb, key))
+
+
+@pytest.mark.parametrize("at", [0, 2, -1], ids=["first", "middle", "last"])
+def test_resume_from_any_snapshot_gives_the_same_controller(line, at):
+    route = np.array([[0], [1], [2], [3]])
+    snaps = []
+    whole = refine_route(Layer3(line), route, checkpoint=snaps.append, checkpoint_every=0.0)
+    assert len(snaps) == whole.iterations
+    state = snaps[at]
+    from hierlt.refinement import RefinerState
+
+    state = RefinerState.from_payload(state.to_payload())  # through the artifact tree form
+    resumed = refine_route(Layer3(line), route, resume=state)
+    _same(whole, resumed)
