@@ -28,6 +28,7 @@ import contextlib
 import hashlib
 import json
 import os
+import secrets
 import time
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
@@ -39,7 +40,7 @@ import numpy as np
 
 from .errors import ArtifactError
 
-__all__ = ["SCHEMA_VERSION", "ENCODING_VERSIONS", "Meta", "Artifact", "write", "read",
+__all__ = ["SCHEMA_VERSION", "ENCODING_VERSIONS", "VOLATILE", "Meta", "Artifact", "write", "read",
            "summary", "content_hash"]
 
 #: Version of the overall artifact schema (root attr ``schema-version``).
@@ -97,10 +98,20 @@ def _leaves(tree: Mapping[str, Any], prefix: str = "") -> Iterator[tuple[str, An
             yield f"{prefix}{key}", value
 
 
+#: Leaf names left out of the content hash: timings differ between identical results.
+VOLATILE = frozenset({"seconds"})
+
+
 def content_hash(tree: Mapping[str, Any]) -> str:
-    """sha256 of a payload tree: names, dtypes, shapes and bytes of every leaf."""
+    """sha256 of a payload tree: names, dtypes, shapes and bytes of every leaf.
+
+    Leaves named in :data:`VOLATILE` (timings) are left out, so that rerunning
+    a stage with the same result does not make its downstream stale.
+    """
     h = hashlib.sha256()
     for name, value in _leaves(tree):
+        if name.rsplit("/", 1)[-1] in VOLATILE:
+            continue
         h.update(name.encode())
         if isinstance(value, np.ndarray):
             arr = np.ascontiguousarray(value)
@@ -118,9 +129,11 @@ def _write_tree(group: h5py.Group, tree: Mapping[str, Any], kind: str) -> None:
         if key in ("encoding-type", "encoding-version"):
             continue
         if isinstance(value, Mapping):
-            _write_tree(group.create_group(key), value, f"{kind}.{key}")
+            _write_tree(group.create_group(key, track_order=True), value, f"{kind}.{key}")
         elif isinstance(value, np.ndarray):
-            if value.dtype.kind == "U":
+            if value.dtype.kind == "U" or (value.dtype.kind == "O" and all(
+                    isinstance(v, str) for v in value.flat)):
+                # str arrays, including empty object arrays, which h5py cannot type by itself
                 value = value.astype(h5py.string_dtype())
             group.create_dataset(key, data=value, compression="gzip" if value.size > 4096
                                  else None)
@@ -173,10 +186,11 @@ def write(path: str | Path, payload: Mapping[str, Any], meta: Meta) -> Path:
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    _remove_orphans(path)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}-{secrets.token_hex(4)}")
     digest = content_hash(payload)
     try:
-        with h5py.File(tmp, "w") as f:
+        with h5py.File(tmp, "w", track_order=True) as f:
             _write_tree(f, payload, meta.kind)
             f.attrs["encoding-type"] = f"{_TYPE_PREFIX}{meta.kind}"
             f.attrs["encoding-version"] = ENCODING_VERSIONS[meta.kind]
@@ -194,6 +208,18 @@ def write(path: str | Path, payload: Mapping[str, Any], meta: Meta) -> Path:
         with contextlib.suppress(FileNotFoundError):
             tmp.unlink()
     return path
+
+
+def _remove_orphans(path: Path) -> None:
+    """Delete temporary files of ``path`` left by writers that died (kill -9)."""
+    for tmp in path.parent.glob(f".{path.name}.tmp-*"):
+        try:
+            pid = int(tmp.name.rsplit(".tmp-", 1)[1].split("-")[0])
+            os.kill(pid, 0)  # raises if no such process
+        except ProcessLookupError:
+            tmp.unlink(missing_ok=True)
+        except (ValueError, PermissionError, OSError):
+            continue
 
 
 def _major(version: str) -> int:

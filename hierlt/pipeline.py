@@ -42,6 +42,7 @@ __all__ = [
     "route",
     "synthesize",
     "simulate",
+    "revision_routes",
     "Run",
     "STAGES",
     "plan_payload",
@@ -135,9 +136,15 @@ def plan(problem: Problem, *, backend: str | None = None) -> PlanResult:
     try:
         lasso = plan_lasso(buchi, roi, spec.start, spec.beta)
     except Unsatisfiable as err:
+        hints = []
         if roi.unreachable:
-            pairs = ", ".join(f"{a}->{b}" for a, b in roi.unreachable)
-            raise Unsatisfiable(f"{err}; pairs with no route in the workspace: {pairs}") from err
+            hints.append("pairs with no route in the workspace: "
+                         + ", ".join(f"{a}->{b}" for a, b in roi.unreachable))
+        if not any(e.src == e.dst for e in roi.edges):
+            hints.append("S_Pi has no self-loops; list [r, r] in spec.transitions to let the "
+                         "system stay in region r")
+        if hints:
+            raise Unsatisfiable(f"{err}; {'; '.join(hints)}") from err
         raise
     return PlanResult(lasso, buchi.backend, buchi.to_hoa(name=spec.formula), buchi.n_states, roi,
                       time.perf_counter() - t0)
@@ -171,12 +178,48 @@ def route(problem: Problem, planned: PlanResult | Plan) -> RouteSet:
     return RouteSet(out, costs, time.perf_counter() - t0)
 
 
+def revision_routes(problem: Problem, routes: RouteSet) -> dict[str, list[np.ndarray]]:
+    """Alternative routes per pair for plan revision, admissible for the formula.
+
+    An alternative changes the observed word only by the number of ∅ letters
+    between the two regions. It is admissible when it has the same length,
+    or when the formula has no ``X`` (X-free LTL is stutter-invariant) and the
+    shortest route already has an intermediate cell, so the alternative only
+    repeats a ∅ letter. Up to ``synthesis.route_alternatives - 1`` per pair.
+    """
+    from .ltl import parse
+    from .routing import alternative_routes
+
+    k = problem.synthesis.route_alternatives
+    if k <= 1:
+        return {}
+    has_next = any(f.op == "X" for f in parse(problem.spec.formula).subformulas())
+    grid = _grid(problem)
+    cells = problem.workspace.region_cells
+    out: dict[str, list[np.ndarray]] = {}
+    for name, primary in routes.routes.items():
+        a, b = name.split("->")
+        avoid = frozenset(c for n, c in cells.items() if n not in (a, b))
+        alts = []
+        for r in alternative_routes(grid, cells[a], cells[b], 4 * k, avoid=avoid)[1:]:
+            same = len(r) == len(primary)
+            if same or (not has_next and len(primary) >= 3):
+                alts.append(np.array(r, dtype=np.int64))
+            if len(alts) == k - 1:
+                break
+        out[name] = alts
+    return out
+
+
 def synthesize(problem: Problem, routes: RouteSet, **kwargs: Any) -> SynthesisResult:
     """Layer 3: abstraction refinement on every route, then the certificate.
 
-    Keyword arguments go to :func:`hierlt.synthesis.synthesize_routes`
-    (``jobs``, ``time_limit``, ``progress``, ``executor``, ``on_route``).
+    A route that fails within its budget is retried on the alternatives of
+    :func:`revision_routes` (plan revision). Keyword arguments go to
+    :func:`hierlt.synthesis.synthesize_routes` (``jobs``, ``time_limit``,
+    ``progress``, ``executor``, ``checkpoint_dir``, ``resume``).
     """
+    kwargs.setdefault("alternatives", revision_routes(problem, routes))
     return synthesize_routes(problem, routes.routes, **kwargs)
 
 
@@ -345,8 +388,8 @@ class Run:
             value = from_tree(art.payload)
             self._cache[stage] = (value, art.content_sha256)
             return value
-        if state != "missing" and not force:
-            self.notify(f"{self.FILES[stage]} is {state}; rerunning {stage}")
+        if not force:
+            self.notify(f"{self.FILES[stage]} is {state}; running {stage}")
         value = compute()
         self.save(stage, value, to_tree)
         return value

@@ -304,6 +304,8 @@ class _Reader:
     def __init__(self, text: str, file: str | None) -> None:
         self.file = file
         self.lines: dict[tuple[Any, ...], int] = {}
+        #: path -> 1-based line of the first content line of a literal block scalar (``|``).
+        self.blocks: dict[tuple[Any, ...], int] = {}
         try:
             node = yaml.compose(text, Loader=yaml.SafeLoader)
             self.data = yaml.safe_load(text)
@@ -311,13 +313,28 @@ class _Reader:
             mark = getattr(err, "problem_mark", None)
             line = mark.line + 1 if mark is not None else None
             problem = getattr(err, "problem", None) or str(err).splitlines()[0]
+            context, cmark = getattr(err, "context", None), getattr(err, "context_mark", None)
+            if context and cmark is not None and cmark.line + 1 != line:
+                problem += f" ({context} started at line {cmark.line + 1})"
             raise ProblemFileError(f"YAML syntax error: {problem}", file=file, line=line) from err
         if node is not None:
             self._index(node, ())
 
     def _index(self, node: yaml.Node, path: tuple[Any, ...]) -> None:
         self.lines[path] = node.start_mark.line + 1
+        if isinstance(node, yaml.ScalarNode) and node.style == "|":
+            self.blocks[path] = node.start_mark.line + 2
         if isinstance(node, yaml.MappingNode):
+            seen: dict[Any, int] = {}
+            for key, _ in node.value:
+                if not isinstance(key, yaml.ScalarNode) or key.value == "<<":
+                    continue
+                if key.value in seen:
+                    # PyYAML keeps the last value silently; a repeated key is always a mistake.
+                    self.lines[(*path, key.value)] = key.start_mark.line + 1
+                    raise self.fail((*path, key.value), f"duplicate key '{key.value}' (first "
+                                                        f"given at line {seen[key.value]})")
+                seen[key.value] = key.start_mark.line + 1
             for key, value in node.value:
                 self.lines[(*path, key.value)] = key.start_mark.line + 1
                 self._index(value, (*path, key.value))
@@ -333,9 +350,15 @@ class _Reader:
             path = path[:-1]
         return self.lines.get(())
 
-    def fail(self, path: tuple[Any, ...], message: str) -> ProblemFileError:
+    def block_line(self, path: tuple[Any, ...], k: int) -> int | None:
+        """Line of the k-th (0-based) text line of a literal block scalar, else the field's line."""
+        if path in self.blocks:
+            return self.blocks[path] + k
+        return self.line(path)
+
+    def fail(self, path: tuple[Any, ...], message: str, *, line: int | None = None) -> ProblemFileError:
         name = ".".join(str(p) if not isinstance(p, int) else f"[{p}]" for p in path)
-        return ProblemFileError(message, file=self.file, line=self.line(path),
+        return ProblemFileError(message, file=self.file, line=line or self.line(path),
                                 field=name.replace(".[", "[") or None)
 
 
@@ -489,24 +512,29 @@ def _workspace(r: _Reader, raw: Any, state: tuple[StateVar, ...]) -> Workspace:
             raise r.fail(mpath, "a character map needs exactly 2 workspace dims")
         if not isinstance(raw["map"], str):
             raise r.fail(mpath, "expected a block of text")
-        rows = [line.rstrip() for line in raw["map"].strip("\n").splitlines()]
+        text = raw["map"]
+        leading = len(text) - len(text.lstrip("\n"))
+        rows = [line.rstrip() for line in text.strip("\n").splitlines()]
         if len(rows) != cells_t[1]:
             raise r.fail(mpath, f"map has {len(rows)} rows, expected {cells_t[1]} (cells[1])")
         for k, line in enumerate(rows):
+            at = r.block_line(mpath, leading + k)
             if len(line) != cells_t[0]:
                 raise r.fail(mpath, f"map row {k + 1} has {len(line)} columns, expected "
-                                    f"{cells_t[0]} (cells[0])")
+                                    f"{cells_t[0]} (cells[0])", line=at)
             for i, ch in enumerate(line):
                 if ch not in _MAP_CHARS:
                     raise r.fail(mpath, f"map row {k + 1}, column {i + 1}: unknown character "
-                                        f"{ch!r} (expected one of '#', '.', '1'..'9')")
+                                        f"{ch!r} (expected one of '#', '.', '1'..'9')", line=at)
                 cell = (i, cells_t[1] - 1 - k)
                 if ch == "#":
                     obstacles.add(cell)
                 elif ch.isdigit():
                     name = f"p{ch}"
                     if name in regions:
-                        raise r.fail(mpath, f"region {name} is defined twice in the map")
+                        first = cells_t[1] - regions[name][1]
+                        raise r.fail(mpath, f"region {name} is defined twice in the map "
+                                            f"(rows {first} and {k + 1})", line=at)
                     regions[name] = cell
         regions = dict(sorted(regions.items()))
     for k, obs in enumerate(raw.get("obstacles") or []):
@@ -514,7 +542,7 @@ def _workspace(r: _Reader, raw: Any, state: tuple[StateVar, ...]) -> Workspace:
         if isinstance(obs, list):
             cell = tuple(_integer(r, (*opath, i), c, minimum=0) for i, c in enumerate(obs))
             if len(cell) != len(dims) or not in_grid(cell):
-                raise r.fail(opath, f"obstacle cell {list(obs)} is outside the {cells_t} grid")
+                raise r.fail(opath, f"obstacle cell {list(obs)} is outside the {list(cells_t)} grid")
             obstacles.add(cell)
         elif isinstance(obs, dict):
             _check_keys(r, opath, obs, list(dims))

@@ -73,8 +73,8 @@ class Layer3:
     problem : Problem
         The validated problem.
     reach : object, optional
-        Anything with ``reach(lower, upper, inputs)`` (and ``tube`` when
-        ``synthesis.intersample`` is on); by default a
+        Anything with ``reach(lower, upper, inputs)`` (and ``reach_with_tube``
+        when ``synthesis.intersample`` is on); by default a
         :class:`hierlt.reach.ReachSystem` built from the problem.
     """
 
@@ -97,6 +97,9 @@ class Layer3:
         self.grid_dims = self.axes if cfg.valid_set == "projection" else np.arange(self.n)
         self.reach = reach if reach is not None else make_reach(problem)
         self.free = self.ws.free_mask()
+        #: Dynamics for the point prefilter (None: compute every reach box).
+        self.dynamics = getattr(self.reach, "dynamics", None)
+        self.d_mid = (problem.d_lower + problem.d_upper) / 2
 
     def step_box(self, cell: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
         """Bounds of ``cell x (other dimensions)`` in the full state space, shape (n,) each."""
@@ -155,6 +158,10 @@ class StepPartition:
     p_seen : ndarray of int, shape (K,)
         Version of the target's valid set they were last checked against.
     p_live : ndarray of bool, shape (K,)
+    p_pt : ndarray, shape (M, K, n)
+        Nominal successors of their centres per input (the prefilter),
+        meaningful where ``p_pthave``.
+    p_pthave : ndarray of bool, shape (K,)
     version : int
         Bumped whenever the valid set of this step grows.
     """
@@ -177,6 +184,8 @@ class StepPartition:
     p_ok: np.ndarray = field(repr=False)
     p_seen: np.ndarray = field(repr=False)
     p_live: np.ndarray = field(repr=False)
+    p_pt: np.ndarray = field(repr=False)
+    p_pthave: np.ndarray = field(repr=False)
     version: int = 0
     refinements: int = 0
     touched: int = 0
@@ -242,6 +251,8 @@ class StepPartition:
         self.p_ok = np.concatenate([self.p_ok[:, stay], p_new[4]], axis=1)
         self.p_seen = np.concatenate([self.p_seen[stay], p_new[5]])
         self.p_live = np.concatenate([self.p_live[stay], p_new[6]])
+        self.p_pt = np.concatenate([self.p_pt[:, stay], p_new[7]], axis=1)
+        self.p_pthave = np.concatenate([self.p_pthave[stay], p_new[8]])
         return len(rows)
 
 
@@ -259,7 +270,7 @@ def _pending(ids: np.ndarray, M: int, n: int) -> tuple[np.ndarray, ...]:
     K = len(ids)
     return (ids, np.empty((M, K, n)), np.empty((M, K, n)), np.zeros((M, K), dtype=bool),
             np.ones((M, K), dtype=bool), np.full(K, -1, dtype=np.int64),
-            np.ones(K, dtype=bool))
+            np.ones(K, dtype=bool), np.empty((M, K, n)), np.zeros(K, dtype=bool))
 
 
 @dataclass(frozen=True)
@@ -526,6 +537,7 @@ class _Refiner:
         self.final_box = l3.step_box(self.route[-1])
         self._coverage: dict[int, Coverage] = {}
         self.reach_pairs = 0
+        self.point_pairs = 0
         self.clock = 0
 
     def coverage(self, k: int) -> Coverage:
@@ -536,19 +548,37 @@ class _Refiner:
             self._coverage[k] = Coverage(step, self.l3.grid_dims, self.l3.periodic, lo, hi)
         return self._coverage[k]
 
-    def _compute(self, step: StepPartition, rows: np.ndarray, m: int) -> None:
-        """Fill the reach cache of pending rows ``rows`` for input ``m``."""
+    def _compute(self, step: StepPartition, rows: np.ndarray, m: np.ndarray) -> None:
+        """Fill the reach cache of pending rows ``rows`` for inputs ``m`` (one each)."""
         ids = step.pending[rows]
-        u = np.broadcast_to(self.l3.inputs[m], (len(ids), self.l3.inputs.shape[1]))
-        u = np.ascontiguousarray(u)
+        u = self.l3.inputs[m]
         lo, hi = step.lower[ids], step.upper[ids]
-        rlo, rhi = self.l3.reach.reach(lo, hi, u)
+        if self.l3.config.intersample:
+            rlo, rhi, tlo, thi = self.l3.reach.reach_with_tube(lo, hi, u)
+            step.p_ok[m, rows] = tube_admissible(self.l3.problem, tlo, thi)
+        else:
+            rlo, rhi = self.l3.reach.reach(lo, hi, u)
         step.p_lo[m, rows], step.p_hi[m, rows] = rlo, rhi
         step.p_have[m, rows] = True
-        if self.l3.config.intersample:
-            tlo, thi = self.l3.reach.tube(lo, hi, u)
-            step.p_ok[m, rows] = tube_admissible(self.l3.problem, tlo, thi)
         self.reach_pairs += len(rows)
+
+    def _centre_successors(self, step: StepPartition, rows: np.ndarray) -> np.ndarray:
+        """Nominal successors of the centres of pending rows under every input, (M, K, n)."""
+        from .reach import flow
+
+        ids = step.pending[rows]
+        M, K = len(self.l3.inputs), len(ids)
+        z = np.tile((step.lower[ids] + step.upper[ids]) / 2, (M, 1))
+        u = np.repeat(self.l3.inputs, K, axis=0)
+        d = np.broadcast_to(self.l3.d_mid, (M * K, len(self.l3.d_mid)))
+        self.point_pairs += M * K
+        return flow(self.l3.dynamics, z, u, d, self.l3.problem.tau).reshape(M, K, -1)
+
+    def point_ok(self, k: int, pts: np.ndarray) -> np.ndarray:
+        """Necessary condition for validity: the point (with a margin for its own
+        integration error) lies in the next cell and on valid places only."""
+        e = 1e-6 * (1.0 + np.abs(pts))
+        return self.target_ok(k, pts - e, pts + e)
 
     def target_version(self, k: int) -> int:
         return self.steps[k + 1].version if k + 1 < len(self.steps) else 0
@@ -566,32 +596,54 @@ class _Refiner:
         return ok
 
     def valid_set(self, k: int) -> bool:
-        """Update V(sigma_k): check the pending symbols that have not been checked
-        against the current valid set of step k+1; True if V(sigma_k) grew."""
+        """Update V(sigma_k); True if it grew.
+
+        Only pending symbols not yet checked against the current valid set of
+        step k+1 are looked at. Each input is a candidate unless the nominal
+        successor of the symbol's centre already misses the valid places (the
+        reach box contains that successor, so it would miss them too). Then, in
+        rounds, every symbol tries its next candidate input in U_a order, all
+        symbols' reach boxes of a round in one batch, so each symbol gets the
+        first valid input, as in the paper.
+        """
         step = self.steps[k]
         version = self.target_version(k)
         rows = np.flatnonzero(step.p_live & (step.p_seen != version))
         step.p_seen[rows] = version
-        hits: list[np.ndarray] = []
-        chosen: list[np.ndarray] = []
-        for m in range(len(self.l3.inputs)):
-            if len(rows) == 0:
-                break
-            missing = rows[~step.p_have[m, rows]]
-            if len(missing):
-                self._compute(step, missing, m)
-            ok = self.target_ok(k, step.p_lo[m, rows], step.p_hi[m, rows]) & step.p_ok[m, rows]
-            if ok.any():
-                hits.append(rows[ok])
-                chosen.append(np.full(int(ok.sum()), m))
-                rows = rows[~ok]
-        if not hits:
+        if len(rows) == 0:
             return False
-        h, c = np.concatenate(hits), np.concatenate(chosen)
-        ids = step.pending[h]
+        M = len(self.l3.inputs)
+        if self.l3.dynamics is not None:
+            need = rows[~step.p_pthave[rows]]
+            if len(need):
+                step.p_pt[:, need] = self._centre_successors(step, need)
+                step.p_pthave[need] = True
+            pts = step.p_pt[:, rows].reshape(-1, self.l3.n)
+            cand = self.point_ok(k, pts).reshape(M, len(rows)).T  # (R, M)
+        else:
+            cand = np.ones((len(rows), M), dtype=bool)
+        choice = np.full(len(rows), -1)
+        while True:
+            live = cand.any(axis=1)
+            if not live.any():
+                break
+            idx = np.flatnonzero(live)
+            m = np.argmax(cand[idx], axis=1)
+            r = rows[idx]
+            todo = ~step.p_have[m, r]
+            if todo.any():
+                self._compute(step, r[todo], m[todo])
+            ok = self.target_ok(k, step.p_lo[m, r], step.p_hi[m, r]) & step.p_ok[m, r]
+            choice[idx[ok]] = m[ok]
+            cand[idx[ok]] = False
+            cand[idx[~ok], m[~ok]] = False
+        hit = choice >= 0
+        if not hit.any():
+            return False
+        ids = step.pending[rows[hit]]
         step.valid[ids] = True
-        step.control[ids] = c
-        step.p_live[h] = False
+        step.control[ids] = choice[hit]
+        step.p_live[rows[hit]] = False
         step.version += 1
         self._coverage.pop(k, None)
         if self.l3.config.valid_set == "projection":
@@ -622,7 +674,7 @@ class _Refiner:
             step.refinements, step.touched = int(saved["refinements"]), int(saved["touched"])
             step.version = int(saved["version"])
             (step.pending, step.p_lo, step.p_hi, step.p_have, step.p_ok, step.p_seen,
-             step.p_live) = _pending(np.flatnonzero(~step.valid), M, n)
+             step.p_live, step.p_pt, step.p_pthave) = _pending(np.flatnonzero(~step.valid), M, n)
         for l, step in enumerate(self.steps):
             if l >= state.k:  # visited: its invalid symbols are invalid against the current targets
                 step.p_seen[:] = self.target_version(l)

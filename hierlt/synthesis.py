@@ -12,6 +12,7 @@ runs the same check on a ``synth.h5`` read back from disk.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import os
 import time
@@ -34,6 +35,7 @@ from .refinement import (
     StepController,
     make_reach,
     refine_route,
+    tube_admissible,
 )
 
 __all__ = [
@@ -188,7 +190,7 @@ class _Checkpoints:
         return route_from_tree(tree["route"]) if tree else None
 
     def load_partial(self, name: str, route: np.ndarray) -> RefinerState | None:
-        tree = self._load(name, "partial", route)
+        tree = self._load(name, "partial", np.asarray(route, dtype=np.int64))
         return RefinerState.from_payload(tree["state"]) if tree else None
 
 
@@ -206,10 +208,19 @@ def _layer3(problem: Problem) -> Layer3:
 def _solve(problem: Problem, route: np.ndarray, deadline: float | None, queue: Any = None,
            name: str = "", folder: Path | None = None, resume: bool = False,
            every: float = 30.0, local: Callable[[str, Progress], None] | None = None,
+           alternatives: Sequence[np.ndarray] = (),
            ) -> tuple[RouteResult, Certificate | None, bool]:
-    """Solve (or resume) one route and certify it; returns (result, certificate, resumed)."""
+    """Solve (or resume) one route and certify it; returns (result, certificate, resumed).
+
+    When the route fails within its budget, the ``alternatives`` are tried in
+    order (plan revision); the result records which one succeeded.
+    """
     store = _Checkpoints(folder, problem) if folder is not None else None
-    state = store.load_partial(name, route) if store is not None and resume else None
+    state = None
+    if store is not None and resume:
+        for cells in (route, *alternatives):
+            state = state or store.load_partial(name, np.asarray(cells))
+    resumed = False
 
     def progress(p: Progress) -> None:
         if queue is not None:
@@ -217,14 +228,29 @@ def _solve(problem: Problem, route: np.ndarray, deadline: float | None, queue: A
         if local is not None:
             local(name, p)
 
-    res = refine_route(_layer3(problem), route, deadline=deadline, progress=progress,
-                       resume=state,
-                       checkpoint=(lambda st: store.save_partial(name, st)) if store else None,
-                       checkpoint_every=every)
+    candidates = [np.asarray(route, dtype=np.int64), *map(np.asarray, alternatives)]
+    first = res = None
+    for alt, cells in enumerate(candidates):
+        if state is not None and not np.array_equal(state.route, cells):
+            continue  # the checkpoint is of a later alternative
+        res = refine_route(_layer3(problem), cells, deadline=deadline, progress=progress,
+                           resume=state,
+                           checkpoint=(lambda st: store.save_partial(name, st)) if store else None,
+                           checkpoint_every=every)
+        resumed, state = state is not None, None
+        res = dataclasses.replace(res, alternative=alt)
+        first = first or res
+        if res.success or res.status == "time_limit":
+            break
+    assert res is not None and first is not None
+    if not res.success:
+        res = dataclasses.replace(first, message=first.message if len(candidates) == 1 else
+                                  f"{first.message}; {len(candidates) - 1} alternative routes "
+                                  f"failed too")
     cert = certify(problem, res.route, res.steps) if res.success else None
     if store is not None:
         store.save_done(name, res, cert)
-    return res, cert, state is not None
+    return res, cert, resumed
 
 
 def synthesize_routes(
@@ -239,6 +265,7 @@ def synthesize_routes(
     resume: bool = False,
     checkpoint_every: float = 30.0,
     notify: Callable[[str], None] | None = None,
+    alternatives: Mapping[str, Sequence[np.ndarray]] | None = None,
 ) -> SynthesisResult:
     """Run Algorithm 1 on every route, then certify each controller.
 
@@ -264,6 +291,8 @@ def synthesize_routes(
         Continue from the checkpoints in ``checkpoint_dir``.
     notify : callable, optional
         ``notify(message)`` for resumed routes.
+    alternatives : mapping of str to list of ndarray, optional
+        Routes to try, in order, when a route fails (plan revision).
 
     Returns
     -------
@@ -274,6 +303,7 @@ def synthesize_routes(
     jobs = jobs or os.cpu_count() or 1
     folder = Path(checkpoint_dir) if checkpoint_dir is not None else None
     store = _Checkpoints(folder, problem) if folder is not None else None
+    alts = alternatives or {}
     results: dict[str, RouteResult] = {}
     certificates: dict[str, Certificate] = {}
     todo = {}
@@ -294,13 +324,14 @@ def synthesize_routes(
         if out[1] is not None:
             certificates[name] = out[1]
         if out[2] and notify:
-            notify(f"{name}: resumed from its checkpoint at iteration "
-                   f"{out[0].iterations}")
+            notify(f"{name}: resumed from its checkpoint")
+        if out[0].alternative and notify:
+            notify(f"{name}: solved on alternative route {out[0].alternative} (plan revision)")
 
     if executor is None and (jobs == 1 or len(todo) <= 1):
         for name, route in todo.items():
             finish(name, _solve(problem, route, deadline, None, name, folder, resume,
-                                checkpoint_every, progress))
+                                checkpoint_every, progress, alts.get(name, ())))
     elif todo:
         import multiprocessing as mp
         from concurrent.futures import FIRST_COMPLETED, wait
@@ -312,7 +343,7 @@ def synthesize_routes(
                                                mp_context=mp.get_context("spawn"))
         try:
             futures = {pool.submit(_solve, problem, route, deadline, queue, name, folder,
-                                   resume, checkpoint_every): name
+                                   resume, checkpoint_every, None, alts.get(name, ())): name
                        for name, route in todo.items()}
             pending = set(futures)
             while pending:
@@ -458,14 +489,15 @@ def certify(problem: Problem, route: np.ndarray, steps: Sequence[StepController]
         if (ctrl < 0).any() or (ctrl >= len(inputs)).any():
             return Certificate(False, checked, 1, f"step {k} has a control index outside U_a",
                                (k, int(valid[np.flatnonzero((ctrl < 0) | (ctrl >= len(inputs)))[0]])))
-        rlo, rhi = reach.reach(step.lower[valid], step.upper[valid], inputs[ctrl])
+        if cfg.intersample:
+            rlo, rhi, tlo, thi = reach.reach_with_tube(step.lower[valid], step.upper[valid],
+                                                       inputs[ctrl])
+        else:
+            rlo, rhi = reach.reach(step.lower[valid], step.upper[valid], inputs[ctrl])
         tbox = _step_box(problem, route[k + 1])
         ok = (rlo[:, bounded] >= tbox[0][bounded]).all(axis=1) & \
              (rhi[:, bounded] <= tbox[1][bounded]).all(axis=1)
         if cfg.intersample:
-            from .refinement import tube_admissible
-
-            tlo, thi = reach.tube(step.lower[valid], step.upper[valid], inputs[ctrl])
             ok &= tube_admissible(problem, tlo, thi)
         if k + 1 < len(steps):
             cov = _FloatCoverage(steps[k + 1], dims, periodic, tbox)

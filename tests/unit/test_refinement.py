@@ -161,3 +161,48 @@ def test_resume_from_any_snapshot_gives_the_same_controller(line, at):
     state = RefinerState.from_payload(state.to_payload())  # through the artifact tree form
     resumed = refine_route(Layer3(line), route, resume=state)
     _same(whole, resumed)
+
+
+def test_plan_revision_takes_the_alternative(line):
+    """The primary route 0 1 1 2 3 stays in cell 1 for a step: only [1, 1.45] can stay
+    there, and no symbol touching x = 0 reaches it, so the route fails; the shortest
+    route 0 1 2 3, offered as its alternative, succeeds."""
+    from hierlt.synthesis import synthesize_routes
+
+    primary = np.array([[0], [1], [1], [2], [3]])
+    alt = np.array([[0], [1], [2], [3]])
+    res = synthesize_routes(line, {"a->b": primary}, jobs=1, alternatives={"a->b": [alt]})
+    r = res.routes["a->b"]
+    assert r.success and r.alternative == 1
+    np.testing.assert_array_equal(r.route, alt)
+    assert res.certificates["a->b"].ok
+    alone = synthesize_routes(line, {"a->b": primary}, jobs=1)
+    assert not alone.routes["a->b"].success and not alone.success
+
+
+GRID = """
+name: grid
+state: {x: {range: [0, 3]}, y: {range: [0, 2]}}
+input: {u: [0, 1]}
+dynamics: {x: u, y: u}
+tau: 1
+workspace: {dims: [x, y], cells: [3, 2], regions: REGIONS}
+spec: {formula: FORMULA, start: a}
+"""
+
+
+@pytest.mark.parametrize("regions, formula, n_alts", [
+    ("{a: [0, 0], b: [2, 0]}", '"F b"', 2),     # X-free, one ∅ already: longer routes only stutter it
+    ("{a: [0, 0], b: [2, 0]}", '"X X b"', 0),   # X counts letters: only same-length routes
+    ("{a: [0, 0], b: [1, 0]}", '"F b"', 0),     # adjacent regions: a detour would insert a ∅
+], ids=["stutter", "next", "adjacent"])
+def test_revision_routes_keep_the_word(regions, formula, n_alts):
+    from hierlt.pipeline import plan, revision_routes, route
+
+    pb = parse_problem(GRID.replace("REGIONS", regions).replace("FORMULA", formula), file="g")
+    rs = route(pb, plan(pb))
+    alts = revision_routes(pb, rs)["a->b"]
+    assert len(alts) == n_alts
+    for alt in alts:
+        assert len(alt) > len(rs.routes["a->b"])
+        assert (np.abs(np.diff(alt, axis=0)).sum(axis=1) == 1).all()  # a path in S_P

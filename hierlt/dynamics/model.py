@@ -1,0 +1,290 @@
+"""Symbolic model of the dynamics ``dz/dt = f(z, u, d)``.
+
+Expressions are parsed with sympy from a restricted text: the declared state,
+input and disturbance names, numbers, ``+ - * / ** ^`` and the functions the
+interval compiler supports. The text is tokenized and checked *before* it is
+handed to sympy, with an empty ``__builtins__``, so no other Python code can
+run. Functions that are not continuously differentiable (``abs``, ``sign``,
+``floor``, ``Min``, ``Piecewise``, ...) are rejected: Theorem 1 of the paper
+assumes a C^1 vector field.
+"""
+
+from __future__ import annotations
+
+import io
+import keyword
+import tokenize
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import sympy as sp
+from numpy.typing import NDArray
+from sympy.parsing.sympy_parser import convert_xor, parse_expr, standard_transformations
+
+from hierlt.dynamics.intervals import SUPPORTED_FUNCTIONS
+from hierlt.errors import ProblemFileError
+
+__all__ = ["Dynamics", "ALLOWED_FUNCTIONS", "NON_C1_FUNCTIONS"]
+
+Array = NDArray[np.float64]
+
+#: Function names accepted in expressions.
+ALLOWED_FUNCTIONS: tuple[str, ...] = tuple(sorted(SUPPORTED_FUNCTIONS))
+
+_CONSTANTS = {"pi": sp.pi, "E": sp.E}
+
+#: Names rejected with a reason (Theorem 1 needs a C^1 vector field).
+NON_C1_FUNCTIONS: dict[str, str] = {
+    name: f"{name} is not continuously differentiable (Theorem 1 needs C^1 dynamics)"
+    for name in (
+        "abs", "Abs", "sign", "floor", "ceiling", "ceil", "Min", "Max", "min", "max",
+        "Piecewise", "Heaviside", "Mod", "round", "frac", "DiracDelta",
+    )
+}
+_NON_C1_CLASSES = (
+    sp.Abs, sp.sign, sp.floor, sp.ceiling, sp.Min, sp.Max, sp.Piecewise, sp.Heaviside, sp.Mod,
+    sp.frac, sp.DiracDelta,
+)
+_OPERATORS = {"+", "-", "*", "/", "**", "^", "(", ")", ","}
+_TRANSFORMATIONS = standard_transformations + (convert_xor,)
+_SAFE_GLOBALS = {
+    "__builtins__": {},
+    "Integer": sp.Integer,
+    "Float": sp.Float,
+    "Rational": sp.Rational,
+    "Symbol": sp.Symbol,
+}
+
+
+def _check_tokens(text: str, names: set[str], where: str) -> None:
+    """Reject any token other than a known name, a real number or an operator."""
+    try:
+        tokens = list(tokenize.generate_tokens(io.StringIO(text).readline))
+    except (tokenize.TokenError, SyntaxError) as err:
+        why = "unbalanced parentheses" if "EOF" in str(err) else "not an expression"
+        raise ProblemFileError(f"cannot parse expression {text!r}: {why}", field=where) from err
+    for tok in tokens:
+        kind, s = tok.type, tok.string
+        if kind in (tokenize.NEWLINE, tokenize.NL, tokenize.ENDMARKER, tokenize.INDENT, tokenize.DEDENT):
+            continue
+        if kind == tokenize.NAME:
+            if s in NON_C1_FUNCTIONS:
+                raise ProblemFileError(f"{NON_C1_FUNCTIONS[s]}: {text!r}", field=where)
+            if keyword.iskeyword(s) or s not in names:
+                declared = sorted(n for n in names if n not in ALLOWED_FUNCTIONS and n not in _CONSTANTS)
+                raise ProblemFileError(
+                    f"unknown symbol {s!r} in {text!r}; expected one of the declared "
+                    f"variables {declared}, the constants pi, E or the functions "
+                    f"{', '.join(ALLOWED_FUNCTIONS)}",
+                    field=where,
+                )
+        elif kind == tokenize.NUMBER:
+            if s[-1] in "jJ":
+                raise ProblemFileError(f"complex number {s!r} in {text!r}", field=where)
+        elif kind == tokenize.OP and s in _OPERATORS:
+            continue
+        elif kind == tokenize.OP and s == "%":
+            raise ProblemFileError(f"{NON_C1_FUNCTIONS['Mod']}: {text!r}", field=where)
+        else:
+            raise ProblemFileError(f"unexpected {s!r} in expression {text!r}", field=where)
+
+
+def _parse(text: str, local: dict[str, sp.Basic], where: str) -> sp.Expr:
+    if not isinstance(text, str):
+        if isinstance(text, (int, float)) and not isinstance(text, bool):
+            text = repr(text)
+        else:
+            raise ProblemFileError(f"expected an expression string, got {text!r}", field=where)
+    if not text.strip():
+        raise ProblemFileError("empty expression", field=where)
+    _check_tokens(text, set(local), where)
+    try:
+        expr = parse_expr(
+            text, local_dict=dict(local), global_dict=dict(_SAFE_GLOBALS), transformations=_TRANSFORMATIONS
+        )
+    except Exception as err:  # sympy raises many kinds (SyntaxError, TypeError, ...)
+        raise ProblemFileError(f"cannot parse expression {text!r}: {err}", field=where) from err
+    if not isinstance(expr, sp.Expr):
+        raise ProblemFileError(f"{text!r} is not a real-valued expression", field=where)
+    for node in sp.preorder_traversal(expr):
+        if isinstance(node, _NON_C1_CLASSES):
+            name = type(node).__name__
+            reason = NON_C1_FUNCTIONS.get(name, f"{name} is not continuously differentiable")
+            raise ProblemFileError(f"{reason}: {text!r} (sympy rewrote it as {expr})", field=where)
+    if expr.has(sp.zoo, sp.oo, -sp.oo, sp.nan, sp.I):
+        raise ProblemFileError(f"{text!r} is not finite and real (sympy gives {expr})", field=where)
+    return expr
+
+
+@dataclass(frozen=True, eq=False)
+class Dynamics:
+    """A C^1 vector field ``f(z, u, d)`` with its Jacobians.
+
+    Build it with :meth:`from_expressions`.
+
+    Attributes
+    ----------
+    n, p, q : int
+        Numbers of states, inputs and disturbances.
+    state_names, input_names, disturbance_names : tuple of str
+    exprs : tuple of sympy.Expr, length n
+        ``f_i``, one per state, in state order.
+    jac_z : sympy.Matrix, shape (n, n)
+        ``df/dz``.
+    jac_d : sympy.Matrix, shape (n, q)
+        ``df/dd``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> dyn = Dynamics.from_expressions(["x"], ["u"], ["d"], {"x": "-x + u + d"})
+    >>> dyn.f(np.array([[1.0]]), np.array([[2.0]]), np.array([[0.5]]))
+    array([[1.5]])
+    """
+
+    state_names: tuple[str, ...]
+    input_names: tuple[str, ...]
+    disturbance_names: tuple[str, ...]
+    exprs: tuple[sp.Expr, ...]
+    _f: tuple[Callable, ...] = field(repr=False)
+
+    @classmethod
+    def from_expressions(
+        cls,
+        states: Sequence[str],
+        inputs: Sequence[str],
+        disturbances: Sequence[str],
+        exprs: Mapping[str, str],
+        *,
+        field: str = "dynamics",
+    ) -> Dynamics:
+        """Parse one expression per state.
+
+        Parameters
+        ----------
+        states, inputs, disturbances : sequence of str
+            Variable names (Python identifiers, distinct, not a function or
+            constant name).
+        exprs : mapping str -> str
+            ``f_i`` as text for every state name, e.g. ``{"x": "v*cos(theta) + d1"}``.
+        field : str
+            Dotted path of the expressions in the problem file, for messages
+            (``"{field}.{state}"``).
+
+        Raises
+        ------
+        ProblemFileError
+            On a missing or extra state, an unknown symbol (named), a
+            function that is not C^1 (with the reason) or a syntax error.
+        """
+        states, inputs, disturbances = tuple(states), tuple(inputs), tuple(disturbances)
+        names = states + inputs + disturbances
+        reserved = set(ALLOWED_FUNCTIONS) | set(_CONSTANTS) | set(NON_C1_FUNCTIONS) | set(_SAFE_GLOBALS)
+        seen: set[str] = set()
+        for name in names:
+            if not isinstance(name, str) or not name.isidentifier() or keyword.iskeyword(name):
+                raise ProblemFileError(f"invalid variable name {name!r}", field=field)
+            if name in reserved:
+                raise ProblemFileError(
+                    f"variable name {name!r} clashes with a function or constant", field=field
+                )
+            if name in seen:
+                raise ProblemFileError(f"variable {name!r} declared twice", field=field)
+            seen.add(name)
+        missing = [s for s in states if s not in exprs]
+        extra = [k for k in exprs if k not in states]
+        if missing:
+            raise ProblemFileError(f"no expression for state(s) {', '.join(missing)}", field=field)
+        if extra:
+            raise ProblemFileError(
+                f"expression(s) for undeclared state(s) {', '.join(map(str, extra))}", field=field
+            )
+        symbols = {name: sp.Symbol(name, real=True) for name in names}
+        local = {**symbols, **_CONSTANTS, **{f: getattr(sp, f) for f in ALLOWED_FUNCTIONS}}
+        parsed = tuple(_parse(exprs[s], local, f"{field}.{s}") for s in states)
+        args = [symbols[name] for name in names]
+        funcs = tuple(sp.lambdify(args, e, modules="numpy") for e in parsed)
+        return cls(states, inputs, disturbances, parsed, funcs)
+
+    # ------------------------------------------------------------ attributes
+    @property
+    def n(self) -> int:
+        return len(self.state_names)
+
+    @property
+    def p(self) -> int:
+        return len(self.input_names)
+
+    @property
+    def q(self) -> int:
+        return len(self.disturbance_names)
+
+    @property
+    def state_symbols(self) -> tuple[sp.Symbol, ...]:
+        return tuple(sp.Symbol(s, real=True) for s in self.state_names)
+
+    @property
+    def input_symbols(self) -> tuple[sp.Symbol, ...]:
+        return tuple(sp.Symbol(s, real=True) for s in self.input_names)
+
+    @property
+    def disturbance_symbols(self) -> tuple[sp.Symbol, ...]:
+        return tuple(sp.Symbol(s, real=True) for s in self.disturbance_names)
+
+    @property
+    def symbols(self) -> tuple[sp.Symbol, ...]:
+        """States, inputs then disturbances: the argument order of :attr:`functions`."""
+        return self.state_symbols + self.input_symbols + self.disturbance_symbols
+
+    @property
+    def functions(self) -> tuple[Callable, ...]:
+        """Numpy callables ``f_i(z_1..z_n, u_1..u_p, d_1..d_q)``, one per state.
+
+        Each takes arrays of one shape and returns an array (or a scalar for
+        an expression that does not depend on its arguments).
+        """
+        return self._f
+
+    @property
+    def jac_z(self) -> sp.Matrix:
+        return sp.Matrix([[e.diff(s) for s in self.state_symbols] for e in self.exprs])
+
+    @property
+    def jac_d(self) -> sp.Matrix:
+        return sp.Matrix(self.n, self.q, [e.diff(s) for e in self.exprs for s in self.disturbance_symbols])
+
+    # ------------------------------------------------------------ numerics
+    def f(self, z: Array, u: Array, d: Array) -> Array:
+        """Evaluate the vector field on a batch.
+
+        Parameters
+        ----------
+        z : ndarray, shape (N, n)
+        u : ndarray, shape (N, p)
+        d : ndarray, shape (N, q)
+
+        Returns
+        -------
+        ndarray, shape (N, n)
+        """
+        z = np.asarray(z, dtype=float)
+        u = np.asarray(u, dtype=float)
+        d = np.asarray(d, dtype=float)
+        for name, arr, m in (("z", z, self.n), ("u", u, self.p), ("d", d, self.q)):
+            if arr.ndim != 2 or arr.shape[1] != m:
+                raise ValueError(f"{name} must have shape (N, {m}), got {arr.shape}")
+        if not z.shape[0] == u.shape[0] == d.shape[0]:
+            raise ValueError(f"batch sizes differ: {z.shape[0]}, {u.shape[0]}, {d.shape[0]}")
+        cols = [*z.T, *u.T, *d.T]
+        out = np.empty((z.shape[0], self.n))
+        for i, fi in enumerate(self._f):
+            out[:, i] = fi(*cols)  # assignment broadcasts constants
+        return out
+
+    def sparsity(self) -> NDArray[np.bool_]:
+        """Structural nonzeros of ``[df/dz, df/dd]``, bool array of shape (n, n + q)."""
+        jac = self.jac_z.row_join(self.jac_d) if self.q else self.jac_z
+        return np.array([[entry != 0 for entry in row] for row in jac.tolist()], dtype=bool).reshape(
+            self.n, self.n + self.q
+        )

@@ -1,0 +1,699 @@
+"""A pure-Python LTL to Büchi translator.
+
+The translation has four steps.
+
+1. **Rewriting.** The formula is put in negation normal form on hash-consed
+   nodes while local equivalences are applied: constant folding, ``F F a =
+   F a``, ``G G a = G a``, ``F G F a = G F a``, ``a U F b = F b``,
+   ``F a | F b = F(a | b)``, ``G a & G b = G(a & b)``, ``X true = true``, ...
+2. **Tableau.** A tableau in the style of Gerth–Peled–Vardi–Wolper, built
+   on transitions as in Couvreur's on-the-fly algorithm: a state is a
+   formula (a conjunction of obligations); expanding it into the disjunctive
+   normal form ``⋁ cube ∧ X next`` gives its edges. Each edge records the
+   eventualities (``U``, ``F``, ``M``) it *postpones*; an eventuality's
+   acceptance set holds the edges that do not postpone it. Terms subsumed
+   by another term (weaker cube, fewer obligations and promises) are
+   dropped. The result is a transition-based generalized Büchi automaton.
+3. **Degeneralization.** SCC by SCC: states that cannot reach an accepting
+   cycle are removed, acceptance sets trivially met inside an SCC are
+   ignored there, and the usual counter (level) construction yields
+   state-based Büchi acceptance; levels are only tracked inside accepting
+   SCCs.
+4. **Reduction.** Guards are handled as truth tables; states that
+   direct-simulate each other are merged, edges to "little brothers" are
+   removed and parallel edges are merged, until nothing changes. Guards are
+   finally written as irredundant sums of products.
+
+Step 4 needs truth tables over all propositions, so it is skipped for
+formulas with more than :data:`MAX_SIMULATION_APS` propositions (the
+automaton is then correct but larger).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import deque
+from collections.abc import Iterable
+
+from hierlt.errors import InputError
+from hierlt.ltl.automaton import Buchi, Guard, _sccs, _var_masks
+from hierlt.ltl.syntax import Formula, parse
+
+__all__ = ["translate_builtin", "MAX_SIMULATION_APS", "MAX_SIMULATION_STATES"]
+
+log = logging.getLogger(__name__)
+
+MAX_SIMULATION_APS = 16
+"""Largest proposition count for which the simulation-based reduction runs."""
+MAX_SIMULATION_STATES = 150
+"""Larger automata are only reduced by bisimulation (simulation is quadratic)."""
+
+
+class _Node:
+    """A hash-consed NNF formula node; equal formulas are the same object."""
+
+    __slots__ = ("op", "args", "name", "uid")
+
+    def __init__(self, op: str, args: tuple[_Node, ...], name: str | None, uid: int) -> None:
+        self.op, self.args, self.name, self.uid = op, args, name, uid
+
+    def __repr__(self) -> str:  # pragma: no cover - debugging aid
+        if self.op in ("t", "f"):
+            return self.op
+        if self.op in ("ap", "nap"):
+            return ("!" if self.op == "nap" else "") + str(self.name)
+        if self.op in ("&", "|"):
+            return "(" + f" {self.op} ".join(map(repr, self.args)) + ")"
+        if len(self.args) == 1:
+            return f"{self.op}{self.args[0]!r}"
+        return f"({self.args[0]!r} {self.op} {self.args[1]!r})"
+
+
+# A tableau term: (positive APs, negative APs, next obligations, promises).
+_Term = tuple[frozenset[str], frozenset[str], frozenset[_Node], frozenset[_Node]]
+_EMPTY: frozenset = frozenset()
+_ONE: _Term = (_EMPTY, _EMPTY, _EMPTY, _EMPTY)
+
+
+def _reduce(terms: Iterable[_Term]) -> list[_Term]:
+    """Drop duplicate and subsumed terms (subsumed: every component a superset)."""
+    kept: list[_Term] = []
+    for t in sorted(set(terms), key=lambda t: (len(t[0]) + len(t[1]), len(t[2]), len(t[3]))):
+        if not any(
+            k[0] <= t[0] and k[1] <= t[1] and k[2] <= t[2] and k[3] <= t[3] for k in kept
+        ):
+            kept.append(t)
+    return kept
+
+
+def _entails(eds: list[_Term], ecs: list[_Term]) -> bool:
+    """Return whether every term of ``eds`` is subsumed by some term of ``ecs``."""
+    return all(
+        any(c[0] <= d[0] and c[1] <= d[1] and c[2] <= d[2] and c[3] <= d[3] for c in ecs)
+        for d in eds
+    )
+
+
+def _product(xs: list[_Term], ys: list[_Term]) -> list[_Term]:
+    out = []
+    for p1, n1, x1, r1 in xs:
+        for p2, n2, x2, r2 in ys:
+            pos, neg = p1 | p2, n1 | n2
+            if pos.isdisjoint(neg):
+                out.append((pos, neg, x1 | x2, r1 | r2))
+    return _reduce(out)
+
+
+class _Builder:
+    """Node factory (with rewriting) and tableau expansion for one translation."""
+
+    def __init__(self) -> None:
+        self._table: dict[tuple, _Node] = {}
+        self._expansions: dict[_Node, list[_Term]] = {}
+        self._states: dict[_Node, _Node] = {}
+        self.true = self._mk("t")
+        self.false = self._mk("f")
+
+    def _mk(self, op: str, args: tuple[_Node, ...] = (), name: str | None = None) -> _Node:
+        key = (op, tuple(a.uid for a in args), name)
+        node = self._table.get(key)
+        if node is None:
+            node = self._table[key] = _Node(op, args, name, len(self._table))
+        return node
+
+    # -- constructors with rewriting ----------------------------------------
+    def lit(self, name: str, positive: bool) -> _Node:
+        return self._mk("ap" if positive else "nap", (), name)
+
+    def _flatten(self, op: str, items: Iterable[_Node]) -> set[_Node] | None:
+        """Flatten ``op`` children; ``None`` means the absorbing constant."""
+        absorbing, neutral = (self.false, self.true) if op == "&" else (self.true, self.false)
+        flat: set[_Node] = set()
+        for c in items:
+            if c is absorbing:
+                return None
+            if c is neutral:
+                continue
+            flat.update(c.args if c.op == op else (c,))
+        pos = {c.name for c in flat if c.op == "ap"}
+        if any(c.op == "nap" and c.name in pos for c in flat):
+            return None
+        return flat
+
+    def _nary(self, op: str, items: Iterable[_Node]) -> _Node:
+        flat = self._flatten(op, items)
+        absorbing, neutral = (self.false, self.true) if op == "&" else (self.true, self.false)
+        if flat is None:
+            return absorbing
+        # G a & G b = G(a & b), F a | F b = F(a | b), X a * X b = X(a * b)
+        merge = ("G", "X") if op == "&" else ("F", "X")
+        for m in merge:
+            group = [c for c in flat if c.op == m]
+            if len(group) > 1:
+                inner = self._nary(op, [c.args[0] for c in group])
+                merged = self.unary(m, inner)
+                flat.difference_update(group)
+                rest = self._flatten(op, [*flat, merged])
+                if rest is None:
+                    return absorbing
+                flat = rest
+        # c & G(c & y) = G(c & y), c | F(c | y) = F(c | y): the G (F) node expands
+        # its argument at every step, so c is redundant (the tableau is the same)
+        wrapper = "G" if op == "&" else "F"
+        for w in [c for c in flat if c.op == wrapper]:
+            inner = w.args[0]
+            flat.difference_update(inner.args if inner.op == op else (inner,))
+        if not flat:
+            return neutral
+        if len(flat) == 1:
+            return next(iter(flat))
+        return self._mk(op, tuple(sorted(flat, key=lambda c: c.uid)))
+
+    def conj(self, items: Iterable[_Node]) -> _Node:
+        return self._nary("&", items)
+
+    def disj(self, items: Iterable[_Node]) -> _Node:
+        return self._nary("|", items)
+
+    def unary(self, op: str, a: _Node) -> _Node:
+        t, f = self.true, self.false
+        if a is t or a is f:
+            return a
+        if op == "F":
+            if a.op == "F" or (a.op == "G" and a.args[0].op == "F"):
+                return a  # F F x = F x;  F G F x = G F x
+            if a.op == "U":
+                return self.unary("F", a.args[1])
+            if a.op == "M":
+                return self.unary("F", self.conj(a.args))
+            if a.op == "X":
+                return self.unary("X", self.unary("F", a.args[0]))
+        elif op == "G":
+            if a.op == "G" or (a.op == "F" and a.args[0].op == "G"):
+                return a  # G G x = G x;  G F G x = F G x
+            if a.op == "R":
+                return self.unary("G", a.args[1])
+            if a.op == "W":
+                return self.unary("G", self.disj(a.args))
+            if a.op == "X":
+                return self.unary("X", self.unary("G", a.args[0]))
+        return self._mk(op, (a,))
+
+    def binary(self, op: str, a: _Node, b: _Node) -> _Node:
+        t, f = self.true, self.false
+        if a is b:
+            return a
+        if op == "U":
+            if b is t or b is f or a is f:
+                return b
+            if a is t:
+                return self.unary("F", b)
+            if b.op == "F":
+                return b  # a U F b = F b
+        elif op == "R":
+            if b is t or b is f or a is t:
+                return b
+            if a is f:
+                return self.unary("G", b)
+            if b.op == "G":
+                return b  # a R G b = G b
+        elif op == "W":
+            if b is t or a is t:
+                return t
+            if a is f:
+                return b
+            if b is f:
+                return self.unary("G", a)
+        elif op == "M":
+            if b is f or a is f:
+                return f
+            if a is t:
+                return b
+            if b is t:
+                return self.unary("F", a)
+        return self._mk(op, (a, b))
+
+    # -- conversion from the public AST --------------------------------------
+    def convert(self, formula: Formula) -> _Node:
+        """Return the rewritten NNF node equivalent to ``formula``."""
+        memo: dict[tuple[Formula, bool], _Node] = {}
+        dual = {"U": "R", "R": "U", "W": "M", "M": "W", "F": "G", "G": "F"}
+
+        def conv(f: Formula, neg: bool) -> _Node:
+            key = (f, neg)
+            if key in memo:
+                return memo[key]
+            op, args = f.op, f.args
+            if op in ("true", "false"):
+                out = self.true if (op == "true") != neg else self.false
+            elif op == "ap":
+                out = self.lit(f.name, not neg)  # type: ignore[arg-type]
+            elif op == "!":
+                out = conv(args[0], not neg)
+            elif op == "X":
+                out = self.unary("X", conv(args[0], neg))
+            elif op in ("F", "G"):
+                out = self.unary(dual[op] if neg else op, conv(args[0], neg))
+            elif op in ("&", "|"):
+                parts = [conv(args[0], neg), conv(args[1], neg)]
+                out = self.conj(parts) if (op == "&") != neg else self.disj(parts)
+            elif op == "->":
+                parts = [conv(args[0], not neg), conv(args[1], neg)]
+                out = self.conj(parts) if neg else self.disj(parts)
+            elif op in ("<->", "xor"):
+                a, na = conv(args[0], False), conv(args[0], True)
+                b, nb = conv(args[1], False), conv(args[1], True)
+                if (op == "xor") != neg:
+                    out = self.disj([self.conj([a, nb]), self.conj([na, b])])
+                else:
+                    out = self.disj([self.conj([a, b]), self.conj([na, nb])])
+            else:  # U R W M
+                out = self.binary(dual[op] if neg else op, conv(args[0], neg), conv(args[1], neg))
+            memo[key] = out
+            return out
+
+        return conv(formula, False)
+
+    # -- tableau expansion ------------------------------------------------------
+    def state(self, node: _Node) -> _Node:
+        """Drop the conjuncts of a state that do not change its expansion.
+
+        A conjunct ``c`` is dropped when another conjunct ``d`` has, for each of
+        its terms, a term of ``c`` that subsumes it: the state's terms are then
+        exactly those without ``c``, so both states have the same edges (the
+        edge is redirected to a bisimilar state).
+        """
+        if node.op != "&":
+            return node
+        cached = self._states.get(node)
+        if cached is not None:
+            return cached
+        keep = list(node.args)
+        for c in sorted(node.args, key=lambda c: -c.uid):
+            ec = self.expand(c)
+            if any(d is not c and _entails(self.expand(d), ec) for d in keep):
+                keep.remove(c)
+        out = node if len(keep) == len(node.args) else self.conj(keep)
+        self._states[node] = out
+        return out
+
+    def expand(self, node: _Node) -> list[_Term]:
+        """Return the DNF terms ``cube ∧ X next`` (with promises) equivalent to ``node``."""
+        cached = self._expansions.get(node)
+        if cached is not None:
+            return cached
+        op, args = node.op, node.args
+        me = frozenset((node,))
+        postpone: _Term = (_EMPTY, _EMPTY, me, _EMPTY)
+        promise: _Term = (_EMPTY, _EMPTY, me, me)
+        if op == "t":
+            out = [_ONE]
+        elif op == "f":
+            out = []
+        elif op == "ap":
+            out = [(frozenset((node.name,)), _EMPTY, _EMPTY, _EMPTY)]
+        elif op == "nap":
+            out = [(_EMPTY, frozenset((node.name,)), _EMPTY, _EMPTY)]
+        elif op == "&":
+            out = [_ONE]
+            for a in args:
+                out = _product(out, self.expand(a))
+        elif op == "|":
+            out = _reduce(t for a in args for t in self.expand(a))
+        elif op == "X":
+            out = [(_EMPTY, _EMPTY, frozenset(args), _EMPTY)]
+        elif op == "F":
+            out = _reduce([*self.expand(args[0]), promise])
+        elif op == "G":
+            out = _product(self.expand(args[0]), [postpone])
+        else:
+            ea, eb = self.expand(args[0]), self.expand(args[1])
+            if op == "U":
+                out = _reduce([*eb, *_product(ea, [promise])])
+            elif op == "W":
+                out = _reduce([*eb, *_product(ea, [postpone])])
+            elif op == "R":
+                out = _reduce([*_product(ea, eb), *_product(eb, [postpone])])
+            elif op == "M":
+                out = _reduce([*_product(ea, eb), *_product(eb, [promise])])
+            else:  # pragma: no cover
+                raise InputError(f"unknown node {op!r}")
+        self._expansions[node] = out
+        return out
+
+
+# ----------------------------------------------------------------------------
+# Automaton construction
+# ----------------------------------------------------------------------------
+
+# An edge of the generalized automaton: (src, pos, neg, dst, marks bitmask).
+_GEdge = tuple[int, frozenset[str], frozenset[str], int, int]
+
+
+def _tableau(builder: _Builder, root: _Node) -> tuple[int, list[_GEdge], int]:
+    """Explore the tableau from ``root``.
+
+    Returns the state count, the edges with acceptance marks, and the mask of
+    all marks (one mark per eventuality that is ever postponed).
+    """
+    root = builder.state(root)
+    index: dict[_Node, int] = {root: 0}
+    queue = deque([root])
+    raw: list[tuple[int, frozenset[str], frozenset[str], int, frozenset[_Node]]] = []
+    while queue:
+        node = queue.popleft()
+        src = index[node]
+        for pos, neg, nexts, proms in builder.expand(node):
+            dst_node = builder.state(builder.conj(sorted(nexts, key=lambda n: n.uid)))
+            if dst_node is builder.false:
+                continue
+            if dst_node not in index:
+                index[dst_node] = len(index)
+                queue.append(dst_node)
+            raw.append((src, pos, neg, index[dst_node], proms))
+    promised = sorted({p for *_, proms in raw for p in proms}, key=lambda n: n.uid)
+    bit = {p: 1 << i for i, p in enumerate(promised)}
+    all_marks = (1 << len(promised)) - 1
+    edges = [
+        (s, pos, neg, d, all_marks & ~sum(bit[p] for p in proms))
+        for s, pos, neg, d, proms in raw
+    ]
+    return len(index), edges, all_marks
+
+
+class _Generalized:
+    """The tableau's generalized Büchi automaton with its SCC analysis."""
+
+    def __init__(self, n: int, edges: list[_GEdge], all_marks: int) -> None:
+        self.out: list[list[_GEdge]] = [[] for _ in range(n)]
+        for e in edges:
+            self.out[e[0]].append(e)
+        comps = _sccs([0], lambda q: [e[3] for e in self.out[q]])
+        self.scc = {q: i for i, comp in enumerate(comps) for q in comp}
+        # For each accepting SCC, the marks that matter inside it (the marks
+        # that are not on every internal edge), in level order.
+        self.relevant: dict[int, list[int]] = {}
+        for i, comp in enumerate(comps):
+            inner = [e[4] for q in comp for e in self.out[q] if self.scc.get(e[3]) == i]
+            if not inner:
+                continue
+            union, common = 0, all_marks
+            for m in inner:
+                union |= m
+                common &= m
+            if union == all_marks:
+                rest = all_marks & ~common
+                self.relevant[i] = [1 << b for b in range(rest.bit_length()) if rest >> b & 1]
+        # The states that can reach an accepting SCC (SCCs come sinks first).
+        self.useful: set[int] = set()
+        for i, comp in enumerate(comps):
+            if i in self.relevant or any(e[3] in self.useful for q in comp for e in self.out[q]):
+                self.useful.update(comp)
+
+    def has_levels(self) -> bool:
+        """Return whether some accepting SCC needs a level counter."""
+        return any(self.relevant.values())
+
+    def degeneralize(self, enter_top: bool) -> tuple[int, list[tuple[int, int, int, int]], set[int]]:
+        """Return a state-based Büchi automaton ``(n, edges, accepting)``; 0 is initial.
+
+        States are ``(state, level)``; inside an accepting SCC with ``k``
+        relevant marks the level counts the marks seen in order and level
+        ``k`` is accepting. An SCC is entered at level ``k`` if ``enter_top``,
+        else at level 0 (either is correct: entering edges lie on no cycle).
+        Edges are ``(src, edge index in the tableau state, dst, tableau src)``.
+        """
+        scc, relevant = self.scc, self.relevant
+
+        def entry(q: int) -> int:
+            order = relevant.get(scc[q])
+            return len(order) if order is not None and enter_top else 0
+
+        start = (0, entry(0))
+        ids: dict[tuple[int, int], int] = {start: 0}
+        queue = deque([start])
+        edges: list[tuple[int, int, int, int]] = []
+        accepting: set[int] = set()
+        while queue:
+            q, level = queue.popleft()
+            src = ids[(q, level)]
+            order = relevant.get(scc[q])
+            if order is not None and level == len(order):
+                accepting.add(src)
+            for k, (_, _, _, d, marks) in enumerate(self.out[q]):
+                if d not in self.useful:
+                    continue
+                if scc[d] != scc[q]:
+                    new_level = entry(d)
+                elif order is None:
+                    new_level = 0
+                else:
+                    new_level = 0 if level == len(order) else level
+                    while new_level < len(order) and marks & order[new_level]:
+                        new_level += 1
+                key = (d, new_level)
+                if key not in ids:
+                    ids[key] = len(ids)
+                    queue.append(key)
+                edges.append((src, k, ids[key], q))
+        return len(ids), edges, accepting
+
+
+def _prune(init: int, out: list[dict[int, int]], acc: set[int]) -> list[int]:
+    """Return the states reachable from ``init`` that can reach an accepting cycle."""
+    useful: set[int] = set()
+    for comp in _sccs([init], lambda q: [d for d, g in out[q].items() if g]):
+        cyclic = len(comp) > 1 or out[comp[0]].get(comp[0], 0) != 0
+        if (cyclic and any(q in acc for q in comp)) or any(
+            d in useful for q in comp for d, g in out[q].items() if g
+        ):
+            useful.update(comp)
+    return sorted(useful)
+
+
+def _simulation(out: list[dict[int, int]], labels: list[int]) -> list[set[int]]:
+    """Direct simulation: ``r in sim[q]`` iff ``r`` simulates ``q``.
+
+    ``labels`` are bitmasks (acceptance, initiality) that ``r`` must include;
+    on the reversed graph this computes reverse (backward) simulation. Pairs
+    are refined with a worklist: when ``(q, r)`` is refuted, only pairs of
+    their predecessors are checked again.
+    """
+    n = len(out)
+    pred: list[set[int]] = [set() for _ in range(n)]
+    enabled = [0] * n
+    for q in range(n):
+        for d, g in out[q].items():
+            pred[d].add(q)
+            enabled[q] |= g
+    sim = [
+        {r for r in range(n) if not labels[q] & ~labels[r] and not enabled[q] & ~enabled[r]}
+        for q in range(n)
+    ]
+    work = deque((q, r) for q in range(n) for r in sorted(sim[q]) if r != q)
+    pending = set(work)
+    while work:
+        pair = work.popleft()
+        pending.discard(pair)
+        q, r = pair
+        if r not in sim[q]:
+            continue
+        out_r = out[r]
+        for p, g in out[q].items():
+            sim_p = sim[p]
+            cover = 0
+            for p2, g2 in out_r.items():
+                if p2 in sim_p:
+                    cover |= g2
+            if g & ~cover:
+                sim[q].discard(r)
+                for q2 in pred[q]:
+                    for r2 in pred[r]:
+                        if r2 != q2 and r2 in sim[q2] and (q2, r2) not in pending:
+                            pending.add((q2, r2))
+                            work.append((q2, r2))
+                break
+    return sim
+
+
+def _bisimulation(out: list[dict[int, int]], labels: list[int]) -> list[int]:
+    """Map each state to the smallest state bisimilar to it (partition refinement)."""
+    cls = labels[:]
+    count = len(set(cls))
+    while True:
+        sigs: dict[tuple, int] = {}
+        new = []
+        for q in range(len(out)):
+            merged: dict[int, int] = {}
+            for d, g in out[q].items():
+                merged[cls[d]] = merged.get(cls[d], 0) | g
+            new.append(sigs.setdefault((cls[q], tuple(sorted(merged.items()))), len(sigs)))
+        cls = new
+        if len(sigs) == count:
+            break
+        count = len(sigs)
+    first: dict[int, int] = {}
+    return [first.setdefault(c, q) for q, c in enumerate(cls)]
+
+
+def _classes(sim: list[set[int]]) -> list[int]:
+    """Map each state to the smallest state that it is simulation-equivalent to."""
+    return [min(r for r in sim[q] if q in sim[r]) for q in range(len(sim))]
+
+
+def _restrict(
+    init: int, out: list[dict[int, int]], acc: set[int], keep: list[int]
+) -> tuple[int, list[dict[int, int]], set[int]]:
+    """Renumber the kept states in BFS order from ``init`` and drop edges to others."""
+    kept = set(keep)
+    order = {init: 0}
+    queue = deque([init])
+    while queue:
+        q = queue.popleft()
+        for d in sorted(out[q]):
+            if d in kept and out[q][d] and d not in order:
+                order[d] = len(order)
+                queue.append(d)
+    new_out: list[dict[int, int]] = [{} for _ in order]
+    for q, i in order.items():
+        for d, g in out[q].items():
+            if d in order and g:
+                new_out[i][order[d]] = g
+    return 0, new_out, {order[q] for q in acc if q in order}
+
+
+def _reduce_sba(
+    out: list[dict[int, int]], acc: set[int]
+) -> tuple[list[dict[int, int]], set[int]]:
+    """Quotient by direct and reverse simulation, drop little-brother edges; repeat."""
+    init = 0
+    if len(out) > MAX_SIMULATION_STATES:
+        rep = _bisimulation(out, [int(q in acc) for q in range(len(out))])
+        quotient: list[dict[int, int]] = [{} for _ in out]
+        for q in set(rep):
+            for d, g in out[q].items():
+                quotient[q][rep[d]] = quotient[q].get(rep[d], 0) | g
+        init, out, acc = _restrict(rep[init], quotient, acc, _prune(rep[init], quotient, acc))
+    for _ in range(8):
+        if len(out) > MAX_SIMULATION_STATES:
+            break
+        size = (len(out), sum(len(o) for o in out))
+        # 1. direct simulation equivalence: keep the representative's edges
+        rep = _classes(_simulation(out, [int(q in acc) for q in range(len(out))]))
+        quotient = [{} for _ in out]
+        for q in set(rep):
+            for d, g in out[q].items():
+                quotient[q][rep[d]] = quotient[q].get(rep[d], 0) | g
+        init = rep[init]
+        init, out, acc = _restrict(init, quotient, acc, _prune(init, quotient, acc))
+        # 2. reverse simulation equivalence: union of the members' edges
+        inn: list[dict[int, int]] = [{} for _ in out]
+        for q, edges in enumerate(out):
+            for d, g in edges.items():
+                inn[d][q] = g
+        labels = [int(q in acc) | (2 if q == init else 0) for q in range(len(out))]
+        rep = _classes(_simulation(inn, labels))
+        quotient = [{} for _ in out]
+        for q, edges in enumerate(out):
+            for d, g in edges.items():
+                quotient[rep[q]][rep[d]] = quotient[rep[q]].get(rep[d], 0) | g
+        init = rep[init]
+        init, out, acc = _restrict(init, quotient, acc, _prune(init, quotient, acc))
+        # 3. little brothers: an edge to p is useless on letters that also lead to
+        # a state strictly simulating p
+        sim = _simulation(out, [int(q in acc) for q in range(len(out))])
+        pruned: list[dict[int, int]] = []
+        for q in range(len(out)):
+            edges = dict(out[q])
+            for p1 in out[q]:
+                for p2, g2 in out[q].items():
+                    if p2 != p1 and p2 in sim[p1] and p1 not in sim[p2]:
+                        edges[p1] &= ~g2
+            pruned.append({d: g for d, g in edges.items() if g})
+        init, out, acc = _restrict(init, pruned, acc, _prune(init, pruned, acc))
+        if (len(out), sum(len(o) for o in out)) == size:
+            break
+    return out, acc
+
+
+def _empty(aps: tuple[str, ...]) -> Buchi:
+    return Buchi(aps, 1, 0, frozenset(), (), backend="builtin")
+
+
+def translate_builtin(formula: Formula | str) -> Buchi:
+    """Translate an LTL formula to a state-based Büchi automaton, without Spot.
+
+    Parameters
+    ----------
+    formula : Formula or str
+        The formula; text is parsed with :func:`~hierlt.ltl.syntax.parse`.
+
+    Returns
+    -------
+    Buchi
+        An automaton accepting exactly the words that satisfy the formula;
+        ``aps`` are the formula's propositions (sorted), ``backend`` is
+        ``"builtin"``. An unsatisfiable formula gives one non-accepting state
+        without edges.
+    """
+    f = parse(formula) if isinstance(formula, str) else formula
+    if not isinstance(f, Formula):
+        raise InputError(f"expected a formula or its text, got {type(formula).__name__}")
+    aps = f.aps
+    builder = _Builder()
+    root = builder.convert(f)
+    if root is builder.false:
+        return _empty(aps)
+    tgba = _Generalized(*_tableau(builder, root))
+    if 0 not in tgba.useful:
+        return _empty(aps)
+    if len(aps) > MAX_SIMULATION_APS:
+        return _from_cubes(aps, tgba)
+    masks, full = _var_masks(len(aps))
+    index = {a: j for j, a in enumerate(aps)}
+    tables: dict[tuple[frozenset[str], frozenset[str]], int] = {}
+    for edges in tgba.out:
+        for _, pos, neg, _, _ in edges:
+            if (pos, neg) not in tables:
+                t = full
+                for p in pos:
+                    t &= masks[index[p]]
+                for q in neg:
+                    t &= full ^ masks[index[q]]
+                tables[(pos, neg)] = t
+    best: tuple[list[dict[int, int]], set[int]] | None = None
+    tries = (True, False) if tgba.has_levels() and len(tgba.out) <= 100 else (True,)
+    for enter_top in tries:
+        n, edges, acc = tgba.degeneralize(enter_top)
+        out: list[dict[int, int]] = [{} for _ in range(n)]
+        for src, k, dst, q in edges:
+            _, pos, neg, _, _ = tgba.out[q][k]
+            out[src][dst] = out[src].get(dst, 0) | tables[(pos, neg)]
+        init, out, acc = _restrict(0, out, acc, _prune(0, out, acc))
+        out, acc = _reduce_sba(out, acc)
+        log.debug("degeneralized (enter_top=%s): %d -> %d states", enter_top, n, len(out))
+        if best is None or (len(out), sum(map(len, out))) < (len(best[0]), sum(map(len, best[0]))):
+            best = (out, acc)
+    assert best is not None
+    out, acc = best
+    table_edges = tuple(
+        (q, Guard.from_truth_table(g, aps), d) for q in range(len(out)) for d, g in sorted(out[q].items())
+    )
+    return Buchi(aps, len(out), 0, frozenset(acc), table_edges, backend="builtin")
+
+
+def _from_cubes(aps: tuple[str, ...], tgba: _Generalized) -> Buchi:
+    """Assemble the automaton from cube guards, without reduction (many propositions)."""
+    n, edges, acc = tgba.degeneralize(True)
+    merged: dict[tuple[int, int], list[tuple[frozenset[str], frozenset[str]]]] = {}
+    for src, k, dst, q in edges:
+        _, pos, neg, _, _ = tgba.out[q][k]
+        cubes = merged.setdefault((src, dst), [])
+        if not any(p <= pos and m <= neg for p, m in cubes):
+            cubes[:] = [(p, m) for p, m in cubes if not (pos <= p and neg <= m)]
+            cubes.append((pos, neg))
+    out_edges = tuple(
+        (s, Guard(tuple(sorted(c, key=lambda x: (sorted(x[0]), sorted(x[1]))))), d)
+        for (s, d), c in sorted(merged.items())
+    )
+    return Buchi(aps, n, 0, frozenset(acc), out_edges, backend="builtin")
