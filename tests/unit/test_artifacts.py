@@ -1,0 +1,425 @@
+"""HDF5 artifacts: self-describing, versioned, atomically written; stage staleness.
+
+The atomicity tests kill a real writer process in the middle of a write
+(SIGKILL) or interrupt it (SIGINT, as Ctrl-C does) and check that the real
+file name holds either nothing or the previous complete artifact.
+"""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+import hierlt
+from hierlt import artifacts
+from hierlt.artifacts import ENCODING_VERSIONS, SCHEMA_VERSION, Meta, content_hash, read, summary, write
+from hierlt.errors import ArtifactError
+from hierlt.pipeline import Run
+from hierlt.problem import load_problem
+
+SHA = "ab" * 32
+
+
+def _payload() -> dict:
+    return {
+        "cost": 3.5,
+        "count": 7,
+        "ok": True,
+        "name": "office",
+        "pairs": [["p1", "p2"], ["p2", "p4"]],
+        "tuple": (1, 2),
+        "plan": {
+            "encoding-type": "hierlt.plan.lasso",
+            "encoding-version": "1.2",
+            "prefix": np.array(["p1", "p2"], dtype=object),
+            "unicode": np.array([["a", "bc"], ["d", "é"]]),
+            "empty_names": np.array([], dtype=object),
+            "weights": np.arange(6, dtype=float).reshape(2, 3),
+            "big": np.arange(10_000, dtype=np.int64),
+            "mask": np.array([True, False]),
+            "nested": {"deeper": {"x": np.int8(3), "values": np.array([1, 2], dtype=np.int16)}},
+        },
+    }
+
+
+@pytest.fixture()
+def written(tmp_path: Path) -> tuple[Path, dict]:
+    payload = _payload()
+    path = write(tmp_path / "out" / "plan.h5", payload, Meta("plan", SHA, "cd" * 32, "office"))
+    return path, payload
+
+
+# ---------------------------------------------------------------------------
+# Round trip and self-description
+# ---------------------------------------------------------------------------
+
+def test_round_trip(written) -> None:
+    path, payload = written
+    art = read(path, "plan")
+    p = art.payload
+    assert (p["cost"], p["count"], p["ok"], p["name"]) == (3.5, 7, True, "office")
+    assert p["pairs"] == [["p1", "p2"], ["p2", "p4"]] and p["tuple"] == [1, 2]
+    plan = p["plan"]
+    assert plan["prefix"].tolist() == ["p1", "p2"]
+    assert plan["unicode"].tolist() == [["a", "bc"], ["d", "é"]]
+    assert plan["empty_names"].shape == (0,)
+    np.testing.assert_array_equal(plan["weights"], payload["plan"]["weights"])
+    np.testing.assert_array_equal(plan["big"], payload["plan"]["big"])
+    assert plan["big"].dtype == np.int64 and plan["mask"].dtype == np.bool_
+    assert plan["nested"]["deeper"]["x"] == 3
+    assert plan["nested"]["deeper"]["values"].dtype == np.int16
+    assert art.meta == Meta("plan", SHA, "cd" * 32, "office")
+    assert art.content_sha256 == content_hash(payload)
+    # root provenance is not part of the payload
+    assert not {"hierlt-version", "content-sha256", "created"} & set(p)
+
+
+def test_order_of_groups_is_kept(tmp_path: Path) -> None:
+    """Groups read back in the order written (routes stay in the plan's pair order)."""
+    names = ["p4->p3", "p1->p2", "p3->p2", "p2->p4"]
+    tree = {"routes": {n: {"cells": np.zeros((2, 2), dtype=np.int64)} for n in names}}
+    path = write(tmp_path / "route.h5", tree, Meta("route", SHA))
+    assert list(read(path, "route").payload["routes"]) == ["encoding-type", "encoding-version",
+                                                           *names]
+
+
+def test_root_attributes_describe_the_file(written) -> None:
+    path, payload = written
+    with h5py.File(path, "r") as f:
+        a = dict(f.attrs)
+    assert a["encoding-type"] == "hierlt.plan"
+    assert a["encoding-version"] == ENCODING_VERSIONS["plan"]
+    assert a["hierlt-version"] == hierlt.__version__
+    assert a["schema-version"] == SCHEMA_VERSION
+    assert a["inputs-sha256"] == SHA and a["upstream-sha256"] == "cd" * 32
+    assert a["content-sha256"] == content_hash(payload)
+    assert a["problem"] == "office"
+    time.strptime(a["created"], "%Y-%m-%dT%H:%M:%S%z")
+
+
+def test_every_group_has_an_encoding(written) -> None:
+    path, _ = written
+    groups: dict[str, dict] = {}
+
+    def visit(name: str, obj) -> None:          # returning a value would stop the visit
+        if isinstance(obj, h5py.Group):
+            groups[name] = dict(obj.attrs)
+
+    with h5py.File(path, "r") as f:
+        f.visititems(visit)
+    assert set(groups) == {"plan", "plan/nested", "plan/nested/deeper"}
+    for name, attrs in groups.items():
+        assert attrs["encoding-type"].startswith("hierlt."), name
+        assert attrs["encoding-version"], name
+    assert groups["plan"]["encoding-type"] == "hierlt.plan.lasso"     # given in the payload
+    assert groups["plan"]["encoding-version"] == "1.2"
+    assert groups["plan/nested/deeper"]["encoding-type"] == "hierlt.plan.plan.nested.deeper"
+
+
+def test_large_datasets_are_compressed(written) -> None:
+    path, _ = written
+    with h5py.File(path, "r") as f:
+        assert f["plan/big"].compression == "gzip"
+        assert f["plan/weights"].compression is None
+
+
+def test_content_hash() -> None:
+    a = _payload()
+    assert content_hash(a) == content_hash(_payload())
+    assert content_hash(dict(reversed(list(a.items())))) == content_hash(a)   # key order
+    b = _payload()
+    b["plan"]["weights"] = b["plan"]["weights"].astype(np.float32)
+    assert content_hash(b) != content_hash(a)                                # dtype
+    c = _payload()
+    c["plan"]["weights"] = c["plan"]["weights"].reshape(3, 2)
+    assert content_hash(c) != content_hash(a)                                # shape
+    d = _payload()
+    d["cost"] = 3.25
+    assert content_hash(d) != content_hash(a)                                # value
+
+
+# ---------------------------------------------------------------------------
+# Reading: kinds, versions, broken files
+# ---------------------------------------------------------------------------
+
+def _set_attr(path: Path, key: str, value: str) -> None:
+    with h5py.File(path, "a") as f:
+        f.attrs[key] = value
+
+
+@pytest.mark.parametrize("version", ["2.0", "10.1", "x"], ids=["major-2", "major-10", "garbage"])
+def test_newer_major_version_is_refused(written, version: str) -> None:
+    path, _ = written
+    _set_attr(path, "encoding-version", version)
+    with pytest.raises(ArtifactError, match="written by a newer hierlt") as info:
+        read(path, "plan")
+    assert version in str(info.value) and info.value.exit_code == 2
+
+
+def test_newer_minor_version_is_read(written) -> None:
+    path, _ = written
+    _set_attr(path, "encoding-version", "1.9")
+    assert read(path, "plan").payload["cost"] == 3.5
+
+
+def test_unknown_kind_is_from_a_newer_hierlt(written) -> None:
+    path, _ = written
+    _set_attr(path, "encoding-type", "hierlt.hologram")
+    with pytest.raises(ArtifactError, match="written by a newer hierlt"):
+        read(path)
+
+
+def test_wrong_kind(written) -> None:
+    path, _ = written
+    with pytest.raises(ArtifactError, match="expected a route artifact, found plan"):
+        read(path, "route")
+    assert read(path).meta.kind == "plan"          # kind=None accepts any hierlt artifact
+
+
+def test_missing_artifact(tmp_path: Path) -> None:
+    with pytest.raises(ArtifactError, match="no such artifact"):
+        read(tmp_path / "plan.h5")
+
+
+def test_foreign_hdf5_file(tmp_path: Path) -> None:
+    path = tmp_path / "other.h5"
+    with h5py.File(path, "w") as f:
+        f["x"] = np.arange(3)
+    with pytest.raises(ArtifactError, match="not a hierlt artifact"):
+        read(path)
+    s = summary(path)                              # summary takes any HDF5 file
+    assert s["datasets"] == {"x": {"shape": [3], "dtype": "int64"}}
+
+
+@pytest.mark.parametrize("content", [b"", b"not hdf5 at all\n" * 100], ids=["empty", "text"])
+def test_not_an_hdf5_file(tmp_path: Path, content: bytes) -> None:
+    path = tmp_path / "plan.h5"
+    path.write_bytes(content)
+    with pytest.raises(ArtifactError, match="unreadable HDF5 artifact"):
+        read(path)
+    with pytest.raises(ArtifactError, match="not a readable HDF5 file"):
+        summary(path)
+
+
+def test_truncated_file(written, tmp_path: Path) -> None:
+    path, _ = written
+    cut = tmp_path / "cut.h5"
+    cut.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    with pytest.raises(ArtifactError):
+        read(cut)
+
+
+def test_summary(written) -> None:
+    path, _ = written
+    s = summary(path)
+    assert s["file"] == str(path)
+    assert s["attrs"]["encoding-type"] == "hierlt.plan"
+    assert s["attrs"]["content-sha256"] == read(path).content_sha256
+    assert s["groups"]["plan"]["encoding-type"] == "hierlt.plan.lasso"
+    assert s["datasets"]["plan/weights"] == {"shape": [2, 3], "dtype": "float64"}
+    assert "plan/nested/deeper/values" in s["datasets"]
+    with pytest.raises(ArtifactError, match="no such file"):
+        summary(path.with_name("nope.h5"))
+
+
+# ---------------------------------------------------------------------------
+# Atomic writes
+# ---------------------------------------------------------------------------
+
+def _temp_files(folder: Path) -> list[Path]:
+    return sorted(folder.glob(".*.tmp-*"))
+
+
+def test_write_leaves_no_temporary_file(written) -> None:
+    path, _ = written
+    assert _temp_files(path.parent) == []
+    assert sorted(p.name for p in path.parent.iterdir()) == ["plan.h5"]
+
+
+def test_overwrite_replaces_the_file(written) -> None:
+    path, _ = written
+    write(path, {"cost": 1.0}, Meta("plan", SHA))
+    assert read(path).payload == {"cost": 1.0}
+    assert _temp_files(path.parent) == []
+
+
+@pytest.mark.parametrize("error", [KeyboardInterrupt, RuntimeError], ids=["ctrl-c", "crash"])
+def test_failed_write_keeps_the_previous_file(written, monkeypatch, error) -> None:
+    path, _ = written
+    before = read(path).content_sha256
+    real = artifacts._write_tree
+
+    def half(group, tree, kind):
+        real(group, {"first": np.zeros(10)}, kind)
+        group.file.flush()
+        raise error("interrupted midway")
+
+    monkeypatch.setattr(artifacts, "_write_tree", half)
+    with pytest.raises(error):
+        write(path, {"cost": 99.0}, Meta("plan", SHA))
+    assert read(path).content_sha256 == before
+    assert _temp_files(path.parent) == []
+
+
+def test_failed_first_write_leaves_nothing(tmp_path: Path) -> None:
+    with pytest.raises(TypeError):
+        write(tmp_path / "plan.h5", {"bad": object()}, Meta("plan", SHA))
+    assert list(tmp_path.iterdir()) == []
+
+
+_WRITER = textwrap.dedent("""
+    import sys
+    import numpy as np
+    from hierlt import artifacts
+
+    path = sys.argv[1]
+    rng = np.random.default_rng(1)
+    # ~16 MB of incompressible data in 10 gzip datasets: the write takes about a second
+    payload = {"version": 2, "data": {f"d{k:02d}": rng.random(200_000) for k in range(10)}}
+    print(artifacts.content_hash(payload), flush=True)
+    artifacts.write(path, payload, artifacts.Meta("plan", "2" * 64))
+    print("done", flush=True)
+""")
+
+
+def _integrity(path: Path) -> str:
+    """Read an artifact, check its data against its recorded content hash, return the hash."""
+    art = read(path, "plan")
+    tree = {"version": art.payload["version"],
+            **({"data": {k: v for k, v in art.payload["data"].items()
+                         if not k.startswith("encoding-")}} if "data" in art.payload else {})}
+    assert content_hash(tree) == art.content_sha256, "data does not match its content hash"
+    return art.content_sha256
+
+
+@pytest.mark.parametrize(("sig", "previous"), [
+    (signal.SIGKILL, True), (signal.SIGKILL, False), (signal.SIGINT, True),
+], ids=["sigkill-over-previous", "sigkill-first-write", "sigint-over-previous"])
+def test_killed_writer_never_leaves_a_partial_artifact(tmp_path: Path, sig, previous: bool) -> None:
+    path = tmp_path / "plan.h5"
+    old = write(path, {"version": 1}, Meta("plan", "1" * 64)) and _integrity(path) if previous else None
+    child = subprocess.Popen([sys.executable, "-c", _WRITER, str(path)], stdout=subprocess.PIPE,
+                             text=True, cwd=tmp_path)
+    try:
+        new = child.stdout.readline().strip()              # the payload is built
+        assert len(new) == 64, new
+        tmp = path.with_name(f".{path.name}.tmp-{child.pid}")
+        deadline = time.monotonic() + 30
+        while not (tmp.exists() and tmp.stat().st_size > 1 << 20):   # > 1 MB written
+            assert child.poll() is None, "the writer ended before it could be interrupted"
+            assert time.monotonic() < deadline, "the writer never started writing"
+            time.sleep(0.002)
+        child.send_signal(sig)
+        # Python may swallow a KeyboardInterrupt raised inside a weakref callback or __del__
+        # ("Exception ignored in ..."); like a user pressing Ctrl-C again, repeat it, but
+        # only after the previous one had time to be handled.
+        while sig == signal.SIGINT and child.poll() is None and time.monotonic() < deadline:
+            try:
+                child.wait(timeout=0.5)
+            except subprocess.TimeoutExpired:
+                child.send_signal(sig)
+        rest = child.communicate(timeout=30)[0]
+    finally:
+        if child.poll() is None:
+            child.kill()
+            child.wait()
+    finished = "done" in rest
+    if sig == signal.SIGKILL:
+        assert child.returncode == -signal.SIGKILL
+        assert not finished, "the write completed before the kill; make the payload larger"
+    if finished:                                            # the interrupt came too late
+        assert _integrity(path) == new
+    elif previous:
+        assert _integrity(path) == old                      # the previous complete version
+    else:
+        assert not path.exists()                            # nothing under the real name
+    left = _temp_files(tmp_path)
+    if sig == signal.SIGKILL:
+        assert left == [tmp]                                # only the hidden temp file
+    else:
+        assert left == []                                   # Ctrl-C cleans up after itself
+
+
+# ---------------------------------------------------------------------------
+# Staleness of stage artifacts (pipeline.Run over these files)
+# ---------------------------------------------------------------------------
+
+@pytest.fixture()
+def office_run(tmp_path: Path, write_problem):
+    """A Run of an editable office copy whose notifications are collected."""
+    problem_file = write_problem(tmp_path)
+    messages: list[str] = []
+
+    def make(**fields) -> Run:
+        if fields:
+            write_problem(tmp_path, **fields)
+        messages.clear()
+        return Run(load_problem(problem_file), tmp_path / "out", notify=messages.append)
+
+    return make, messages
+
+
+def test_fresh_stale_and_force(office_run) -> None:
+    make, messages = office_run
+    run = make()
+    assert run.status("plan") == "missing" and run.status("route") == "missing"
+    run.route()                                            # needs plan.h5: runs it first
+    assert messages == [f"wrote {run.path('plan')}", f"wrote {run.path('route')}"]
+    assert run.status("plan") == run.status("route") == "fresh"
+    plan_attrs = read(run.path("plan")).attrs
+    route_attrs = read(run.path("route")).attrs
+    assert plan_attrs["inputs-sha256"] == run.problem.stage_hash("plan")
+    assert plan_attrs["upstream-sha256"] == ""
+    assert route_attrs["upstream-sha256"] == plan_attrs["content-sha256"]
+
+    run = make()
+    run.route()
+    assert messages == [f"using {run.path('plan')}", f"using {run.path('route')}"]
+
+    run = make(formula='"G F p2 & G F p3"')
+    assert run.status("plan") == "stale: the problem sections it depends on changed"
+    assert run.status("route").startswith("stale")
+    res = run.route()
+    assert messages[0] == "plan.h5 is stale: the problem sections it depends on changed; rerunning plan"
+    assert any(m.startswith("route.h5 is stale") and m.endswith("rerunning route") for m in messages)
+    assert run.status("route") == "fresh"
+    assert {tuple(k.split("->")) for k in res.routes} == set(run.plan().plan.pairs)
+    plan_attrs_after = read(run.path("plan")).attrs
+
+    run = make()
+    run.plan(force=True)
+    assert messages == [f"wrote {run.path('plan')}"]
+    # route.h5 is stale exactly when the rerun changed plan.h5's content hash (today it always
+    # does: plan.h5 records its run time)
+    changed = read(run.path("plan")).content_sha256 != plan_attrs_after["content-sha256"]
+    assert run.status("route") == ("stale: upstream plan.h5 changed" if changed else "fresh")
+
+
+def test_tau_does_not_make_the_plan_stale(office_run) -> None:
+    make, _ = office_run
+    make().route()
+    run = make(tau="3")
+    assert run.status("plan") == run.status("route") == "fresh"
+
+
+def test_newer_plan_file_is_rerun(office_run) -> None:
+    """An out-dir whose plan.h5 has a newer major encoding-version: the plan is stale (it
+    cannot be read) and is recomputed, with a message that says why."""
+    make, messages = office_run
+    run = make()
+    run.plan()
+    _set_attr(run.path("plan"), "encoding-version", "2.0")
+    run = make()
+    assert run.status("plan").startswith("stale: ")
+    assert "written by a newer hierlt" in run.status("plan")
+    run.plan()
+    assert "written by a newer hierlt" in messages[0] and messages[0].endswith("rerunning plan")
+    assert read(run.path("plan")).attrs["encoding-version"] == ENCODING_VERSIONS["plan"]

@@ -1,0 +1,235 @@
+"""The problem file: the office problem loads as the paper states it, and every
+kind of invalid file fails with one :class:`ProblemFileError` naming the file,
+the line and the field (the table of invalid files is ``BAD_PROBLEMS`` in
+tests/conftest.py, shared with the CLI tests)."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hierlt.errors import FormulaSyntaxError, InputError, ProblemFileError
+from hierlt.problem import STAGE_SECTIONS, Problem, load_problem, parse_problem
+
+# ---------------------------------------------------------------------------
+# The office problem
+# ---------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def office(office_path: Path) -> Problem:
+    return load_problem(office_path)
+
+
+def test_office_loads(office: Problem, office_path: Path) -> None:
+    assert office.name == "office"
+    assert office.path == str(office_path)
+    assert office.state_names == ("x", "y", "theta")
+    assert office.periodic.tolist() == [False, False, True]
+    np.testing.assert_allclose(office.state_lower, [0, 0, -np.pi])
+    np.testing.assert_allclose(office.state_upper, [33, 20, np.pi])
+    assert office.input_names == ("v", "omega")
+    assert office.disturbance_names == ("d1", "d2", "d3")
+    np.testing.assert_allclose(office.d_lower, [-0.05, -0.05, -0.03])
+    assert office.tau == 4.0
+    assert dict(office.dynamics) == {"x": "v*cos(theta) + d1", "y": "v*sin(theta) + d2",
+                                     "theta": "omega + d3"}
+    spec = office.spec
+    assert spec.formula == "G F p2 & G F p4 & F p3 & (!p3 U p4)"
+    assert (spec.start, spec.transitions, spec.beta, spec.backend) == ("p1", "all", 10.0, "auto")
+    assert spec.exclude == (("p1", "p3"), ("p1", "p4"))
+    syn = office.synthesis
+    assert syn.initial_split == (("theta", 4),)
+    assert syn.reorient_input == (("v", 0.0),)
+    assert syn.reorient_disturbance == (("d1", 0.0), ("d2", 0.0))
+    assert (syn.split, syn.valid_set, syn.max_iterations) == ("all", "projection", 500)
+    assert dataclasses.astuple(office.simulation) == (0, 2, 100)
+
+
+def test_office_workspace(office: Problem) -> None:
+    ws = office.workspace
+    assert ws.dims == ("x", "y") and ws.axes == (0, 1) and ws.cells == (20, 12)
+    # the map's first line is the top row: region k is the digit k
+    assert ws.regions == (("p1", (4, 1)), ("p2", (14, 1)), ("p3", (4, 10)), ("p4", (14, 10)))
+    assert ws.region_names == ("p1", "p2", "p3", "p4")
+    assert len(ws.obstacles) == 44
+    assert (9, 0) in ws.obstacles and (0, 7) in ws.obstacles and (12, 4) not in ws.obstacles
+    mask = ws.free_mask()
+    assert mask.shape == (20, 12) and mask.sum() == 20 * 12 - 44
+    np.testing.assert_allclose(ws.cell_size, [33 / 20, 20 / 12])
+    lo, hi = ws.cell_box((4, 1))
+    np.testing.assert_allclose(lo, [4 * 1.65, 20 / 12])
+    np.testing.assert_allclose(hi, [5 * 1.65, 40 / 12])
+    # a point on a shared facet goes to the upper cell; outside points leave [0, cells)
+    np.testing.assert_array_equal(ws.cell_of(np.array([[1.65, 0.1], [-0.1, 19.99], [33.0, 0]])),
+                                  [[1, 0], [-1, 11], [20, 0]])
+
+
+def test_office_input_set_in_product_order(office: Problem) -> None:
+    u = office.input_values
+    assert u.shape == (25, 2)
+    np.testing.assert_allclose(u[:2], [[-0.5, -0.3], [-0.5, -0.15]])   # last name fastest
+    np.testing.assert_allclose(u[-1], [0.5, 0.3])
+
+
+def test_problem_is_frozen(office: Problem) -> None:
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        office.tau = 1.0  # type: ignore[misc]
+
+
+def test_regions_and_obstacles_outside_the_map(tmp_path: Path, write_problem) -> None:
+    """Regions listed under workspace.regions follow the map's; a box obstacle covers cells."""
+    path = write_problem(tmp_path, ("spec:\n  formula", "  regions: {p5: [0, 0], kitchen: [19, 11]}\n"
+                                    "  obstacles: [[1, 1], {x: [0, 3.3], y: [15, 20]}]\nspec:\n"
+                                    "  formula"))
+    ws = load_problem(path).workspace
+    assert ws.region_names == ("p1", "p2", "p3", "p4", "p5", "kitchen")
+    assert ws.region_cells["kitchen"] == (19, 11)
+    assert (1, 1) in ws.obstacles
+    # x in [0, 3.3] is columns 0-1, y in [15, 20] is rows 9-11
+    assert {(i, j) for i in (0, 1) for j in (9, 10, 11)} <= ws.obstacles
+    assert (2, 9) not in ws.obstacles and (0, 8) not in ws.obstacles
+
+
+@pytest.mark.parametrize("expr", ["v*cos(theta) + d1", "exp(-x) * sin(y) + d1", "sqrt(1 + x**2) + d1",
+                                  "tanh(v) - atan(y) + d1", "x**3 / 5 + pi + d1"],
+                         ids=["cos", "exp-sin", "sqrt", "tanh-atan", "power-pi"])
+def test_smooth_dynamics_accepted(tmp_path: Path, write_problem, expr: str) -> None:
+    path = write_problem(tmp_path, ("x: v*cos(theta) + d1", f"x: {expr}"))
+    assert dict(load_problem(path).dynamics)["x"] == expr
+
+
+# ---------------------------------------------------------------------------
+# Stage hashes (staleness)
+# ---------------------------------------------------------------------------
+
+STAGES = tuple(STAGE_SECTIONS)
+
+
+@pytest.mark.parametrize(("edits", "fields", "changed"), [
+    ((("# The office case study", "# A comment that changed"),), {}, set()),
+    ((), {"formula": '"G F p2 & G F p4"'}, {"plan", "route", "sim"}),
+    ((), {"beta": "1"}, {"plan", "route", "sim"}),
+    ((), {"tau": "3.5"}, {"synth", "sim"}),
+    ((("max_iterations: 500", "max_iterations: 50"),), {}, {"synth", "sim"}),
+    ((("simulation: {seed: 0,", "simulation: {seed: 1,"),), {}, {"sim"}),
+    ((("theta: omega + d3", "theta: 2*omega + d3"),), {}, {"synth", "sim"}),
+    ((("spec:\n  formula", "routing: {obstacle_penalty: 2}\nspec:\n  formula"),), {},
+     {"plan", "route"}),
+    ((("  beta: 10", "  beta: 10.0"),), {}, set()),     # same value, other spelling
+], ids=["comment", "formula", "beta", "tau", "max-iterations", "seed", "dynamics", "penalty",
+        "same-value"])
+def test_stage_hash_tracks_its_sections(tmp_path: Path, office: Problem, write_problem, edits,
+                                        fields, changed) -> None:
+    other = load_problem(write_problem(tmp_path, *edits, **fields))
+    differs = {s for s in STAGES if other.stage_hash(s) != office.stage_hash(s)}
+    assert differs == changed
+    assert all(len(office.stage_hash(s)) == 64 for s in STAGES)
+
+
+# ---------------------------------------------------------------------------
+# Invalid problem files
+# ---------------------------------------------------------------------------
+
+def _check(err: ProblemFileError, bad_problem, path: Path, line: int) -> None:
+    assert err.field == bad_problem.field
+    assert err.line == line
+    assert err.file == str(path)
+    message = str(err)
+    head = f"{path}:{line}: " + (f"{bad_problem.field}: " if bad_problem.field else "")
+    assert message.startswith(head), message
+    for fragment in bad_problem.says:
+        assert fragment in message, f"{fragment!r} not in {message!r}"
+    if not bad_problem.multiline:
+        assert "\n" not in message
+    assert err.exit_code == 2
+
+
+def test_bad_problem_parse(tmp_path: Path, bad_problem, line_of) -> None:
+    path = bad_problem.write(tmp_path)
+    with pytest.raises(ProblemFileError) as info:
+        parse_problem(path.read_text(), file=str(path))
+    _check(info.value, bad_problem, path, line_of(path, bad_problem.at))
+
+
+def test_bad_problem_load(tmp_path: Path, bad_problem, line_of) -> None:
+    path = bad_problem.write(tmp_path)
+    with pytest.raises(ProblemFileError) as info:
+        load_problem(path)
+    _check(info.value, bad_problem, path, line_of(path, bad_problem.at))
+    assert isinstance(info.value, InputError) and isinstance(info.value, ValueError)
+
+
+def test_missing_file(tmp_path: Path) -> None:
+    path = tmp_path / "nope.yaml"
+    with pytest.raises(ProblemFileError) as info:
+        load_problem(path)
+    err = info.value
+    assert (err.file, err.line, err.field) == (str(path), None, None)
+    assert str(err) == f"{path}: no such file"
+
+
+@pytest.mark.parametrize("kind", ["directory", "not-utf8"])
+def test_unreadable_file(tmp_path: Path, kind: str) -> None:
+    path = tmp_path / "p.yaml"
+    if kind == "directory":
+        path.mkdir()
+    else:
+        path.write_bytes(b"name: caf\xe9\n")
+    with pytest.raises(ProblemFileError, match="cannot read") as info:
+        load_problem(path)
+    assert info.value.file == str(path)
+
+
+@pytest.mark.parametrize("text", ["", "# only a comment\n", "- a\n- b\n", "just text\n"],
+                         ids=["empty", "comment", "list", "scalar"])
+def test_top_level_not_a_mapping(text: str) -> None:
+    with pytest.raises(ProblemFileError, match="expected a mapping of sections") as info:
+        parse_problem(text, file="f.yaml")
+    assert info.value.line == 1
+
+
+def test_message_without_a_file(office_text: str) -> None:
+    with pytest.raises(ProblemFileError) as info:
+        parse_problem(office_text.replace("tau: 4 ", "tau: 0 "))
+    assert str(info.value) == "line 20: tau: the sampling period must be > 0, got 0"
+    assert info.value.file is None
+
+
+def test_formula_syntax_error_shows_the_column(tmp_path: Path, write_problem) -> None:
+    formula = "G F p2 & & F p4"
+    path = write_problem(tmp_path, formula=f'"{formula}"')
+    with pytest.raises(ProblemFileError) as info:
+        load_problem(path)
+    first, shown, caret = str(info.value).splitlines()
+    assert first.startswith(f"{path}:38: spec.formula: formula syntax error at column 10: ")
+    assert shown == f"  {formula}"
+    assert caret.strip() == "^" and caret.index("^") == shown.index(formula) + 9
+    cause = info.value.__cause__
+    assert isinstance(cause, FormulaSyntaxError)
+    assert (cause.formula, cause.column) == (formula, 9)
+
+
+def test_unknown_symbol_names_the_declared_ones(tmp_path: Path, write_problem) -> None:
+    path = write_problem(tmp_path, ("y: v*sin(theta) + d2", "y: v*sin(theta) + wind"))
+    with pytest.raises(ProblemFileError) as info:
+        load_problem(path)
+    msg = str(info.value)
+    assert info.value.field == "dynamics.y" and info.value.line == 18
+    assert "unknown symbol 'wind'" in msg
+    for name in ("d1", "omega", "theta", "v"):
+        assert f"'{name}'" in msg
+
+
+def test_error_classes() -> None:
+    err = ProblemFileError("bad", file="a.yaml", line=3, field="spec.start")
+    assert str(err) == "a.yaml:3: spec.start: bad"
+    assert (err.reason, err.exit_code) == ("bad", 2)
+    assert str(ProblemFileError("bad", file="a.yaml")) == "a.yaml: bad"
+    assert str(ProblemFileError("bad", line=2)) == "line 2: bad"
+    fse = FormulaSyntaxError("expected ')'", "F (a", 4)
+    assert str(fse).splitlines() == ["formula syntax error at column 5: expected ')'", "  F (a",
+                                     "      ^"]
