@@ -353,6 +353,7 @@ class Run:
         self.force = force
         self.notify = notify or (lambda msg: None)
         self._cache: dict[str, tuple[Any, str]] = {}
+        self._depth = 0  # nesting of stage calls: > 1 while running an upstream stage
 
     def path(self, stage: str) -> Path:
         return self.out / self.FILES[stage]
@@ -381,6 +382,15 @@ class Run:
                  from_tree: Callable[[Mapping[str, Any]], Any], force: bool) -> Any:
         if stage in self._cache and not force:
             return self._cache[stage][0]
+        self._depth += 1
+        try:
+            return self._load_or_compute(stage, compute, to_tree, from_tree, force)
+        finally:
+            self._depth -= 1
+
+    def _load_or_compute(self, stage: str, compute: Callable[[], Any],
+                         to_tree: Callable[[Any], dict],
+                         from_tree: Callable[[Mapping[str, Any]], Any], force: bool) -> Any:
         state = self.status(stage)
         if state == "fresh" and not force:
             art = artifacts.read(self.path(stage), stage)
@@ -388,8 +398,9 @@ class Run:
             value = from_tree(art.payload)
             self._cache[stage] = (value, art.content_sha256)
             return value
-        if not force:
-            self.notify(f"{self.FILES[stage]} is {state}; running {stage}")
+        if not force and (state != "missing" or self._depth > 1):  # say why, for upstream
+            verb = "running" if state == "missing" else "rerunning"
+            self.notify(f"{self.FILES[stage]} is {state}; {verb} {stage}")
         value = compute()
         self.save(stage, value, to_tree)
         return value

@@ -311,9 +311,13 @@ def test_killed_writer_never_leaves_a_partial_artifact(tmp_path: Path, sig, prev
     try:
         new = child.stdout.readline().strip()              # the payload is built
         assert len(new) == 64, new
-        tmp = path.with_name(f".{path.name}.tmp-{child.pid}")
         deadline = time.monotonic() + 30
-        while not (tmp.exists() and tmp.stat().st_size > 1 << 20):   # > 1 MB written
+
+        def written() -> bool:                                 # > 1 MB in the writer's temp file
+            tmps = list(path.parent.glob(f".{path.name}.tmp-{child.pid}-*"))
+            return bool(tmps) and tmps[0].exists() and tmps[0].stat().st_size > 1 << 20
+
+        while not written():
             assert child.poll() is None, "the writer ended before it could be interrupted"
             assert time.monotonic() < deadline, "the writer never started writing"
             time.sleep(0.002)
@@ -343,7 +347,9 @@ def test_killed_writer_never_leaves_a_partial_artifact(tmp_path: Path, sig, prev
         assert not path.exists()                            # nothing under the real name
     left = _temp_files(tmp_path)
     if sig == signal.SIGKILL:
-        assert left == [tmp]                                # only the hidden temp file
+        assert [t.name.startswith(f".{path.name}.tmp-{child.pid}-") for t in left] == [True]
+        write(path, {"version": 3}, Meta("plan", "3" * 64))  # the next writer removes the orphan
+        assert _temp_files(tmp_path) == []
     else:
         assert left == []                                   # Ctrl-C cleans up after itself
 
