@@ -26,6 +26,7 @@ test-slow: install
 
 demo: install
 	$(BIN)/hierltl simulate problems/office.yaml
+	$(BIN)/hierltl plot problems/office.yaml --route 'p3->p2' --runs 3 -o runs/office/p3-p2.png
 	$(BIN)/hierltl plot problems/office.yaml -o runs/office/mission.png
 
 bench: install

@@ -401,6 +401,102 @@ def verify(problem: ProblemArg, out_dir: OutOpt = None, as_json: JsonOpt = False
             raise VerificationFailed(f"route {bad[0]}: {certs[bad[0]].message}")
 
 
+def _parse_state(text: str, names: tuple[str, ...]):
+    return _parse_values(text, names, "--initial")
+
+
+@app.command()
+def simulate(
+    problem: ProblemArg, out_dir: OutOpt = None, force: ForceOpt = False,
+    runs: Annotated[int | None, typer.Option(help="Closed-loop runs (default "
+                                             "simulation.runs).")] = None,
+    seed: Annotated[int | None, typer.Option(help="Random seed (default simulation.seed).")] = None,
+    cycles: Annotated[int | None, typer.Option(help="Suffix cycles per run (default "
+                                               "simulation.cycles).")] = None,
+    initial: Annotated[str | None, typer.Option(help="Initial state, e.g. "
+                                                "'x=6,y=2.5,theta=0'.")] = None,
+    jobs: Annotated[int | None, typer.Option("--jobs", "-j", help="Processes for synthesis, "
+                                             "if it must run.")] = None,
+    as_json: JsonOpt = False, quiet: QuietOpt = False, debug: DebugOpt = False,
+) -> None:
+    """Closed loop of the true system under random disturbances, checked (sim.h5).
+
+    Runs plan, route and synthesize first where their artifacts are missing or stale.
+    """
+    with _guard(debug):
+        for name, v, lo in (("--runs", runs, 1), ("--seed", seed, 0), ("--cycles", cycles, 1)):
+            if v is not None and v < lo:
+                raise InputError(f"{name} must be >= {lo}")
+        run = _run(problem, out_dir, force, quiet, as_json)
+        init = _parse_state(initial, run.problem.state_names) if initial else None
+        bar, update = _progress_display(quiet or as_json)
+        synth = _synthesize_with(run, bar, update, jobs=jobs)
+        _raise_if_failed(synth)
+        res = run.simulate(force=force, runs=runs, seed=seed, cycles=cycles, initial=init)
+        c = res.counts
+        summary = {"success": res.success, "status": res.status, "message": res.message,
+                   "runs": c.runs, "runs_ok": c.runs_ok, "steps": c.steps,
+                   "counts": dict(c.__dict__), "file": str(run.path("sim"))}
+        if as_json:
+            _emit(summary)
+        elif not quiet:
+            t = Table(title="Closed loop", box=None)
+            t.add_column("check")
+            t.add_column("count", justify="right")
+            for key, value in c.__dict__.items():
+                t.add_row(key.replace("_", " "), str(value))
+            out.print(t)
+            mark = "[green]all checks hold[/]" if res.success else "[red]violations[/]"
+            out.print(f"{mark}: {c.runs_ok}/{c.runs} runs ok   [dim]wrote {run.path('sim')}[/]")
+        if not res.success:
+            raise VerificationFailed(res.message)
+
+
+def _synthesize_with(run: Any, bar: Any, update: Any, **kw: Any) -> Any:
+    if bar is not None:
+        with bar:
+            return run.synthesize(progress=update, **kw)
+    return run.synthesize(**kw)
+
+
+@app.command()
+def plot(
+    problem: ProblemArg,
+    out_dir: Annotated[Path | None, typer.Option("--out", help="Output folder of the run "
+                                                 "(default runs/<name>/).")] = None,
+    route_name: Annotated[str | None, typer.Option("--route", help="A route, e.g. 'p3->p2' "
+                                                   "(default: the whole mission).")] = None,
+    runs: Annotated[int, typer.Option("--runs", help="Trajectories to draw.")] = 1,
+    output: Annotated[Path | None, typer.Option("--output", "-o", help="PNG or SVG file "
+                                                "(default <out>/<route or mission>.png).")] = None,
+    debug: DebugOpt = False,
+) -> None:
+    """Draw the paper's figure: map, refined partition, valid symbols, trajectories."""
+    with _guard(debug):
+        from hierlt import plotting
+
+        if runs < 0:
+            raise InputError("--runs must be >= 0")
+        run = _run(problem, out_dir, False, True, False)
+        planned = run.plan()
+        routes = run.route()
+        synth = run.synthesize()
+        sim = run.simulation_on_disk() if runs > 0 else None
+        chosen = list(range(min(runs, len(sim.runs)))) if sim is not None else []
+        if route_name is not None:
+            if route_name not in synth.routes:
+                raise InputError(f"--route: no route {route_name!r}; the plan's routes are "
+                                 f"{', '.join(synth.routes)}")
+            fig = plotting.plot_route(run.problem, routes, synth, route_name, sim=sim,
+                                      run=chosen)
+        else:
+            fig = plotting.plot_mission(run.problem, planned.plan, routes, synth, sim=sim,
+                                        run=chosen)
+        default = (route_name or "mission").replace("->", "-") + ".png"
+        path = plotting.save(fig, output or run.out / default)
+        out.print(str(path))
+
+
 @app.command()
 def show(file: Annotated[Path, typer.Argument(help="A hierlt HDF5 artifact.")],
          as_json: JsonOpt = False, debug: DebugOpt = False) -> None:

@@ -460,6 +460,51 @@ class Run:
         shutil.rmtree(self.checkpoint_dir, ignore_errors=True)
         return res
 
+    def simulate(self, *, force: bool | None = None, runs: int | None = None,
+                 seed: int | None = None, cycles: int | None = None, initial: Any = None,
+                 progress: Callable[[int, int], None] | None = None) -> Any:
+        """The closed loop, loaded from ``sim.h5`` when fresh for these options.
+
+        ``runs``, ``seed`` and ``cycles`` override the problem's ``simulation``
+        section (and are part of the staleness hash); an ``initial`` state
+        always reruns.
+        """
+        from .simulation import SimulationResult
+
+        planned = self.plan(force=False)
+        routes = self.route(force=False)
+        synth = self.synthesize(force=False)
+        changes = {k: v for k, v in (("runs", runs), ("seed", seed), ("cycles", cycles))
+                   if v is not None}
+        problem = self.problem.with_simulation(**changes) if changes else self.problem
+        view = self if problem is self.problem else self._view(problem)
+        res = view._load_or(
+            "sim", lambda: simulate(problem, planned, routes, synth, initial=initial,
+                                    progress=progress),
+            lambda v: v.to_payload(), SimulationResult.from_payload,
+            (self.force if force is None else force) or initial is not None)
+        self._cache["sim"] = view._cache["sim"]
+        return res
+
+    def simulation_on_disk(self) -> Any:
+        """``sim.h5`` if it was made from the current controllers (whatever its run options)."""
+        from .simulation import SimulationResult
+
+        self.synthesize(force=False)
+        try:
+            art = artifacts.read(self.path("sim"), "sim")
+        except ArtifactError:
+            return None
+        if art.meta.upstream_sha256 != self._cache["synth"][1]:
+            return None
+        return SimulationResult.from_payload(art.payload)
+
+    def _view(self, problem: Problem) -> Run:
+        """The same folder and cache, seen with other problem options."""
+        other = Run(problem, self.out, force=self.force, notify=self.notify)
+        other._cache = self._cache
+        return other
+
     def verify(self) -> dict[str, Certificate]:
         """Re-check every route's controller stored in ``synth.h5``."""
         art = artifacts.read(self.path("synth"), "synth")

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from matplotlib.axes import Axes
@@ -65,7 +65,7 @@ def _rects(lo: np.ndarray, hi: np.ndarray) -> list[Rectangle]:
     return [Rectangle((a[0], a[1]), b[0] - a[0], b[1] - a[1]) for a, b in zip(lo, hi)]
 
 
-def _cell_boxes(problem: Problem, cells: Sequence[Sequence[int]]) -> tuple[np.ndarray, np.ndarray]:
+def _cell_boxes(problem: Problem, cells: Any) -> tuple[np.ndarray, np.ndarray]:
     ws = problem.workspace
     c = np.asarray(list(cells), dtype=float).reshape(-1, 2)
     lo = np.array(ws.lower) + c * ws.cell_size
@@ -173,8 +173,12 @@ def _trajectory(ax: Axes, problem: Problem, sim: Any, run: int, legs: Sequence[i
                        gid="violation", label=f"violation: {bad[0].kind}")
 
 
+def _runs(run: int | Sequence[int]) -> list[int]:
+    return [run] if isinstance(run, int | np.integer) else [int(i) for i in run]
+
+
 def plot_route(problem: Problem, routes: Any, synth: Any, name: str, sim: Any = None,
-               run: int = 0, ax: Axes | None = None) -> Figure:
+               run: int | Sequence[int] = 0, ax: Axes | None = None) -> Figure:
     """One route: map, refined partition (black), valid symbols (red), trajectory (green).
 
     Parameters
@@ -187,7 +191,8 @@ def plot_route(problem: Problem, routes: Any, synth: Any, name: str, sim: Any = 
     sim : SimulationResult, optional
         Adds the closed-loop trajectory of ``run`` over the first leg that
         drives this route.
-    run : int
+    run : int or sequence of int
+        The run (or runs) to draw.
     ax : matplotlib Axes, optional
         Draw into these axes (their figure is returned).
 
@@ -208,7 +213,7 @@ def plot_route(problem: Problem, routes: Any, synth: Any, name: str, sim: Any = 
     if ax is None:
         fig, ax = _new_figure(problem)
     else:
-        fig = ax.figure
+        fig = cast(Figure, ax.figure)
     _draw_map(ax, problem)
     cells = np.asarray(res.route)
     lo, hi = _cell_boxes(problem, cells)
@@ -235,10 +240,13 @@ def plot_route(problem: Problem, routes: Any, synth: Any, name: str, sim: Any = 
              f"{res.valid_symbols} valid ({res.status})")
     if sim is not None:
         legs = [i for i, m in enumerate(sim.mission) if m == name][:1]
+        chosen = _runs(run)
         if legs:
-            _trajectory(ax, problem, sim, run, legs, f"run {run}")
-            tr = sim.runs[run]
-            title += f"; run {run} {'ok' if tr.ok else 'FAILED'}"
+            for i in chosen:
+                _trajectory(ax, problem, sim, i, legs, f"run {i}")
+            bad = sum(not sim.runs[i].ok for i in chosen)
+            title += f"; {len(chosen)} run{'s' * (len(chosen) > 1)}, " + \
+                (f"{bad} FAILED" if bad else "all ok")
     ax.set_title(title, fontsize=10)
     handles, _ = ax.get_legend_handles_labels()
     if handles:
@@ -247,7 +255,7 @@ def plot_route(problem: Problem, routes: Any, synth: Any, name: str, sim: Any = 
 
 
 def plot_mission(problem: Problem, plan: Any, routes: Any, synth: Any, sim: Any = None,
-                 run: int = 0) -> Figure:
+                 run: int | Sequence[int] = 0) -> Figure:
     """The whole mission: all routes' cells shaded and one trajectory through prefix and suffix.
 
     Parameters
@@ -272,7 +280,9 @@ def plot_mission(problem: Problem, plan: Any, routes: Any, synth: Any, sim: Any 
 
     names = [route_name(p) for p in plan.pairs]
     for i, name in enumerate(names):
-        cells = routes.routes.get(name)
+        # the synthesized route: plan revision may have replaced the shortest one
+        cells = synth.routes[name].route if synth is not None and name in synth.routes \
+            else routes.routes.get(name)
         if cells is None:
             continue
         lo, hi = _cell_boxes(problem, cells)
@@ -288,9 +298,12 @@ def plot_mission(problem: Problem, plan: Any, routes: Any, synth: Any, sim: Any 
         total = sum(r.symbols for r in synth.routes.values())
         title += f"; {total} symbols"
     if sim is not None:
-        _trajectory(ax, problem, sim, run, None, f"run {run} ({sim.cycles} cycles)")
-        tr = sim.runs[run]
-        title += f"; run {run} {'ok' if tr.ok else 'FAILED'}"
+        chosen = _runs(run)
+        for i in chosen:
+            _trajectory(ax, problem, sim, i, None, f"run {i} ({sim.cycles} cycles)")
+        bad = sum(not sim.runs[i].ok for i in chosen)
+        title += f"; {len(chosen)} run{'s' * (len(chosen) > 1)}, " + \
+            (f"{bad} FAILED" if bad else "all ok")
     ax.set_title(title, fontsize=10)
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
     return fig

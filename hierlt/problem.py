@@ -263,6 +263,14 @@ class Problem:
         """Upper corner of D, shape (q,)."""
         return np.array([hi for _, _, hi in self.disturbance])
 
+    def with_simulation(self, **changes: Any) -> Problem:
+        """A copy with some :class:`SimulationConfig` fields changed (and hashed)."""
+        import dataclasses
+
+        sim = dataclasses.replace(self.simulation, **changes)
+        return dataclasses.replace(self, simulation=sim,
+                                   sections={**self.sections, "simulation": dict(sim.__dict__)})
+
     def section_hash(self, *names: str) -> str:
         """sha256 of the canonical JSON of the given (normalized) sections."""
         payload = json.dumps({n: self.sections.get(n) for n in names}, sort_keys=True,

@@ -791,7 +791,7 @@ class _Loop:
     def _tol(self, step: Any) -> np.ndarray:
         return self._columns(step)[2]
 
-    def _inside(self, step: Any, z: np.ndarray, dims: Sequence[int] | None = None) -> np.ndarray:
+    def _inside(self, step: Any, z: np.ndarray, dims: Any = None) -> np.ndarray:
         """Indices of the symbols of ``step`` whose closed box contains ``z`` (along ``dims``)."""
         lo, hi, tol = self._columns(step)
         dims = range(self.n) if dims is None else dims
@@ -841,7 +841,7 @@ class _Loop:
 
         def measure(j: int, li: int, k: int) -> None:
             cell = self.legs[li].route[k]
-            for b in np.flatnonzero(alive):
+            for b in np.flatnonzero(alive).tolist():
                 samples[b, j], sample_t[b, j] = z[b], t[b]
                 acc.samples_checked += 1
                 if not self.geo.in_z(z[b]):
@@ -858,7 +858,7 @@ class _Loop:
                 measure(j, li, k)
                 ctrl = np.full(B, -1, dtype=np.int64)
                 rot: list[tuple[int, np.ndarray]] = []
-                for b in np.flatnonzero(alive):
+                for b in np.flatnonzero(alive).tolist():
                     inside = self._inside(step, z[b])
                     good = inside[step.valid[inside]]
                     if len(good):
@@ -884,7 +884,7 @@ class _Loop:
                     self._control(act, ctrl[act], z, t, gens, acc)
                 acc.steps += len(act)
                 j += 1
-                for b in np.flatnonzero(acc.contact):
+                for b in np.flatnonzero(acc.contact).tolist():
                     acc.contacts += 1
                     if self.intersample:
                         acc.intersample_violations += 1
@@ -991,12 +991,13 @@ class _Loop:
             ia = np.flatnonzero(active)
             bs = runs_a[ia]
             d = np.empty((len(ia), len(self.dlo)))
-            for r, (i, b) in enumerate(zip(ia, bs)):
-                sig, pos = signals.get(int(i), (None, self.N))
-                if pos >= self.N:
+            for r, (i, b) in enumerate(zip(ia.tolist(), bs.tolist())):
+                entry = signals.get(int(i))
+                if entry is None or entry[1] >= self.N:
                     sig = disturbance_signal(gens[b], self.dlo, self.dhi, self.N).values
-                    sig = np.where(self.d_fix, self.d_val, sig)
-                    pos = 0
+                    sig, pos = np.where(self.d_fix, self.d_val, sig), 0
+                else:
+                    sig, pos = entry
                 d[r] = sig[pos]
                 signals[int(i)] = (sig, pos + 1)
             z0 = z[bs]
@@ -1026,22 +1027,22 @@ class _Loop:
             seg = np.stack([z0, z1])
             acc.contact[bs] |= self._dense_check(seg)
             z[bs], t[bs] = z1, tnew
-            for r, i in enumerate(ia):
+            for r, i in enumerate(ia.tolist()):
                 pts[i].append(z1[r])
                 tms[i].append(float(tnew[r]))
             elapsed += self.h
-            for r in np.flatnonzero(entered):
+            for r in np.flatnonzero(entered).tolist():
                 active[ia[r]] = False
                 done_at[ia[r]] = tnew[r] - start_t[ia[r]]
-            for r in np.flatnonzero(crossed & ~entered):  # drifted off: aim again
-                i = ia[r]
-                b = runs_a[i]
-                a = self._aim(z[b], step, over[int(b)])
+            for r in np.flatnonzero(crossed & ~entered).tolist():  # drifted off: aim again
+                i = int(ia[r])
+                b = int(runs_a[i])
+                a = self._aim(z[b], step, over[b])
                 if a is None:
                     active[i] = False
                 else:
                     tgt[i], aim_a[i], u_a[i] = a
-        for i, b in enumerate(runs_a):
+        for i, b in enumerate(runs_a.tolist()):
             if pts[i]:
                 acc.times[b].append(np.array(tms[i]))
                 acc.states[b].append(np.array(pts[i]))
@@ -1200,10 +1201,7 @@ def simulate(problem: Problem, plan: Any, routes: Any, synth: Any, *, runs: int 
             raise InputError(f"the plan's route {name} is not in the route set")
         if name not in synth.routes:
             raise InputError(f"the plan's route {name} has no synthesis result")
-        res = synth.routes[name]
-        if not np.array_equal(np.asarray(res.route), np.asarray(routes.routes[name])):
-            raise InputError(f"route {name}: the synthesis was made for another route")
-    common = dict(mission=tuple(names), prefix_legs=prefix_legs, prefix=tuple(plan.prefix),
+    common: dict[str, Any] = dict(mission=tuple(names), prefix_legs=prefix_legs, prefix=tuple(plan.prefix),
                   suffix=tuple(plan.suffix), formula=problem.spec.formula, seed=int(seed),
                   cycles=int(cycles), tau=tau, dense_dt=tau / substeps,
                   valid_set=problem.synthesis.valid_set, intersample=problem.synthesis.intersample,
@@ -1234,7 +1232,9 @@ def simulate(problem: Problem, plan: Any, routes: Any, synth: Any, *, runs: int 
     try:
         from .planning import observed_word
 
-        loop.planned = observed_word(plan, routes.pair_routes())
+        # the synthesized routes: plan revision may have replaced a shortest route
+        loop.planned = observed_word(plan, {tuple(n.split("->")): tuple(map(tuple, r.route.tolist()))
+                                            for n, r in synth.routes.items()})
     except Exception:  # noqa: BLE001 - information only
         loop.planned = None
     log.info("simulating %d runs of %d legs (%d steps, %d substeps per step)", runs, len(legs),

@@ -1,11 +1,11 @@
 """A pure-Python LTL to Büchi translator.
 
-The translation has four steps.
+The translation has five steps.
 
 1. **Rewriting.** The formula is put in negation normal form on hash-consed
    nodes while local equivalences are applied: constant folding, ``F F a =
    F a``, ``G G a = G a``, ``F G F a = G F a``, ``a U F b = F b``,
-   ``F a | F b = F(a | b)``, ``G a & G b = G(a & b)``, ``X true = true``, ...
+   ``G(a R b) = G b``, ``c & G(c & y) = G(c & y)``, ``X true = true``, ...
 2. **Tableau.** A tableau in the style of Gerth–Peled–Vardi–Wolper, built
    on transitions as in Couvreur's on-the-fly algorithm: a state is a
    formula (a conjunction of obligations); expanding it into the disjunctive
@@ -13,27 +13,35 @@ The translation has four steps.
    eventualities (``U``, ``F``, ``M``) it *postpones*; an eventuality's
    acceptance set holds the edges that do not postpone it. Terms subsumed
    by another term (weaker cube, fewer obligations and promises) are
-   dropped. The result is a transition-based generalized Büchi automaton.
+   dropped, and so are conjuncts of a state that do not change its terms.
+   The result is a transition-based generalized Büchi automaton.
 3. **Degeneralization.** SCC by SCC: states that cannot reach an accepting
    cycle are removed, acceptance sets trivially met inside an SCC are
    ignored there, and the usual counter (level) construction yields
    state-based Büchi acceptance; levels are only tracked inside accepting
-   SCCs.
-4. **Reduction.** Guards are handled as truth tables; states that
-   direct-simulate each other are merged, edges to "little brothers" are
-   removed and parallel edges are merged, until nothing changes. Guards are
-   finally written as irredundant sums of products.
+   SCCs (two choices of entry level are tried, the smaller result is kept).
+4. **Reduction.** Guards are handled as truth tables; states equivalent
+   under direct or reverse simulation are merged, edges to "little
+   brothers" are removed and parallel edges are merged, until nothing
+   changes.
+5. **Weak deterministic minimization.** For few propositions the subset
+   construction is tried: when the property is an obligation it gives a
+   weak deterministic automaton, which is minimized and used if it is not
+   larger. It is *verified* first, against the automaton and against the
+   automaton of the negation, so a wrong guess costs time, never
+   correctness.
 
-Step 4 needs truth tables over all propositions, so it is skipped for
-formulas with more than :data:`MAX_SIMULATION_APS` propositions (the
-automaton is then correct but larger).
+Guards are finally written as irredundant sums of products. Steps 4 and 5
+need truth tables over all propositions, so they are skipped for formulas
+with more than :data:`MAX_SIMULATION_APS` (resp. :data:`MAX_WDBA_APS`)
+propositions; the automaton is then correct but larger.
 """
 
 from __future__ import annotations
 
 import logging
 from collections import deque
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 
 from hierlt.errors import InputError
 from hierlt.ltl.automaton import Buchi, Guard, _sccs, _var_masks
@@ -145,18 +153,6 @@ class _Builder:
         absorbing, neutral = (self.false, self.true) if op == "&" else (self.true, self.false)
         if flat is None:
             return absorbing
-        # G a & G b = G(a & b), F a | F b = F(a | b), X a * X b = X(a * b)
-        merge = ("G", "X") if op == "&" else ("F", "X")
-        for m in merge:
-            group = [c for c in flat if c.op == m]
-            if len(group) > 1:
-                inner = self._nary(op, [c.args[0] for c in group])
-                merged = self.unary(m, inner)
-                flat.difference_update(group)
-                rest = self._flatten(op, [*flat, merged])
-                if rest is None:
-                    return absorbing
-                flat = rest
         # c & G(c & y) = G(c & y), c | F(c | y) = F(c | y): the G (F) node expands
         # its argument at every step, so c is redundant (the tableau is the same)
         wrapper = "G" if op == "&" else "F"
@@ -346,6 +342,8 @@ class _Builder:
 # Automaton construction
 # ----------------------------------------------------------------------------
 
+# An automaton with truth-table guards: state -> {dst: truth table of the guard}.
+_Table = list[dict[int, int]]
 # An edge of the generalized automaton: (src, pos, neg, dst, marks bitmask).
 _GEdge = tuple[int, frozenset[str], frozenset[str], int, int]
 
@@ -459,7 +457,7 @@ class _Generalized:
         return len(ids), edges, accepting
 
 
-def _prune(init: int, out: list[dict[int, int]], acc: set[int]) -> list[int]:
+def _prune(init: int, out: _Table, acc: set[int]) -> list[int]:
     """Return the states reachable from ``init`` that can reach an accepting cycle."""
     useful: set[int] = set()
     for comp in _sccs([init], lambda q: [d for d, g in out[q].items() if g]):
@@ -471,7 +469,7 @@ def _prune(init: int, out: list[dict[int, int]], acc: set[int]) -> list[int]:
     return sorted(useful)
 
 
-def _simulation(out: list[dict[int, int]], labels: list[int]) -> list[set[int]]:
+def _simulation(out: _Table, labels: list[int]) -> list[set[int]]:
     """Direct simulation: ``r in sim[q]`` iff ``r`` simulates ``q``.
 
     ``labels`` are bitmasks (acceptance, initiality) that ``r`` must include;
@@ -516,7 +514,7 @@ def _simulation(out: list[dict[int, int]], labels: list[int]) -> list[set[int]]:
     return sim
 
 
-def _bisimulation(out: list[dict[int, int]], labels: list[int]) -> list[int]:
+def _bisimulation(out: _Table, labels: list[int]) -> list[int]:
     """Map each state to the smallest state bisimilar to it (partition refinement)."""
     cls = labels[:]
     count = len(set(cls))
@@ -536,14 +534,23 @@ def _bisimulation(out: list[dict[int, int]], labels: list[int]) -> list[int]:
     return [first.setdefault(c, q) for q, c in enumerate(cls)]
 
 
+def _quotient(out: _Table, rep: list[int], union: bool) -> _Table:
+    """Merge each state into ``rep[state]``: with all members' edges, or the representative's."""
+    merged: _Table = [{} for _ in out]
+    for q in range(len(out)) if union else set(rep):
+        for d, g in out[q].items():
+            merged[rep[q]][rep[d]] = merged[rep[q]].get(rep[d], 0) | g
+    return merged
+
+
 def _classes(sim: list[set[int]]) -> list[int]:
     """Map each state to the smallest state that it is simulation-equivalent to."""
     return [min(r for r in sim[q] if q in sim[r]) for q in range(len(sim))]
 
 
 def _restrict(
-    init: int, out: list[dict[int, int]], acc: set[int], keep: list[int]
-) -> tuple[int, list[dict[int, int]], set[int]]:
+    init: int, out: _Table, acc: set[int], keep: list[int]
+) -> tuple[int, _Table, set[int]]:
     """Renumber the kept states in BFS order from ``init`` and drop edges to others."""
     kept = set(keep)
     order = {init: 0}
@@ -554,7 +561,7 @@ def _restrict(
             if d in kept and out[q][d] and d not in order:
                 order[d] = len(order)
                 queue.append(d)
-    new_out: list[dict[int, int]] = [{} for _ in order]
+    new_out: _Table = [{} for _ in order]
     for q, i in order.items():
         for d, g in out[q].items():
             if d in order and g:
@@ -562,47 +569,34 @@ def _restrict(
     return 0, new_out, {order[q] for q in acc if q in order}
 
 
-def _reduce_sba(
-    out: list[dict[int, int]], acc: set[int]
-) -> tuple[list[dict[int, int]], set[int]]:
-    """Quotient by direct and reverse simulation, drop little-brother edges; repeat."""
-    init = 0
+def _reduce_sba(out: _Table, acc: set[int]) -> tuple[_Table, set[int]]:
+    """Quotient by direct and reverse simulation, drop little-brother edges; repeat.
+
+    State 0 is initial, before and after.
+    """
+
+    def merge(rep: list[int], union: bool) -> tuple[_Table, set[int]]:
+        quotient = _quotient(out, rep, union)
+        _, new_out, new_acc = _restrict(rep[0], quotient, acc, _prune(rep[0], quotient, acc))
+        return new_out, new_acc
+
     if len(out) > MAX_SIMULATION_STATES:
-        rep = _bisimulation(out, [int(q in acc) for q in range(len(out))])
-        quotient: list[dict[int, int]] = [{} for _ in out]
-        for q in set(rep):
-            for d, g in out[q].items():
-                quotient[q][rep[d]] = quotient[q].get(rep[d], 0) | g
-        init, out, acc = _restrict(rep[init], quotient, acc, _prune(rep[init], quotient, acc))
+        return merge(_bisimulation(out, [int(q in acc) for q in range(len(out))]), union=False)
     for _ in range(8):
-        if len(out) > MAX_SIMULATION_STATES:
-            break
-        size = (len(out), sum(len(o) for o in out))
-        # 1. direct simulation equivalence: keep the representative's edges
-        rep = _classes(_simulation(out, [int(q in acc) for q in range(len(out))]))
-        quotient = [{} for _ in out]
-        for q in set(rep):
-            for d, g in out[q].items():
-                quotient[q][rep[d]] = quotient[q].get(rep[d], 0) | g
-        init = rep[init]
-        init, out, acc = _restrict(init, quotient, acc, _prune(init, quotient, acc))
-        # 2. reverse simulation equivalence: union of the members' edges
-        inn: list[dict[int, int]] = [{} for _ in out]
+        size = (len(out), sum(map(len, out)))
+        # 1. direct simulation equivalence (the representative's edges suffice)
+        out, acc = merge(_classes(_simulation(out, [int(q in acc) for q in range(len(out))])), False)
+        # 2. reverse simulation equivalence (all the members' edges are needed)
+        inn: _Table = [{} for _ in out]
         for q, edges in enumerate(out):
             for d, g in edges.items():
                 inn[d][q] = g
-        labels = [int(q in acc) | (2 if q == init else 0) for q in range(len(out))]
-        rep = _classes(_simulation(inn, labels))
-        quotient = [{} for _ in out]
-        for q, edges in enumerate(out):
-            for d, g in edges.items():
-                quotient[rep[q]][rep[d]] = quotient[rep[q]].get(rep[d], 0) | g
-        init = rep[init]
-        init, out, acc = _restrict(init, quotient, acc, _prune(init, quotient, acc))
-        # 3. little brothers: an edge to p is useless on letters that also lead to
-        # a state strictly simulating p
+        labels = [int(q in acc) | (2 if q == 0 else 0) for q in range(len(out))]
+        out, acc = merge(_classes(_simulation(inn, labels)), True)
+        # 3. little brothers: an edge to p is useless on the letters that also
+        # lead to a state strictly simulating p
         sim = _simulation(out, [int(q in acc) for q in range(len(out))])
-        pruned: list[dict[int, int]] = []
+        pruned: _Table = []
         for q in range(len(out)):
             edges = dict(out[q])
             for p1 in out[q]:
@@ -610,14 +604,206 @@ def _reduce_sba(
                     if p2 != p1 and p2 in sim[p1] and p1 not in sim[p2]:
                         edges[p1] &= ~g2
             pruned.append({d: g for d, g in edges.items() if g})
-        init, out, acc = _restrict(init, pruned, acc, _prune(init, pruned, acc))
-        if (len(out), sum(len(o) for o in out)) == size:
+        _, out, acc = _restrict(0, pruned, acc, _prune(0, pruned, acc))
+        if (len(out), sum(map(len, out))) == size or len(out) > MAX_SIMULATION_STATES:
             break
     return out, acc
 
 
 def _empty(aps: tuple[str, ...]) -> Buchi:
     return Buchi(aps, 1, 0, frozenset(), (), backend="builtin")
+
+
+# ----------------------------------------------------------------------------
+# Weak deterministic automata (obligation properties)
+# ----------------------------------------------------------------------------
+
+def _powerset(out: _Table, limit: int) -> tuple[_Table, list[frozenset[int]]] | None:
+    """Subset construction from state 0; ``None`` if it exceeds ``limit`` states."""
+    start = frozenset((0,))
+    ids = {start: 0}
+    subsets = [start]
+    dout: _Table = []
+    while len(dout) < len(subsets):
+        by_dst: dict[int, int] = {}
+        for q in subsets[len(dout)]:
+            for d, g in out[q].items():
+                by_dst[d] = by_dst.get(d, 0) | g
+        # split the enabled letters into blocks with the same successor set
+        enabled = 0
+        for g in by_dst.values():
+            enabled |= g
+        blocks: list[tuple[int, frozenset[int]]] = [(enabled, frozenset())]
+        for d, g in by_dst.items():
+            split = []
+            for letters, succ in blocks:
+                if letters & g:
+                    split.append((letters & g, succ | {d}))
+                if letters & ~g:
+                    split.append((letters & ~g, succ))
+            blocks = split
+        edges: dict[int, int] = {}
+        for letters, succ in blocks:
+            if succ not in ids:
+                if len(ids) >= limit:
+                    return None
+                ids[succ] = len(ids)
+                subsets.append(succ)
+            edges[ids[succ]] = letters
+        dout.append(edges)
+    return dout, subsets
+
+
+def _accepts_cycle(out: _Table, acc: set[int], starts: Iterable[int], cycle: list[int]) -> bool:
+    """Return whether the automaton accepts ``cycle^ω`` (letters as minterm numbers) from some start."""
+    k = len(cycle)
+
+    def succ(node: tuple[int, int]) -> list[tuple[int, int]]:
+        q, i = node
+        return [(d, (i + 1) % k) for d, g in out[q].items() if g >> cycle[i] & 1]
+
+    for comp in _sccs([(q, 0) for q in starts], succ):
+        if any(q in acc for q, _ in comp) and (len(comp) > 1 or comp[0] in succ(comp[0])):
+            return True
+    return False
+
+
+def _intersects(out1: _Table, acc1: set[int], out2: _Table, acc2: set[int]) -> bool:
+    """Return whether two Büchi automata (initial state 0) accept a common word."""
+
+    def succ(node: tuple[int, int]) -> list[tuple[int, int]]:
+        p, q = node
+        return [(d1, d2) for d1, g1 in out1[p].items() for d2, g2 in out2[q].items() if g1 & g2]
+
+    for comp in _sccs([(0, 0)], succ):
+        if (len(comp) > 1 or comp[0] in succ(comp[0])) and any(p in acc1 for p, _ in comp) and any(
+            q in acc2 for _, q in comp
+        ):
+            return True
+    return False
+
+
+def _wdba(
+    out: _Table, acc: set[int], n_aps: int, negation: Callable[[], tuple[_Table, set[int]] | None]
+) -> tuple[_Table, set[int]] | None:
+    """Try to replace the automaton by a minimized weak deterministic one.
+
+    The powerset automaton's SCCs are made accepting when one of their cycles
+    is accepted by the original automaton (exact for obligation properties,
+    Dax–Eisinger–Klaedtke 2007), then minimized like a DFA after a monotone
+    coloring of the SCCs (Löding 2001). The result is **verified** against the
+    automaton and against the automaton of the negation (``negation()``,
+    ``None`` if it is empty); ``None`` is returned if it is not equivalent or
+    the subset construction is too big.
+    """
+    power = _powerset(out, 4 * len(out) + 16)
+    if power is None:
+        return None
+    dout, subsets = power
+    n = len(dout)
+    comps = _sccs([0], lambda q: list(dout[q]))  # sinks first
+    color = [0] * n
+    for comp in comps:
+        members = set(comp)
+        base = max((color[d] for q in comp for d in dout[q] if d not in members), default=0)
+        if len(comp) == 1 and comp[0] not in dout[comp[0]]:
+            color[comp[0]] = base  # transient: any color that keeps the order
+            continue
+        # one cycle through comp[0] inside the SCC (BFS back to it)
+        root, parent = comp[0], {}
+        queue, found = deque([root]), None
+        while queue and found is None:
+            q = queue.popleft()
+            for d, g in dout[q].items():
+                if d == root:
+                    found = (q, g)
+                    break
+                if d in members and d not in parent:
+                    parent[d] = (q, g)
+                    queue.append(d)
+        assert found is not None
+        letters = [(found[1] & -found[1]).bit_length() - 1]
+        q = found[0]
+        while q != root:
+            q, g = parent[q]
+            letters.append((g & -g).bit_length() - 1)
+        accepting = _accepts_cycle(out, acc, subsets[root], letters[::-1])
+        c = base + ((base % 2) != (0 if accepting else 1))
+        for q in comp:
+            color[q] = c
+    rep = _bisimulation(dout, color)  # respects colors, so acceptance is kept
+    quotient = _quotient(dout, rep, union=False)
+    even = {q for q in set(rep) if color[q] % 2 == 0}
+    _, wout, wacc = _restrict(rep[0], quotient, even, sorted(set(rep)))
+    # verification: L(W) <= L(A) via the negation, L(A) <= L(W) via W's complement
+    neg = negation()
+    if neg is not None and _intersects(wout, wacc, *neg):
+        log.debug("WDBA candidate rejected: accepts a word of the negation")
+        return None
+    _, full = _var_masks(n_aps)
+    sink = len(wout)
+    cout: _Table = [dict(e) for e in wout] + [{sink: full}]
+    for q in range(len(wout)):
+        missing = full
+        for g in wout[q].values():
+            missing &= ~g
+        if missing:
+            cout[q][sink] = missing
+    cacc = {q for q in range(len(wout)) if q not in wacc} | {sink}
+    if _intersects(out, acc, cout, cacc):
+        log.debug("WDBA candidate rejected: misses a word of the automaton")
+        return None
+    _, wout, wacc = _restrict(0, wout, wacc, _prune(0, wout, wacc))
+    return wout, wacc
+
+
+# ----------------------------------------------------------------------------
+# Entry point
+# ----------------------------------------------------------------------------
+
+MAX_WDBA_APS = 10
+"""Largest proposition count for which the weak deterministic minimization is tried."""
+
+
+def _nba(
+    builder: _Builder, f: Formula, aps: tuple[str, ...], reduce: bool = True
+) -> tuple[_Table, set[int]] | _Generalized | None:
+    """Translate (and reduce); ``None`` if empty, the raw TGBA if there are too many APs."""
+    root = builder.convert(f)
+    if root is builder.false:
+        return None
+    tgba = _Generalized(*_tableau(builder, root))
+    if 0 not in tgba.useful:
+        return None
+    if len(aps) > MAX_SIMULATION_APS:
+        return tgba
+    masks, full = _var_masks(len(aps))
+    index = {a: j for j, a in enumerate(aps)}
+    tables: dict[tuple[frozenset[str], frozenset[str]], int] = {}
+    for edges in tgba.out:
+        for _, pos, neg, _, _ in edges:
+            if (pos, neg) not in tables:
+                t = full
+                for p in pos:
+                    t &= masks[index[p]]
+                for q in neg:
+                    t &= full ^ masks[index[q]]
+                tables[(pos, neg)] = t
+    best: tuple[_Table, set[int]] | None = None
+    tries = (True, False) if reduce and tgba.has_levels() and len(tgba.out) <= 100 else (True,)
+    for enter_top in tries:
+        n, edges, acc = tgba.degeneralize(enter_top)
+        out: _Table = [{} for _ in range(n)]
+        for src, k, dst, q in edges:
+            _, pos, neg, _, _ = tgba.out[q][k]
+            out[src][dst] = out[src].get(dst, 0) | tables[(pos, neg)]
+        _, out, acc = _restrict(0, out, acc, _prune(0, out, acc))
+        if reduce:
+            out, acc = _reduce_sba(out, acc)
+        log.debug("degeneralized (enter_top=%s): %d -> %d states", enter_top, n, len(out))
+        if best is None or (len(out), sum(map(len, out))) < (len(best[0]), sum(map(len, best[0]))):
+            best = (out, acc)
+    return best
 
 
 def translate_builtin(formula: Formula | str) -> Buchi:
@@ -641,41 +827,18 @@ def translate_builtin(formula: Formula | str) -> Buchi:
         raise InputError(f"expected a formula or its text, got {type(formula).__name__}")
     aps = f.aps
     builder = _Builder()
-    root = builder.convert(f)
-    if root is builder.false:
+    nba = _nba(builder, f, aps)
+    if nba is None:
         return _empty(aps)
-    tgba = _Generalized(*_tableau(builder, root))
-    if 0 not in tgba.useful:
-        return _empty(aps)
-    if len(aps) > MAX_SIMULATION_APS:
-        return _from_cubes(aps, tgba)
-    masks, full = _var_masks(len(aps))
-    index = {a: j for j, a in enumerate(aps)}
-    tables: dict[tuple[frozenset[str], frozenset[str]], int] = {}
-    for edges in tgba.out:
-        for _, pos, neg, _, _ in edges:
-            if (pos, neg) not in tables:
-                t = full
-                for p in pos:
-                    t &= masks[index[p]]
-                for q in neg:
-                    t &= full ^ masks[index[q]]
-                tables[(pos, neg)] = t
-    best: tuple[list[dict[int, int]], set[int]] | None = None
-    tries = (True, False) if tgba.has_levels() and len(tgba.out) <= 100 else (True,)
-    for enter_top in tries:
-        n, edges, acc = tgba.degeneralize(enter_top)
-        out: list[dict[int, int]] = [{} for _ in range(n)]
-        for src, k, dst, q in edges:
-            _, pos, neg, _, _ = tgba.out[q][k]
-            out[src][dst] = out[src].get(dst, 0) | tables[(pos, neg)]
-        init, out, acc = _restrict(0, out, acc, _prune(0, out, acc))
-        out, acc = _reduce_sba(out, acc)
-        log.debug("degeneralized (enter_top=%s): %d -> %d states", enter_top, n, len(out))
-        if best is None or (len(out), sum(map(len, out))) < (len(best[0]), sum(map(len, best[0]))):
-            best = (out, acc)
-    assert best is not None
-    out, acc = best
+    if isinstance(nba, _Generalized):
+        return _from_cubes(aps, nba)
+    out, acc = nba
+    if len(out) > 1 and len(aps) <= MAX_WDBA_APS:
+        negation = Formula("!", (f,))
+        weak = _wdba(out, acc, len(aps), lambda: _nba(builder, negation, aps, reduce=False))  # type: ignore[arg-type,return-value]
+        if weak is not None and len(weak[0]) <= len(out):
+            log.debug("weak deterministic automaton: %d -> %d states", len(out), len(weak[0]))
+            out, acc = weak
     table_edges = tuple(
         (q, Guard.from_truth_table(g, aps), d) for q in range(len(out)) for d, g in sorted(out[q].items())
     )
