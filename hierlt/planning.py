@@ -126,9 +126,12 @@ Pair = tuple[str, str]
 
 
 class _Automaton(Protocol):  # what plan() needs of hierlt.ltl.Buchi
-    n_states: int
-    initial: int
-    accepting: frozenset[int]
+    @property
+    def n_states(self) -> int: ...
+    @property
+    def initial(self) -> int: ...
+    @property
+    def accepting(self) -> frozenset[int]: ...
 
     def successors(self, q: int, letter: frozenset[str]) -> tuple[int, ...]: ...
 

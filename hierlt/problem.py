@@ -548,10 +548,10 @@ def _workspace(r: _Reader, raw: Any, state: tuple[StateVar, ...]) -> Workspace:
     for k, obs in enumerate(raw.get("obstacles") or []):
         opath = (*path, "obstacles", k)
         if isinstance(obs, list):
-            cell = tuple(_integer(r, (*opath, i), c, minimum=0) for i, c in enumerate(obs))
-            if len(cell) != len(dims) or not in_grid(cell):
+            ocell = tuple(_integer(r, (*opath, i), c, minimum=0) for i, c in enumerate(obs))
+            if len(ocell) != len(dims) or not in_grid(ocell):
                 raise r.fail(opath, f"obstacle cell {list(obs)} is outside the {list(cells_t)} grid")
-            obstacles.add(cell)
+            obstacles.add(ocell)
         elif isinstance(obs, dict):
             _check_keys(r, opath, obs, list(dims))
             ranges = [_interval(r, (*opath, d), obs[d]) if d in obs else (lo, hi)
@@ -662,7 +662,7 @@ def _values(r: _Reader, path: tuple[Any, ...], raw: Any, names: Sequence[str]) -
     return tuple((k, _number(r, (*path, k), v)) for k, v in raw.items())
 
 
-def _synthesis(r: _Reader, raw: Any, problem_names: dict[str, Sequence[str]],
+def _synthesis(r: _Reader, raw: Any, problem_names: Mapping[str, Sequence[str]],
                workspace: Workspace) -> SynthesisConfig:
     path = ("synthesis",)
     raw = _mapping(r, path, raw or {})
@@ -775,8 +775,8 @@ def parse_problem(text: str, *, file: str | None = None) -> Problem:
                                   dict(dynamics))
     except ProblemFileError as err:
         fld = err.field or "dynamics"
-        key = tuple(fld.split("."))
-        raise ProblemFileError(err.reason, file=file, line=r.line(key), field=fld) from err
+        fpath = tuple(fld.split("."))
+        raise ProblemFileError(err.reason, file=file, line=r.line(fpath), field=fld) from err
     except InputError as err:
         raise r.fail(("dynamics",), str(err)) from err
 

@@ -196,11 +196,13 @@ class StepPartition:
         index = np.array(list(itertools.product(*[range(k) for k in init])), dtype=np.int64)
         N, n = index.shape
         level = np.zeros((N, n), dtype=np.int64)
-        step = cls(tuple(int(c) for c in cell), lo, hi, init.copy(), level, index,
-                   *_boxes(lo, hi, init, level, index), np.zeros(N, dtype=np.int64),
-                   np.zeros(N, dtype=bool), np.full(N, -1, dtype=np.int64),
-                   *_pending(np.arange(N), n_inputs, n))
-        return step
+        blo, bhi = _boxes(lo, hi, init, level, index)
+        (pending, p_lo, p_hi, p_have, p_ok, p_seen, p_live, p_pt,
+         p_pthave) = _pending(np.arange(N), n_inputs, n)
+        return cls(tuple(int(c) for c in cell), lo, hi, init.copy(), level, index, blo, bhi,
+                   np.zeros(N, dtype=np.int64), np.zeros(N, dtype=bool),
+                   np.full(N, -1, dtype=np.int64), pending, p_lo, p_hi, p_have, p_ok, p_seen,
+                   p_live, p_pt, p_pthave)
 
     @property
     def size(self) -> int:
@@ -566,6 +568,7 @@ class _Refiner:
         """Nominal successors of the centres of pending rows under every input, (M, K, n)."""
         from .reach import flow
 
+        assert self.l3.dynamics is not None
         ids = step.pending[rows]
         M, K = len(self.l3.inputs), len(ids)
         z = np.tile((step.lower[ids] + step.upper[ids]) / 2, (M, 1))
@@ -649,9 +652,9 @@ class _Refiner:
         if self.l3.config.valid_set == "projection":
             # A symbol over positions that are all valid already cannot enlarge V_2D:
             # never check or split it again.
-            live = np.flatnonzero(step.p_live)
-            ids = step.pending[live]
-            step.p_live[live[self.coverage(k).covered(step.level[ids], step.index[ids])]] = False
+            alive = np.flatnonzero(step.p_live)
+            ids = step.pending[alive]
+            step.p_live[alive[self.coverage(k).covered(step.level[ids], step.index[ids])]] = False
         return True
 
     def snapshot(self, k: int, iterations: int, seconds: float) -> RefinerState:
