@@ -583,6 +583,15 @@ class _Refiner:
         e = 1e-6 * (1.0 + np.abs(pts))
         return self.target_ok(k, pts - e, pts + e)
 
+    def _depth(self, k: int, rlo: np.ndarray, rhi: np.ndarray) -> np.ndarray:
+        """How deep reach boxes (K, n) lie inside the next cell: the smallest margin to its
+        facets over the workspace dimensions, relative to the cell size, shape (K,)."""
+        tlo, thi = self.final_box if k + 1 == len(self.steps) else (
+            self.steps[k + 1].box_lower, self.steps[k + 1].box_upper)
+        ax = self.l3.axes
+        size = thi[ax] - tlo[ax]
+        return np.minimum((rlo[:, ax] - tlo[ax]) / size, (thi[ax] - rhi[:, ax]) / size).min(axis=1)
+
     def target_version(self, k: int) -> int:
         return self.steps[k + 1].version if k + 1 < len(self.steps) else 0
 
@@ -626,6 +635,8 @@ class _Refiner:
         else:
             cand = np.ones((len(rows), M), dtype=bool)
         choice = np.full(len(rows), -1)
+        robust = self.l3.config.control == "robust"
+        depth = np.full(len(rows), -np.inf)
         while True:
             live = cand.any(axis=1)
             if not live.any():
@@ -636,10 +647,16 @@ class _Refiner:
             todo = ~step.p_have[m, r]
             if todo.any():
                 self._compute(step, r[todo], m[todo])
-            ok = self.target_ok(k, step.p_lo[m, r], step.p_hi[m, r]) & step.p_ok[m, r]
-            choice[idx[ok]] = m[ok]
-            cand[idx[ok]] = False
-            cand[idx[~ok], m[~ok]] = False
+            rlo, rhi = step.p_lo[m, r], step.p_hi[m, r]
+            ok = self.target_ok(k, rlo, rhi) & step.p_ok[m, r]
+            cand[idx, m] = False
+            if robust:  # every valid input is looked at; keep the deepest inside sigma_{k+1}
+                better = ok & (self._depth(k, rlo, rhi) > depth[idx])
+                choice[idx[better]] = m[better]
+                depth[idx[better]] = self._depth(k, rlo[better], rhi[better])
+            else:  # the first valid input in U_a order, as in the paper
+                choice[idx[ok]] = m[ok]
+                cand[idx[ok]] = False
         hit = choice >= 0
         if not hit.any():
             return False

@@ -206,3 +206,30 @@ def test_revision_routes_keep_the_word(regions, formula, n_alts):
     for alt in alts:
         assert len(alt) > len(rs.routes["a->b"])
         assert (np.abs(np.diff(alt, axis=0)).sum(axis=1) == 1).all()  # a path in S_P
+
+
+def test_robust_control_picks_the_deepest_valid_input():
+    """With u in {0.6, ..., 1.4} and |d| <= 0.02, [a, b] goes exactly to
+    [a + u - 0.02, b + u + 0.02]. On the half [0.5, 1] both u = 0.6 (lands at
+    [1.08, 1.62], depth 0.08) and u = 0.8 ([1.28, 1.82], depth 0.18) are valid:
+    the paper's rule takes the first, robust the deeper one."""
+    import dataclasses
+
+    text = LINE.replace("u: [0.5, 1.0, 1.5]", "u: [0.6, 0.8, 1.0, 1.2, 1.4]") \
+        .replace("d: [-0.05, 0.05]", "d: [-0.02, 0.02]")
+    first = parse_problem(text, file="line.yaml")
+    robust = dataclasses.replace(first, synthesis=dataclasses.replace(first.synthesis,
+                                                                      control="robust"))
+    route = np.array([[0], [1], [2], [3]])
+    a, b = refine_route(Layer3(first), route), refine_route(Layer3(robust), route)
+    assert a.success and b.success and certify(robust, b.route, b.steps).ok
+    u = first.input_values[:, 0]
+    for k, step in enumerate(b.steps):
+        for lo, hi, c in zip(step.lower[:, 0], step.upper[:, 0], step.control, strict=True):
+            rlo, rhi = lo + u - 0.02, hi + u + 0.02  # the exact reach boxes
+            ok = (rlo >= k + 1) & (rhi <= k + 2)
+            depth = np.where(ok, np.minimum(rlo - (k + 1), (k + 2) - rhi), -np.inf)
+            assert c == np.argmax(depth)
+    halves = [np.argsort(s.lower[:, 0]) for s in a.steps]
+    assert [s.control[o].tolist() for s, o in zip(a.steps, halves, strict=True)] == [[3, 0]] * 3
+    assert [s.control[o].tolist() for s, o in zip(b.steps, halves, strict=True)] == [[3, 1]] * 3
