@@ -1,0 +1,88 @@
+"""synthesize, simulate and plot through the CLI: budgets, parallel jobs, the whole pipeline."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from cli.main import app
+
+TOY = Path(__file__).resolve().parents[2] / "problems" / "toy2d.yaml"
+
+
+@pytest.fixture()
+def runner() -> CliRunner:
+    try:
+        return CliRunner(mix_stderr=False)  # type: ignore[call-arg]
+    except TypeError:  # click >= 8.2 keeps stderr apart already
+        return CliRunner()
+
+
+def test_budget_runs_out_exit_1_and_partial_file(runner, tmp_path):
+    text = TOY.read_text().replace("max_iterations: 200", "max_iterations: 1")
+    problem = tmp_path / "toy.yaml"
+    problem.write_text(text)
+    res = runner.invoke(app, ["synthesize", str(problem), "--out", str(tmp_path / "o"),
+                              "--jobs", "1"])
+    assert res.exit_code == 1, res.output
+    line = res.stderr.strip().splitlines()[-1]
+    assert "no controller for route p1->p2" in line and "ran out of 1 iterations" in line
+    assert "cells where V stayed empty: [" in line and "Try a larger" in line
+    with h5py.File(tmp_path / "o" / "synth.h5") as f:  # the partial result is kept
+        g = f["routes/p1->p2"]
+        assert not g.attrs["success"] and g.attrs["status"] == "max_iterations"
+        assert len(g["steps"]) == len(g["route"]) - 1
+
+
+def test_results_do_not_depend_on_jobs(runner, tmp_path):
+    out = {}
+    for jobs in (1, 2):
+        d = tmp_path / f"j{jobs}"
+        res = runner.invoke(app, ["synthesize", str(TOY), "--out", str(d), "--jobs", str(jobs),
+                                  "--json"])
+        assert res.exit_code == 0, res.output
+        out[jobs] = d / "synth.h5"
+    with h5py.File(out[1]) as a, h5py.File(out[2]) as b:
+        assert list(a["routes"]) == list(b["routes"])
+        for name in a["routes"]:
+            for k in a[f"routes/{name}/steps"]:
+                for key in ("lower", "upper", "control", "valid"):
+                    np.testing.assert_array_equal(a[f"routes/{name}/steps/{k}/{key}"][()],
+                                                  b[f"routes/{name}/steps/{k}/{key}"][()])
+        assert a.attrs["content-sha256"] == b.attrs["content-sha256"]
+
+
+def test_pipeline_simulate_and_plot(runner, tmp_path):
+    d = tmp_path / "o"
+    res = runner.invoke(app, ["simulate", str(TOY), "--out", str(d), "--runs", "5", "--json"])
+    assert res.exit_code == 0, res.output
+    data = json.loads(res.stdout)
+    assert data["success"] and data["runs"] == 5 and data["counts"]["left_cell"] == 0
+    assert data["counts"]["formula_violations"] == 0
+    for stage in ("plan", "route", "synth", "sim"):
+        assert (d / f"{stage}.h5").exists()
+    res = runner.invoke(app, ["plot", str(TOY), "--out", str(d), "--route", "p1->p2",
+                              "--runs", "2", "-o", str(tmp_path / "r.svg")])
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "r.svg").read_text().lstrip().startswith("<?xml")
+    res = runner.invoke(app, ["plot", str(TOY), "--out", str(d), "--route", "p9->p1"])
+    assert res.exit_code == 2 and "no route 'p9->p1'" in res.stderr
+    # a second simulate with the same options loads sim.h5; other options rerun it
+    res = runner.invoke(app, ["simulate", str(TOY), "--out", str(d), "--runs", "5"])
+    assert res.exit_code == 0 and "using" in res.stderr and "sim.h5" in res.stderr
+    res = runner.invoke(app, ["simulate", str(TOY), "--out", str(d), "--runs", "3", "--json"])
+    assert res.exit_code == 0 and json.loads(res.stdout)["runs"] == 3
+
+
+def test_initial_state_option(runner, tmp_path):
+    d = tmp_path / "o"
+    res = runner.invoke(app, ["simulate", str(TOY), "--out", str(d), "--runs", "1",
+                              "--initial", "x=0.5,y=0.5", "--json"])
+    assert res.exit_code == 0, res.output
+    res = runner.invoke(app, ["simulate", str(TOY), "--out", str(d), "--initial", "x=0.5"])
+    assert res.exit_code == 2 and "missing y" in res.stderr
