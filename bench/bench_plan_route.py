@@ -14,6 +14,7 @@ from __future__ import annotations
 import statistics
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import networkx as nx
 import numpy as np
@@ -22,20 +23,6 @@ from hierlt.ltl import available_backends, translate
 from hierlt.planning import build_roi_system, plan
 from hierlt.routing import Grid, all_region_routes, route
 
-OFFICE_MAP = """\
-.........#..........
-....3....#....4.....
-.........#..........
-.........#..........
-######.#########.###
-....................
-....................
-############.#######
-.........#..........
-....................
-....1....#....2.....
-.........#..........
-"""
 OFFICE_FORMULA = "G F p2 & G F p4 & F p3 & (!p3 U p4)"
 SURVEILLANCE = " & ".join(f"G F r{i}" for i in range(1, 11)) + " & F r11 & (!r12 U r13)"
 
@@ -58,8 +45,14 @@ def once(fn: Callable[[], object]) -> tuple[object, float, float]:
     return out, time.perf_counter() - t, time.process_time() - c
 
 
+OFFICE = Path(__file__).resolve().parents[1] / "problems" / "office.yaml"
+
+
 def office() -> tuple[Grid, dict[str, tuple[int, int]]]:
-    rows = OFFICE_MAP.strip("\n").splitlines()
+    import yaml
+
+    office_map = yaml.safe_load(OFFICE.read_text())["workspace"]["map"]
+    rows = office_map.strip("\n").splitlines()
     obstacles, regions = set(), {}
     for k, line in enumerate(rows):
         for x, ch in enumerate(line):

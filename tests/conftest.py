@@ -87,6 +87,31 @@ def office_path() -> Path:
 
 
 @pytest.fixture(scope="session")
+def office_map(office_path: Path) -> str:
+    """The office's character map, read with plain yaml from problems/office.yaml."""
+    import yaml
+
+    return yaml.safe_load(office_path.read_text())["workspace"]["map"]
+
+
+@pytest.fixture(scope="session")
+def office_grid(office_map: str):
+    """(Grid, regions) of the office, parsed from its map without the problem loader:
+    first line = top row, '#' obstacle, digit k = region pk."""
+    from hierlt.routing import Grid
+
+    rows = office_map.strip("\n").splitlines()
+    obstacles, regions = set(), {}
+    for k, line in enumerate(rows):
+        for x, ch in enumerate(line):
+            if ch == "#":
+                obstacles.add((x, len(rows) - 1 - k))
+            elif ch.isdigit():
+                regions[f"p{ch}"] = (x, len(rows) - 1 - k)
+    return Grid((len(rows[0]), len(rows)), frozenset(obstacles)), dict(sorted(regions.items()))
+
+
+@pytest.fixture(scope="session")
 def office_text() -> str:
     return OFFICE.read_text(encoding="utf-8")
 

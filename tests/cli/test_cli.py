@@ -193,13 +193,13 @@ def _bfs_length(free, src, dst) -> int:
     return seen[dst]
 
 
-def test_route_json(office_path: Path, office_out: Path) -> None:
+def test_route_json(office_path: Path, office_out: Path, office_map: str) -> None:
     data = json.loads(ok(invoke("route", office_path, "--out", office_out, "--json")).stdout)
     routes = data["routes"]
     assert list(routes) == ["p1->p2", "p2->p4", "p4->p3", "p3->p2", "p4->p2"]  # plan order
     assert data["file"] == str(office_out / "route.h5")
     check = json.loads(ok(invoke("check", office_path, "--json")).stdout)
-    walls = {(i, 11 - k) for k, row in enumerate(OFFICE_MAP.splitlines()) for i, ch in enumerate(row)
+    walls = {(i, 11 - k) for k, row in enumerate(office_map.splitlines()) for i, ch in enumerate(row)
              if ch == "#"}
     assert len(walls) == check["obstacles"]
     regions = {n: tuple(c) for n, c in check["regions"].items()}
@@ -216,20 +216,6 @@ def test_route_json(office_path: Path, office_out: Path) -> None:
         assert len(cells) - 1 == _bfs_length(free, regions[a], regions[b]), name   # shortest
 
 
-OFFICE_MAP = """\
-.........#..........
-....3....#....4.....
-.........#..........
-.........#..........
-######.#########.###
-....................
-....................
-############.#######
-.........#..........
-....................
-....1....#....2.....
-.........#..........
-"""
 
 
 def test_route_text(office_path: Path, office_out: Path) -> None:

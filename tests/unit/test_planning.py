@@ -18,34 +18,8 @@ from hierlt.planning import (
 )
 from hierlt.routing import Grid, all_region_routes
 
-OFFICE_MAP = """\
-.........#..........
-....3....#....4.....
-.........#..........
-.........#..........
-######.#########.###
-....................
-....................
-############.#######
-.........#..........
-....................
-....1....#....2.....
-.........#..........
-"""
 OFFICE_FORMULA = "G F p2 & G F p4 & F p3 & (!p3 U p4)"
 OFFICE_EXCLUDE = [["p1", "p3"], ["p1", "p4"]]
-
-
-def parse_map(text: str) -> tuple[Grid, dict[str, tuple[int, int]]]:
-    rows = text.strip("\n").splitlines()
-    obstacles, regions = set(), {}
-    for k, line in enumerate(rows):
-        for x, ch in enumerate(line):
-            if ch == "#":
-                obstacles.add((x, len(rows) - 1 - k))
-            elif ch.isdigit():
-                regions[f"p{ch}"] = (x, len(rows) - 1 - k)
-    return Grid((len(rows[0]), len(rows)), frozenset(obstacles)), dict(sorted(regions.items()))
 
 
 def cube(*pos: str, neg: tuple[str, ...] = ()) -> Guard:
@@ -66,8 +40,8 @@ def office_automaton() -> Buchi:
 
 
 @pytest.fixture(scope="module")
-def office():
-    grid, regions = parse_map(OFFICE_MAP)
+def office(office_grid):
+    grid, regions = office_grid
     routes = all_region_routes(grid, regions)
     roi = build_roi_system(regions, routes, "all", OFFICE_EXCLUDE, grid=grid)
     return grid, regions, routes, roi

@@ -17,39 +17,10 @@ from hierlt.routing import (
     route_cost,
 )
 
-OFFICE_MAP = """\
-.........#..........
-....3....#....4.....
-.........#..........
-.........#..........
-######.#########.###
-....................
-....................
-############.#######
-.........#..........
-....................
-....1....#....2.....
-.........#..........
-"""
-
-
-def parse_map(text: str) -> tuple[Grid, dict[str, tuple[int, int]]]:
-    """First line = top row; '#' obstacle, digit k = region pk."""
-    rows = text.strip("\n").splitlines()
-    obstacles, regions = set(), {}
-    for k, line in enumerate(rows):
-        y = len(rows) - 1 - k
-        for x, ch in enumerate(line):
-            if ch == "#":
-                obstacles.add((x, y))
-            elif ch.isdigit():
-                regions[f"p{ch}"] = (x, y)
-    return Grid((len(rows[0]), len(rows)), frozenset(obstacles)), dict(sorted(regions.items()))
-
 
 @pytest.fixture(scope="module")
-def office():
-    return parse_map(OFFICE_MAP)
+def office(office_grid):
+    return office_grid
 
 
 def is_path(grid: Grid, r) -> bool:
@@ -58,10 +29,10 @@ def is_path(grid: Grid, r) -> bool:
     )
 
 
-def test_office_regions_parsed(office):
+def test_office_regions_parsed(office, office_map):
     grid, regions = office
     assert regions == {"p1": (4, 1), "p2": (14, 1), "p3": (4, 10), "p4": (14, 10)}
-    assert len(grid.obstacles) == OFFICE_MAP.count("#") == 19 + 18 + 7
+    assert len(grid.obstacles) == office_map.count("#") == 19 + 18 + 7
     assert {(9, 2), (12, 4), (6, 7), (16, 7)}.isdisjoint(grid.obstacles)  # the doors
 
 
