@@ -431,6 +431,8 @@ def simulate(
         init = _parse_state(initial, run.problem.state_names) if initial else None
         bar, update = _progress_display(quiet or as_json)
         synth = _synthesize_with(run, bar, update, jobs=jobs)
+        if not (quiet or as_json):
+            out.print(_synth_table(synth))
         _raise_if_failed(synth)
         res = run.simulate(force=force, runs=runs, seed=seed, cycles=cycles, initial=init)
         c = res.counts

@@ -18,8 +18,20 @@ mode, valid positions (some valid symbol over them, any value of the other
 dimensions) in ``projection`` mode (the paper's V_2D). Step ``r`` is valid
 everywhere.
 
-Reach boxes are computed lazily, input by input, in vectorized batches, and
-cached per (symbol, input); splitting a symbol computes only its children.
+Beyond the paper, three things keep the work small without changing the
+answer:
+
+- Reach boxes are computed lazily, in vectorized rounds: every symbol tries
+  its next candidate input in U_a order, and boxes are cached per (symbol,
+  input) for the symbols still invalid. Splitting computes only the children,
+  and a symbol is rechecked only when the valid set of the next step grew.
+- An input is a candidate only if the nominal successor of the symbol's
+  centre lands on a valid place: the reach box contains that point, so
+  otherwise the box cannot be valid either.
+- In ``projection`` mode, a symbol over positions that are all valid already
+  is retired (never checked or split again): it cannot enlarge V_2D. The
+  route is solved when V_2D covers the first cell, since the system
+  re-orients at the first sampling instant as at every other.
 """
 
 from __future__ import annotations
@@ -45,6 +57,8 @@ __all__ = [
     "RefinerState",
     "refine_route",
     "Coverage",
+    "tube_admissible",
+    "make_reach",
 ]
 
 log = logging.getLogger(__name__)
