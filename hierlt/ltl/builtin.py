@@ -102,13 +102,28 @@ def _entails(eds: list[_Term], ecs: list[_Term]) -> bool:
     )
 
 
+def _support(terms: list[_Term]) -> tuple[set[str], set[_Node]]:
+    aps: set[str] = set()
+    nodes: set[_Node] = set()
+    for p, n, x, r in terms:
+        aps.update(p, n)
+        nodes.update(x, r)
+    return aps, nodes
+
+
 def _product(xs: list[_Term], ys: list[_Term]) -> list[_Term]:
+    """Return the reduced conjunction of two reduced term lists."""
     out = []
     for p1, n1, x1, r1 in xs:
         for p2, n2, x2, r2 in ys:
             pos, neg = p1 | p2, n1 | n2
             if pos.isdisjoint(neg):
                 out.append((pos, neg, x1 | x2, r1 | r2))
+    # Over disjoint supports, a term of the product subsumes another only if
+    # both of its parts do: the product of reduced lists is reduced.
+    (ax, nx), (ay, ny) = _support(xs), _support(ys)
+    if ax.isdisjoint(ay) and nx.isdisjoint(ny):
+        return out
     return _reduce(out)
 
 
@@ -307,9 +322,9 @@ class _Builder:
         elif op == "f":
             out = []
         elif op == "ap":
-            out = [(frozenset((node.name,)), _EMPTY, _EMPTY, _EMPTY)]
+            out = [(frozenset((str(node.name),)), _EMPTY, _EMPTY, _EMPTY)]
         elif op == "nap":
-            out = [(_EMPTY, frozenset((node.name,)), _EMPTY, _EMPTY)]
+            out = [(_EMPTY, frozenset((str(node.name),)), _EMPTY, _EMPTY)]
         elif op == "&":
             out = [_ONE]
             for a in args:
@@ -777,24 +792,17 @@ def _nba(
         return None
     if len(aps) > MAX_SIMULATION_APS:
         return tgba
-    masks, full = _var_masks(len(aps))
-    index = {a: j for j, a in enumerate(aps)}
-    tables: dict[tuple[frozenset[str], frozenset[str]], int] = {}
-    for edges in tgba.out:
-        for _, pos, neg, _, _ in edges:
-            if (pos, neg) not in tables:
-                t = full
-                for p in pos:
-                    t &= masks[index[p]]
-                for q in neg:
-                    t &= full ^ masks[index[q]]
-                tables[(pos, neg)] = t
+    tables = {
+        (pos, neg): Guard(((pos, neg),)).to_truth_table(aps)
+        for state_edges in tgba.out
+        for _, pos, neg, _, _ in state_edges
+    }
     best: tuple[_Table, set[int]] | None = None
     tries = (True, False) if reduce and tgba.has_levels() and len(tgba.out) <= 100 else (True,)
     for enter_top in tries:
-        n, edges, acc = tgba.degeneralize(enter_top)
+        n, sba_edges, acc = tgba.degeneralize(enter_top)
         out: _Table = [{} for _ in range(n)]
-        for src, k, dst, q in edges:
+        for src, k, dst, q in sba_edges:
             _, pos, neg, _, _ = tgba.out[q][k]
             out[src][dst] = out[src].get(dst, 0) | tables[(pos, neg)]
         _, out, acc = _restrict(0, out, acc, _prune(0, out, acc))
@@ -834,8 +842,13 @@ def translate_builtin(formula: Formula | str) -> Buchi:
         return _from_cubes(aps, nba)
     out, acc = nba
     if len(out) > 1 and len(aps) <= MAX_WDBA_APS:
-        negation = Formula("!", (f,))
-        weak = _wdba(out, acc, len(aps), lambda: _nba(builder, negation, aps, reduce=False))  # type: ignore[arg-type,return-value]
+
+        def negation() -> tuple[_Table, set[int]] | None:
+            neg = _nba(builder, Formula("!", (f,)), aps, reduce=False)
+            assert not isinstance(neg, _Generalized)  # few propositions
+            return neg
+
+        weak = _wdba(out, acc, len(aps), negation)
         if weak is not None and len(weak[0]) <= len(out):
             log.debug("weak deterministic automaton: %d -> %d states", len(out), len(weak[0]))
             out, acc = weak

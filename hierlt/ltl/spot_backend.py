@@ -66,7 +66,7 @@ def _bdd_cubes(cond: Any, var_ap: dict[int, str]) -> list[tuple[frozenset[str], 
     import buddy
 
     cubes: list[tuple[frozenset[str], frozenset[str]]] = []
-    stack = [(cond, frozenset(), frozenset())]
+    stack: list[tuple[Any, frozenset[str], frozenset[str]]] = [(cond, frozenset(), frozenset())]
     while stack:
         b, pos, neg = stack.pop()
         if b == buddy.bddfalse:

@@ -420,4 +420,7 @@ def parse(text: str) -> Formula:
     """
     if not isinstance(text, str):
         raise FormulaSyntaxError(f"expected a string, got {type(text).__name__}", str(text), 0)
-    return _Parser(text).parse()
+    try:
+        return _Parser(text).parse()
+    except RecursionError:
+        raise FormulaSyntaxError("formula nested too deeply", text, 0) from None
