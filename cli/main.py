@@ -38,6 +38,22 @@ QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="Print only errors
 DebugOpt = Annotated[bool, typer.Option("--debug", help="Show tracebacks.")]
 
 
+def _version(value: bool) -> None:
+    if value:
+        from hierlt import __version__
+        from hierlt.ltl import available_backends
+
+        out.print(f"hierltl {__version__} (LTL backends: {', '.join(available_backends())})")
+        raise typer.Exit()
+
+
+@app.callback()
+def _main(version: Annotated[bool, typer.Option("--version", callback=_version, is_eager=True,
+                                                help="Print the version and exit.")] = False,
+          ) -> None:
+    """Provably correct controllers for nonlinear systems under LTL specifications."""
+
+
 @contextmanager
 def _guard(debug: bool) -> Iterator[None]:
     """Turn the library's errors into one line on stderr and an exit code."""
