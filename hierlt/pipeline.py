@@ -476,7 +476,7 @@ class Run:
         synth = self.synthesize(force=False)
         changes = {k: v for k, v in (("runs", runs), ("seed", seed), ("cycles", cycles))
                    if v is not None}
-        problem = self.problem.with_simulation(**changes) if changes else self.problem
+        problem = self.problem.with_changes("simulation", **changes) if changes else self.problem
         view = self if problem is self.problem else self._view(problem)
         res = view._load_or(
             "sim", lambda: simulate(problem, planned, routes, synth, initial=initial,

@@ -22,7 +22,7 @@ import itertools
 import json
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
@@ -217,7 +217,6 @@ class Problem:
     routing: RoutingConfig = RoutingConfig()
     synthesis: SynthesisConfig = SynthesisConfig()
     simulation: SimulationConfig = SimulationConfig()
-    sections: Mapping[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
     # -- derived arrays ---------------------------------------------------------
     @property
@@ -263,23 +262,51 @@ class Problem:
         """Upper corner of D, shape (q,)."""
         return np.array([hi for _, _, hi in self.disturbance])
 
-    def with_simulation(self, **changes: Any) -> Problem:
-        """A copy with some :class:`SimulationConfig` fields changed (and hashed)."""
+    def with_changes(self, section: str, **changes: Any) -> Problem:
+        """A copy with some fields of one option section changed.
+
+        Example: ``problem.with_changes("synthesis", intersample=True)``.
+        """
         import dataclasses
 
-        sim = dataclasses.replace(self.simulation, **changes)
-        return dataclasses.replace(self, simulation=sim,
-                                   sections={**self.sections, "simulation": dict(sim.__dict__)})
+        if section not in ("spec", "routing", "synthesis", "simulation"):
+            raise InputError(f"with_changes: no option section {section!r}")
+        return dataclasses.replace(
+            self, **{section: dataclasses.replace(getattr(self, section), **changes)})
 
     def section_hash(self, *names: str) -> str:
-        """sha256 of the canonical JSON of the given (normalized) sections."""
-        payload = json.dumps({n: self.sections.get(n) for n in names}, sort_keys=True,
-                             separators=(",", ":"), default=str)
+        """sha256 of the canonical JSON of the given sections, derived from the typed fields
+        (so a copy made with :meth:`with_changes` or ``dataclasses.replace`` hashes right)."""
+        payload = json.dumps({n: _canonical(getattr(self, _FIELDS[n])) for n in names},
+                             sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(payload.encode()).hexdigest()
 
     def stage_hash(self, stage: str) -> str:
         """Hash of the sections ``stage`` depends on (see :data:`STAGE_SECTIONS`)."""
         return self.section_hash(*STAGE_SECTIONS[stage])
+
+
+#: Problem section -> the Problem field that holds it.
+_FIELDS = {"state": "state", "input": "inputs", "disturbance": "disturbance",
+           "dynamics": "dynamics", "tau": "tau", "workspace": "workspace", "spec": "spec",
+           "routing": "routing", "synthesis": "synthesis", "simulation": "simulation"}
+
+
+def _canonical(obj: Any) -> Any:
+    """A JSON-ready, order-independent form of a field: dataclasses by field, sets sorted."""
+    import dataclasses
+
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: _canonical(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, frozenset | set):
+        return sorted((_canonical(x) for x in obj), key=json.dumps)
+    if isinstance(obj, tuple | list):
+        return [_canonical(x) for x in obj]
+    if isinstance(obj, Mapping):
+        return {str(k): _canonical(v) for k, v in obj.items()}
+    if isinstance(obj, np.generic):
+        return obj.item()
+    return obj
 
 
 # ---------------------------------------------------------------------------
@@ -780,20 +807,6 @@ def parse_problem(text: str, *, file: str | None = None) -> Problem:
     except InputError as err:
         raise r.fail(("dynamics",), str(err)) from err
 
-    sections = {
-        "state": [[s.name, s.lo, s.hi, s.periodic] for s in state],
-        "input": [[n, list(v)] for n, v in inputs],
-        "disturbance": [list(d) for d in disturbance],
-        "dynamics": [list(d) for d in dynamics],
-        "tau": tau,
-        "workspace": {"dims": list(workspace.dims), "cells": list(workspace.cells),
-                      "obstacles": sorted(map(list, workspace.obstacles)),
-                      "regions": [[n, list(c)] for n, c in workspace.regions]},
-        "spec": spec.__dict__,
-        "routing": routing_raw | {"obstacle_penalty": penalty},
-        "synthesis": synthesis.__dict__,
-        "simulation": simulation.__dict__,
-    }
     return Problem(
         name=name,
         path=file or "<string>",
@@ -807,7 +820,6 @@ def parse_problem(text: str, *, file: str | None = None) -> Problem:
         routing=RoutingConfig(penalty),
         synthesis=synthesis,
         simulation=simulation,
-        sections=json.loads(json.dumps(sections, default=list)),
     )
 
 

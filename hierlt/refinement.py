@@ -841,8 +841,17 @@ def refine_route(
                        status, message, iterations, R.reach_pairs, time.perf_counter() - t0, empty)
 
 
+#: Tolerance of the intersample check, relative to the cell size (or the range of a
+#: non-workspace dimension): closer contacts count as touching, not entering. Outward
+#: rounding alone pushes an enclosure of a trajectory that starts on a facet past it.
+TOUCH = 1e-9
+
+
 def tube_admissible(problem: Problem, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """Intersample check: trajectory enclosures stay in Z and meet no obstacle cell.
+    """Intersample check: trajectory enclosures stay in Z and enter no obstacle cell.
+
+    Z is closed and obstacle cells are open: touching a wall is allowed, as in
+    the closed-loop simulation; contacts within :data:`TOUCH` count as touching.
 
     Parameters
     ----------
@@ -854,16 +863,22 @@ def tube_admissible(problem: Problem, lo: np.ndarray, hi: np.ndarray) -> np.ndar
     -------
     ndarray of bool, shape (K,)
     """
-    bounded = ~problem.periodic
-    ok = (lo[:, bounded] >= problem.state_lower[bounded]).all(axis=1) & \
-         (hi[:, bounded] <= problem.state_upper[bounded]).all(axis=1)
     ws = problem.workspace
     axes = list(ws.axes)
-    size = ws.cell_size
-    a = np.ceil((lo[:, axes] - np.array(ws.lower)) / size - _EPS).astype(np.int64) - 1
-    b = np.floor((hi[:, axes] - np.array(ws.lower)) / size + _EPS).astype(np.int64)
+    scale = problem.state_upper - problem.state_lower
+    scale[axes] = ws.cell_size
+    tol = TOUCH * scale
+    bounded = ~problem.periodic
+    ok = (lo[:, bounded] >= problem.state_lower[bounded] - tol[bounded]).all(axis=1) & \
+         (hi[:, bounded] <= problem.state_upper[bounded] + tol[bounded]).all(axis=1)
+    # cells whose open interior meets the enclosure shrunk by the tolerance
+    size, origin = ws.cell_size, np.array(ws.lower)
+    a = np.floor((lo[:, axes] + tol[axes] - origin) / size).astype(np.int64)
+    b = np.ceil((hi[:, axes] - tol[axes] - origin) / size).astype(np.int64) - 1
     cells = np.array(ws.cells)
     a, b = np.clip(a, 0, cells - 1), np.clip(b, 0, cells - 1)
+    empty = (b < a).any(axis=1)  # thinner than the tolerance: it only touches
+    b = np.maximum(a, b)
     blocked = (~ws.free_mask()).astype(np.int64)
     for ax in range(blocked.ndim):
         blocked = np.cumsum(blocked, axis=ax)
@@ -873,4 +888,4 @@ def tube_admissible(problem: Problem, lo: np.ndarray, hi: np.ndarray) -> np.ndar
     for corner in itertools.product((0, 1), repeat=d):
         idx = tuple(np.where(c, b[:, i] + 1, a[:, i]) for i, c in enumerate(corner))
         count += (-1) ** (d - sum(corner)) * sat[idx]
-    return ok & (count == 0)
+    return ok & ((count == 0) | empty)

@@ -193,6 +193,9 @@ def check_against_brute_force(buchi: Buchi, roi: RoiSystem, beta: float) -> None
     assert p.cost <= product_optimum + 1e-9
     if best_product is not None:
         assert product_optimum <= best_product
+    # Region-level optimality is claimed only where the plan itself fits the bound; the
+    # planner guarantees the product-level (P-MAS-TG) optimum above. A region lasso whose
+    # automaton run needs several laps of the suffix can be cheaper (see the README).
     if len(p.prefix) <= BOUND and len(p.suffix) <= BOUND:
         assert best is not None
         assert (float(best[0]), best[4]) == (p.cost, p.prefix + p.suffix)

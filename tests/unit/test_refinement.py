@@ -233,3 +233,25 @@ def test_robust_control_picks_the_deepest_valid_input():
     halves = [np.argsort(s.lower[:, 0]) for s in a.steps]
     assert [s.control[o].tolist() for s, o in zip(a.steps, halves, strict=True)] == [[3, 0]] * 3
     assert [s.control[o].tolist() for s, o in zip(b.steps, halves, strict=True)] == [[3, 1]] * 3
+
+
+def test_changed_options_change_the_hash_and_the_result(line):
+    """A copy with other options is never served the cached layer-3 context of the original."""
+    from hierlt.synthesis import synthesize_routes
+
+    tight = line.with_changes("synthesis", max_iterations=1)
+    assert tight.stage_hash("synth") != line.stage_hash("synth")
+    assert tight.stage_hash("plan") == line.stage_hash("plan")
+    route = {"a->b": np.array([[0], [1], [2], [3]])}
+    assert synthesize_routes(line, route, jobs=1).success
+    assert not synthesize_routes(tight, route, jobs=1).success
+
+
+def test_intersample_lets_a_trajectory_start_on_the_boundary(line):
+    """[0, 0.25] starts on the facet x = 0 of Z; the outward-rounded tube reaches 1 ulp
+    past it. That is touching, not leaving: the route solves as without intersample."""
+    on = line.with_changes("synthesis", intersample=True)
+    route = np.array([[0], [1], [2], [3]])
+    a, b = refine_route(Layer3(line), route), refine_route(Layer3(on), route)
+    assert b.success and b.iterations == a.iterations == 6
+    assert certify(on, b.route, b.steps).ok
