@@ -282,7 +282,7 @@ def synthesize_routes(
     progress : callable, optional
         ``progress(name, Progress)`` after every refinement iteration.
     executor : Executor, optional
-        Use this executor (for example a ``dask.distributed`` client's) instead
+        Use this executor (for example ``dask.distributed.Client(...).get_executor()``) instead
         of a local process pool.
     checkpoint_dir : str or Path, optional
         Folder for per-route checkpoints: each route is saved as soon as it is
