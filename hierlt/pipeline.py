@@ -10,8 +10,9 @@ a callback, since nothing in the library prints.
 
 from __future__ import annotations
 
+import contextlib
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -382,15 +383,6 @@ class Run:
                  from_tree: Callable[[Mapping[str, Any]], Any], force: bool) -> Any:
         if stage in self._cache and not force:
             return self._cache[stage][0]
-        self._depth += 1
-        try:
-            return self._load_or_compute(stage, compute, to_tree, from_tree, force)
-        finally:
-            self._depth -= 1
-
-    def _load_or_compute(self, stage: str, compute: Callable[[], Any],
-                         to_tree: Callable[[Any], dict],
-                         from_tree: Callable[[Mapping[str, Any]], Any], force: bool) -> Any:
         state = self.status(stage)
         if state == "fresh" and not force:
             art = artifacts.read(self.path(stage), stage)
@@ -405,6 +397,15 @@ class Run:
         self.save(stage, value, to_tree)
         return value
 
+    @contextlib.contextmanager
+    def _stage(self) -> Iterator[None]:
+        """Count nested stage calls, so that an upstream rerun says why."""
+        self._depth += 1
+        try:
+            yield
+        finally:
+            self._depth -= 1
+
     def save(self, stage: str, value: Any, to_tree: Callable[[Any], dict]) -> Path:
         """Write a stage's artifact atomically and remember its content hash."""
         up = _UPSTREAM[stage]
@@ -418,16 +419,18 @@ class Run:
 
     def plan(self, *, backend: str | None = None, force: bool | None = None) -> PlanResult:
         """Layer 1, loaded from ``plan.h5`` when fresh."""
-        return self._load_or("plan", lambda: plan(self.problem, backend=backend),
-                             lambda v: plan_payload(v, self.problem), _plan_from,
-                             self.force if force is None else force)
+        with self._stage():
+            return self._load_or("plan", lambda: plan(self.problem, backend=backend),
+                                 lambda v: plan_payload(v, self.problem), _plan_from,
+                                 self.force if force is None else force)
 
     def route(self, *, force: bool | None = None) -> RouteSet:
         """Layer 2 for the plan's pairs, loaded from ``route.h5`` when fresh."""
-        planned = self.plan(force=False)
-        return self._load_or("route", lambda: route(self.problem, planned),
-                             lambda v: _route_payload(v, self.problem), _routes_from,
-                             self.force if force is None else force)
+        with self._stage():
+            planned = self.plan(force=False)
+            return self._load_or("route", lambda: route(self.problem, planned),
+                                 lambda v: _route_payload(v, self.problem), _routes_from,
+                                 self.force if force is None else force)
 
     @property
     def checkpoint_dir(self) -> Path:
@@ -445,20 +448,21 @@ class Run:
         synthesis that failed on some route is still saved (the partial
         partitions are kept) and returned; the caller decides the exit code.
         """
-        import shutil
+        with self._stage():
+            import shutil
 
-        routes = self.route(force=False)
+            routes = self.route(force=False)
 
-        def compute() -> SynthesisResult:
-            return synthesize(self.problem, routes, jobs=jobs, time_limit=time_limit,
-                              progress=progress, checkpoint_dir=self.checkpoint_dir,
-                              resume=resume, checkpoint_every=checkpoint_every,
-                              notify=self.notify)
+            def compute() -> SynthesisResult:
+                return synthesize(self.problem, routes, jobs=jobs, time_limit=time_limit,
+                                  progress=progress, checkpoint_dir=self.checkpoint_dir,
+                                  resume=resume, checkpoint_every=checkpoint_every,
+                                  notify=self.notify)
 
-        res = self._load_or("synth", compute, lambda v: synth_payload(v, self.problem),
-                            read_synth, self.force if force is None else force)
-        shutil.rmtree(self.checkpoint_dir, ignore_errors=True)
-        return res
+            res = self._load_or("synth", compute, lambda v: synth_payload(v, self.problem),
+                                read_synth, self.force if force is None else force)
+            shutil.rmtree(self.checkpoint_dir, ignore_errors=True)
+            return res
 
     def simulate(self, *, force: bool | None = None, runs: int | None = None,
                  seed: int | None = None, cycles: int | None = None, initial: Any = None,
@@ -469,22 +473,23 @@ class Run:
         section (and are part of the staleness hash); an ``initial`` state
         always reruns.
         """
-        from .simulation import SimulationResult
+        with self._stage():
+            from .simulation import SimulationResult
 
-        planned = self.plan(force=False)
-        routes = self.route(force=False)
-        synth = self.synthesize(force=False)
-        changes = {k: v for k, v in (("runs", runs), ("seed", seed), ("cycles", cycles))
-                   if v is not None}
-        problem = self.problem.with_changes("simulation", **changes) if changes else self.problem
-        view = self if problem is self.problem else self._view(problem)
-        res = view._load_or(
-            "sim", lambda: simulate(problem, planned, routes, synth, initial=initial,
-                                    progress=progress),
-            lambda v: v.to_payload(), SimulationResult.from_payload,
-            (self.force if force is None else force) or initial is not None)
-        self._cache["sim"] = view._cache["sim"]
-        return res
+            planned = self.plan(force=False)
+            routes = self.route(force=False)
+            synth = self.synthesize(force=False)
+            changes = {k: v for k, v in (("runs", runs), ("seed", seed), ("cycles", cycles))
+                       if v is not None}
+            problem = self.problem.with_changes("simulation", **changes) if changes else self.problem
+            view = self if problem is self.problem else self._view(problem)
+            res = view._load_or(
+                "sim", lambda: simulate(problem, planned, routes, synth, initial=initial,
+                                        progress=progress),
+                lambda v: v.to_payload(), SimulationResult.from_payload,
+                (self.force if force is None else force) or initial is not None)
+            self._cache["sim"] = view._cache["sim"]
+            return res
 
     def simulation_on_disk(self) -> Any:
         """``sim.h5`` if it was made from the current controllers (whatever its run options)."""

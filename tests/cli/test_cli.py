@@ -48,6 +48,9 @@ def failed(result: Result, code: int, *fragments: str, lines: int = 1) -> str:
     assert "Traceback" not in result.stderr and "Traceback" not in result.stdout
     assert result.stdout == ""
     err = result.stderr.rstrip("\n").splitlines()
+    notes = next((i for i, line in enumerate(err) if line.startswith("error: ")), 0)
+    assert all(not n.startswith("error") for n in err[:notes])  # progress notes may come first
+    err = err[notes:]
     assert len(err) == lines, result.stderr
     assert err[0].startswith("error: "), err[0]
     for fragment in fragments:

@@ -377,8 +377,9 @@ def test_fresh_stale_and_force(office_run) -> None:
     make, messages = office_run
     run = make()
     assert run.status("plan") == "missing" and run.status("route") == "missing"
-    run.route()                                            # needs plan.h5: runs it first
-    assert messages == [f"wrote {run.path('plan')}", f"wrote {run.path('route')}"]
+    run.route()                                            # needs plan.h5: runs it first, says so
+    assert messages == ["plan.h5 is missing; running plan", f"wrote {run.path('plan')}",
+                        f"wrote {run.path('route')}"]
     assert run.status("plan") == run.status("route") == "fresh"
     plan_attrs = read(run.path("plan")).attrs
     route_attrs = read(run.path("route")).attrs
