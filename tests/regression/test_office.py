@@ -133,3 +133,16 @@ def test_all_routes_any_jobs_same_controllers(office, office_routes):
         for sa, sb in zip(one.routes[n].steps, two.routes[n].steps, strict=True):
             np.testing.assert_array_equal(sa.lower, sb.lower)
             np.testing.assert_array_equal(sa.control, sb.control)
+
+
+def test_point_prefilter_changes_no_decision_on_the_office(office, office_routes):
+    from hierlt.refinement import Layer3, refine_route
+
+    plain = Layer3(office)
+    plain.dynamics = None
+    cells = office_routes.routes["p4->p2"][:6]  # the first five steps of a route
+    a, b = refine_route(Layer3(office), cells), refine_route(plain, cells)
+    assert a.reach_pairs * 3 < b.reach_pairs
+    for sa, sb in zip(a.steps, b.steps, strict=True):
+        np.testing.assert_array_equal(sa.lower, sb.lower)
+        np.testing.assert_array_equal(sa.control, sb.control)

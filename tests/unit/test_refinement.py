@@ -255,3 +255,13 @@ def test_intersample_lets_a_trajectory_start_on_the_boundary(line):
     a, b = refine_route(Layer3(line), route), refine_route(Layer3(on), route)
     assert b.success and b.iterations == a.iterations == 6
     assert certify(on, b.route, b.steps).ok
+
+
+def test_point_prefilter_changes_no_decision(line):
+    """Ruling inputs out by the centre's nominal successor saves reach boxes and nothing else."""
+    route = np.array([[0], [1], [2], [3]])
+    plain = Layer3(line)
+    plain.dynamics = None  # every candidate input gets its reach box
+    a, b = refine_route(Layer3(line), route), refine_route(plain, route)
+    assert a.reach_pairs < b.reach_pairs
+    _same(a, b)
