@@ -49,18 +49,10 @@ OFFICE = Path(__file__).resolve().parents[1] / "problems" / "office.yaml"
 
 
 def office() -> tuple[Grid, dict[str, tuple[int, int]]]:
-    import yaml
+    from hierlt.problem import load_problem
 
-    office_map = yaml.safe_load(OFFICE.read_text())["workspace"]["map"]
-    rows = office_map.strip("\n").splitlines()
-    obstacles, regions = set(), {}
-    for k, line in enumerate(rows):
-        for x, ch in enumerate(line):
-            if ch == "#":
-                obstacles.add((x, len(rows) - 1 - k))
-            elif ch.isdigit():
-                regions[f"p{ch}"] = (x, len(rows) - 1 - k)
-    return Grid((len(rows[0]), len(rows)), frozenset(obstacles)), dict(sorted(regions.items()))
+    ws = load_problem(OFFICE).workspace
+    return Grid(ws.cells, ws.obstacles), ws.region_cells
 
 
 def scaling_case(seed: int = 0) -> tuple[Grid, dict[str, tuple[int, int]]]:

@@ -177,6 +177,16 @@ def _runs(run: int | Sequence[int]) -> list[int]:
     return [run] if isinstance(run, int | np.integer) else [int(i) for i in run]
 
 
+def _draw_runs(ax: Axes, problem: Problem, sim: Any, chosen: Sequence[int],
+               legs: Sequence[int] | None, label: str) -> str:
+    """Draw the trajectories of some runs; return the title's summary of them."""
+    for i in chosen:
+        _trajectory(ax, problem, sim, i, legs, label.format(i))
+    bad = sum(not sim.runs[i].ok for i in chosen)
+    return f"; {len(chosen)} run{'s' * (len(chosen) > 1)}, " + \
+        (f"{bad} FAILED" if bad else "all ok")
+
+
 def plot_route(problem: Problem, routes: Any, synth: Any, name: str, sim: Any = None,
                run: int | Sequence[int] = 0, ax: Axes | None = None) -> Figure:
     """One route: map, refined partition (black), valid symbols (red), trajectory (green).
@@ -242,11 +252,7 @@ def plot_route(problem: Problem, routes: Any, synth: Any, name: str, sim: Any = 
         legs = [i for i, m in enumerate(sim.mission) if m == name][:1]
         chosen = _runs(run)
         if legs:
-            for i in chosen:
-                _trajectory(ax, problem, sim, i, legs, f"run {i}")
-            bad = sum(not sim.runs[i].ok for i in chosen)
-            title += f"; {len(chosen)} run{'s' * (len(chosen) > 1)}, " + \
-                (f"{bad} FAILED" if bad else "all ok")
+            title += _draw_runs(ax, problem, sim, chosen, legs, "run {}")
     ax.set_title(title, fontsize=10)
     handles, _ = ax.get_legend_handles_labels()
     if handles:
@@ -298,12 +304,8 @@ def plot_mission(problem: Problem, plan: Any, routes: Any, synth: Any, sim: Any 
         total = sum(r.symbols for r in synth.routes.values())
         title += f"; {total} symbols"
     if sim is not None:
-        chosen = _runs(run)
-        for i in chosen:
-            _trajectory(ax, problem, sim, i, None, f"run {i} ({sim.cycles} cycles)")
-        bad = sum(not sim.runs[i].ok for i in chosen)
-        title += f"; {len(chosen)} run{'s' * (len(chosen) > 1)}, " + \
-            (f"{bad} FAILED" if bad else "all ok")
+        title += _draw_runs(ax, problem, sim, _runs(run), None,
+                            "run {} " + f"({sim.cycles} cycles)")
     ax.set_title(title, fontsize=10)
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
     return fig
