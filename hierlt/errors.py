@@ -6,7 +6,11 @@ Each class carries the process exit code the CLI uses for it:
 * ``2`` -- bad input (:class:`InputError` and its subclasses): a problem file,
   a formula, an option or an artifact that is malformed.
 * ``1`` -- the problem has no solution (:class:`NoSolution` and its
-  subclasses): an unsatisfiable formula, no route, no controller.
+  subclasses): an unsatisfiable formula, no route, no controller; or a
+  budget of memory, time or size was reached (:class:`BudgetExceeded`).
+
+The CLI reserves exit code ``3`` for an unexpected crash (a bug): anything
+that is not a :class:`HierltError`.
 
 Numerical outcomes of a run that completed (for example a route that ran out
 of its refinement budget) are *results*, returned as dataclasses with
@@ -25,6 +29,7 @@ __all__ = [
     "DomainError",
     "BackendUnavailable",
     "NoSolution",
+    "BudgetExceeded",
     "Unsatisfiable",
     "NoRoute",
     "SynthesisFailed",
@@ -115,6 +120,28 @@ class NoSolution(HierltError):
     """The problem is well formed but has no solution (exit 1)."""
 
     exit_code = 1
+
+
+class BudgetExceeded(HierltError):
+    """A budget of memory, time or size would be, or was, exceeded (exit 1).
+
+    Raised before allocating when an estimate shows the work would not fit
+    (the message gives the estimate and the option that raises the limit),
+    or when a running stage reaches its budget without a result to return.
+
+    Parameters
+    ----------
+    message : str
+        What ran out, the estimate or the amount used, and the limit.
+    budget : str, optional
+        The name of the budget (``"max_memory"``, ``"time_limit"``, ...).
+    """
+
+    exit_code = 1
+
+    def __init__(self, message: str, *, budget: str | None = None) -> None:
+        self.budget = budget
+        super().__init__(message)
 
 
 class Unsatisfiable(NoSolution):
