@@ -31,7 +31,7 @@ import numpy as np
 import hierlt
 from hierlt.pipeline import plan, route, simulate
 from hierlt.problem import Problem
-from hierlt.synthesis import synthesize_routes
+from hierlt.synth import synthesize_routes
 
 ROOT = Path(__file__).resolve().parents[1]
 OFFICE = ROOT / "problems" / "office.yaml"

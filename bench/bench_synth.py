@@ -39,8 +39,7 @@ import numpy as np
 import hierlt
 from hierlt.pipeline import plan, route
 from hierlt.problem import Problem
-from hierlt.refinement import Layer3, RouteResult, make_reach, refine_route
-from hierlt.synthesis import SynthesisResult, synthesize_routes
+from hierlt.synth import Layer3, RouteResult, SynthesisResult, make_reach, refine_route, synthesize_routes
 
 ROOT = Path(__file__).resolve().parents[1]
 OFFICE = ROOT / "problems" / "office.yaml"

@@ -235,7 +235,7 @@ def reach(
         import dataclasses
 
         from hierlt.problem import load_problem
-        from hierlt.refinement import make_reach
+        from hierlt.synth import make_reach
 
         p = load_problem(problem)
         lo, hi = _parse_box(box, p.state_names)

@@ -71,12 +71,15 @@ class Meta:
         ``content-sha256`` of the upstream artifact ('' for the first stage).
     problem : str
         Problem name, for humans.
+    route_sha256 : str
+        Checkpoints only: hash of the route's cells ('' otherwise; not written then).
     """
 
     kind: str
     inputs_sha256: str
     upstream_sha256: str = ""
     problem: str = ""
+    route_sha256: str = ""
 
 
 @dataclass(frozen=True)
@@ -199,6 +202,8 @@ def write(path: str | Path, payload: Mapping[str, Any], meta: Meta) -> Path:
             f.attrs["problem"] = meta.problem
             f.attrs["inputs-sha256"] = meta.inputs_sha256
             f.attrs["upstream-sha256"] = meta.upstream_sha256
+            if meta.route_sha256:
+                f.attrs["route-sha256"] = meta.route_sha256
             f.attrs["content-sha256"] = digest
             f.attrs["created"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
             f.flush()
@@ -268,11 +273,13 @@ def read(path: str | Path, kind: str | None = None) -> Artifact:
     except (OSError, KeyError, ValueError) as err:
         raise ArtifactError(f"{path}: unreadable HDF5 artifact ({err})") from err
     for key in ("encoding-type", "encoding-version", "hierlt-version", "schema-version",
-                "problem", "inputs-sha256", "upstream-sha256", "content-sha256", "created"):
+                "problem", "inputs-sha256", "upstream-sha256", "route-sha256",
+                "content-sha256", "created"):
         payload.pop(key, None)
     meta = Meta(kind=found, inputs_sha256=str(attrs.get("inputs-sha256", "")),
                 upstream_sha256=str(attrs.get("upstream-sha256", "")),
-                problem=str(attrs.get("problem", "")))
+                problem=str(attrs.get("problem", "")),
+                route_sha256=str(attrs.get("route-sha256", "")))
     return Artifact(payload=payload, meta=meta,
                     content_sha256=str(attrs.get("content-sha256", "")), attrs=attrs)
 

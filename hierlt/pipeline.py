@@ -24,10 +24,11 @@ from .errors import ArtifactError, InputError, Unsatisfiable
 from .planning import Plan, RoiSystem, build_roi_system
 from .planning import plan as plan_lasso
 from .problem import Problem
-from .refinement import Progress, RouteResult
 from .routing import Grid, all_region_routes
-from .synthesis import (
+from .synth import (
     Certificate,
+    Progress,
+    RouteResult,
     SynthesisResult,
     certify,
     route_from_tree,
@@ -217,7 +218,7 @@ def synthesize(problem: Problem, routes: RouteSet, **kwargs: Any) -> SynthesisRe
 
     A route that fails within its budget is retried on the alternatives of
     :func:`revision_routes` (plan revision). Keyword arguments go to
-    :func:`hierlt.synthesis.synthesize_routes` (``jobs``, ``time_limit``,
+    :func:`hierlt.synth.synthesize_routes` (``jobs``, ``time_limit``,
     ``progress``, ``executor``, ``checkpoint_dir``, ``resume``).
     """
     kwargs.setdefault("alternatives", revision_routes(problem, routes))
@@ -226,8 +227,8 @@ def synthesize(problem: Problem, routes: RouteSet, **kwargs: Any) -> SynthesisRe
 
 def simulate(problem: Problem, planned: PlanResult | Plan, routes: RouteSet,
              synth: SynthesisResult, **kwargs: Any) -> Any:
-    """Closed loop of the true system under random disturbances; see :mod:`hierlt.simulation`."""
-    from .simulation import simulate as run_closed_loop
+    """Closed loop of the true system under random disturbances; see :mod:`hierlt.sim`."""
+    from .sim import simulate as run_closed_loop
 
     lasso = planned.plan if isinstance(planned, PlanResult) else planned
     return run_closed_loop(problem, lasso, routes, synth, **kwargs)
@@ -474,7 +475,7 @@ class Run:
         always reruns.
         """
         with self._stage():
-            from .simulation import SimulationResult
+            from .sim import SimulationResult
 
             planned = self.plan(force=False)
             routes = self.route(force=False)
@@ -493,7 +494,7 @@ class Run:
 
     def simulation_on_disk(self) -> Any:
         """``sim.h5`` if it was made from the current controllers (whatever its run options)."""
-        from .simulation import SimulationResult
+        from .sim import SimulationResult
 
         self.synthesize(force=False)
         try:

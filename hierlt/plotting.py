@@ -282,7 +282,7 @@ def plot_mission(problem: Problem, plan: Any, routes: Any, synth: Any, sim: Any 
     plan = getattr(plan, "plan", plan)
     fig, ax = _new_figure(problem)
     _draw_map(ax, problem)
-    from .synthesis import route_name
+    from .synth import route_name
 
     names = [route_name(p) for p in plan.pairs]
     for i, name in enumerate(names):

@@ -20,7 +20,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from hierlt.ltl import holds
-from hierlt.simulation import disturbance_signal, segment_hits_obstacle, simulate, word_violation
+from hierlt.sim import disturbance_signal, segment_hits_obstacle, simulate, word_violation
 
 
 def _sibling(name: str):

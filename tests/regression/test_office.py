@@ -17,7 +17,7 @@ import hierlt
 from hierlt.ltl import holds, parse
 from hierlt.pipeline import plan, route
 from hierlt.planning import observed_word
-from hierlt.synthesis import synthesize_routes
+from hierlt.synth import synthesize_routes
 
 OFFICE = Path(__file__).resolve().parents[2] / "problems" / "office.yaml"
 
@@ -76,7 +76,7 @@ _CHILD = textwrap.dedent("""
     import numpy as np
     import hierlt
     from hierlt.pipeline import plan, route
-    from hierlt.synthesis import synthesize_routes
+    from hierlt.synth import synthesize_routes
     p = hierlt.load_problem(sys.argv[1])
     rs = route(p, plan(p))
     names = sys.argv[3].split(",")
@@ -136,7 +136,7 @@ def test_all_routes_any_jobs_same_controllers(office, office_routes):
 
 
 def test_point_prefilter_changes_no_decision_on_the_office(office, office_routes):
-    from hierlt.refinement import Layer3, refine_route
+    from hierlt.synth import Layer3, refine_route
 
     plain = Layer3(office)
     plain.dynamics = None

@@ -17,7 +17,7 @@ import hierlt
 from hierlt.ltl import holds, parse
 from hierlt.pipeline import plan, route
 from hierlt.planning import observed_word
-from hierlt.synthesis import synthesize_routes
+from hierlt.synth import synthesize_routes
 
 PROBLEMS = Path(__file__).resolve().parents[2] / "problems"
 FILES = sorted(PROBLEMS.glob("*.yaml"))

@@ -36,9 +36,8 @@ import hierlt
 from hierlt.pipeline import RouteSet, plan, simulate
 from hierlt.problem import parse_problem
 from hierlt.reach import ReachSystem
-from hierlt.refinement import Layer3, make_reach, refine_route, tube_admissible
-from hierlt.simulation import segment_hits_obstacle
-from hierlt.synthesis import certify
+from hierlt.sim import segment_hits_obstacle
+from hierlt.synth import Layer3, certify, make_reach, refine_route, tube_admissible
 
 CORNER = """
 name: corner

@@ -14,7 +14,7 @@ from matplotlib.figure import Figure
 
 from hierlt import plotting
 from hierlt.errors import InputError
-from hierlt.simulation import simulate
+from hierlt.sim import simulate
 
 
 def _sibling(name: str):

@@ -8,8 +8,7 @@ import numpy as np
 import pytest
 
 from hierlt.problem import parse_problem
-from hierlt.refinement import Coverage, Layer3, StepPartition, refine_route
-from hierlt.synthesis import certify
+from hierlt.synth import Coverage, Layer3, StepPartition, certify, refine_route
 
 LINE = """
 name: line
@@ -93,10 +92,10 @@ def test_coverage_wraps_around_pi():
     s = _step([(0, 0, 0, k) for k in range(4)], [False, False, False, True])
     cov = Coverage(s, np.arange(2), np.array([False, True]), s.box_lower, s.box_upper)
     box = lambda t0, t1: (np.array([[0.2, t0]]), np.array([[0.4, t1]]))  # noqa: E731
-    assert cov.clear(*box(2.0, 3.0))[0]
-    assert not cov.clear(*box(2.0, 3.3))[0]            # crosses +pi into the piece at -pi
-    assert cov.clear(*box(2.0 - 2 * np.pi, 3.0 - 2 * np.pi))[0]  # same box, one period down
-    assert not cov.clear(*box(-3.3, -3.0))[0]  # wraps below -pi: meets [pi/2, pi] and [-pi, -pi/2]
+    assert cov.avoids_invalid(*box(2.0, 3.0))[0]
+    assert not cov.avoids_invalid(*box(2.0, 3.3))[0]            # crosses +pi into the piece at -pi
+    assert cov.avoids_invalid(*box(2.0 - 2 * np.pi, 3.0 - 2 * np.pi))[0]  # same box, one period down
+    assert not cov.avoids_invalid(*box(-3.3, -3.0))[0]  # wraps below -pi: meets [pi/2, pi] and [-pi, -pi/2]
 
 
 @pytest.mark.parametrize("seed", range(5))
@@ -115,7 +114,7 @@ def test_coverage_matches_brute_force(seed):
     lo = rng.random((200, 2)) * 0.9
     hi = lo + rng.random((200, 2)) * 0.3
     hi = np.minimum(hi, 1.0)
-    got = cov.clear(lo, hi)
+    got = cov.avoids_invalid(lo, hi)
     # brute force: a box is clear iff no invalid closed symbol meets it
     lvl = np.array([c[:2] for c in cells])
     idx = np.array([c[2:] for c in cells])
@@ -135,7 +134,7 @@ def test_split_all_and_longest_tile_the_cell():
         assert s.size == n0 * kids
         vol = np.prod(s.upper - s.lower, axis=1).sum()
         assert vol == pytest.approx(np.prod(hi - lo))
-        assert len(s.pending) == s.size and s.p_lo.shape == (3, s.size, 2)
+        assert len(s.cache) == s.size and s.cache.lo.shape == (3, s.size, 2)
     # longest splits the dimension with the fewest pieces: x (1 piece) before theta (4)
     s = StepPartition.initial((0,), lo, hi, np.array([1, 4]), 1)
     s.split(10, "longest")
@@ -156,7 +155,7 @@ def test_resume_from_any_snapshot_gives_the_same_controller(line, at):
     whole = refine_route(Layer3(line), route, checkpoint=snaps.append, checkpoint_every=0.0)
     assert len(snaps) == whole.iterations
     state = snaps[at]
-    from hierlt.refinement import RefinerState
+    from hierlt.synth import RefinerState
 
     state = RefinerState.from_payload(state.to_payload())  # through the artifact tree form
     resumed = refine_route(Layer3(line), route, resume=state)
@@ -167,7 +166,7 @@ def test_plan_revision_takes_the_alternative(line):
     """The primary route 0 1 1 2 3 stays in cell 1 for a step: only [1, 1.45] can stay
     there, and no symbol touching x = 0 reaches it, so the route fails; the shortest
     route 0 1 2 3, offered as its alternative, succeeds."""
-    from hierlt.synthesis import synthesize_routes
+    from hierlt.synth import synthesize_routes
 
     primary = np.array([[0], [1], [1], [2], [3]])
     alt = np.array([[0], [1], [2], [3]])
@@ -237,7 +236,7 @@ def test_robust_control_picks_the_deepest_valid_input():
 
 def test_changed_options_change_the_hash_and_the_result(line):
     """A copy with other options is never served the cached layer-3 context of the original."""
-    from hierlt.synthesis import synthesize_routes
+    from hierlt.synth import synthesize_routes
 
     tight = line.with_changes("synthesis", max_iterations=1)
     assert tight.stage_hash("synth") != line.stage_hash("synth")

@@ -14,15 +14,14 @@ from hierlt.ltl import holds
 from hierlt.pipeline import RouteSet, Run
 from hierlt.planning import Plan
 from hierlt.problem import load_problem, parse_problem
-from hierlt.refinement import RouteResult, StepController
-from hierlt.simulation import (
+from hierlt.sim import (
     SimulationResult,
     disturbance_signal,
     segment_hits_obstacle,
     simulate,
     word_violation,
 )
-from hierlt.synthesis import SynthesisResult, certify
+from hierlt.synth import RouteResult, StepController, SynthesisResult, certify
 
 TOY = Path(__file__).resolve().parents[2] / "problems" / "toy2d.yaml"
 
@@ -117,6 +116,20 @@ def test_progress_and_bad_options(toy):
             simulate(problem, plan, routes, synth, **{"runs": 2, **kw})
     with pytest.raises(InputError, match="not in the route set"):
         simulate(problem, plan, RouteSet({}), synth, runs=1)
+
+
+def test_errors_in_the_plans_word_propagate(toy, monkeypatch):
+    """The plan's word (for ``word_differs``) is no longer computed under ``except Exception``."""
+    import hierlt.planning
+
+    problem, plan, routes, synth = toy
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("bug in observed_word")
+
+    monkeypatch.setattr(hierlt.planning, "observed_word", broken)
+    with pytest.raises(RuntimeError, match="bug in observed_word"):
+        simulate(problem, plan, routes, synth, runs=1)
 
 
 def test_route_without_controller_is_a_result(toy):

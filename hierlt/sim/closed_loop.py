@@ -1,0 +1,513 @@
+"""The closed loop: the controller of Lemma 5 / Corollary 6 on the true ODE (Section VI-B).
+
+:class:`_Loop` simulates a batch of runs of one mission (built by
+:func:`hierlt.sim.simulate`): one problem's numerics (RK4 on a fixed grid),
+the symbol look-up, the re-orientation of ``valid_set: projection`` (the
+paper's V_2D) and the per-sample checks. The step and the checks are
+described in :mod:`hierlt.sim`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ..errors import InputError
+from ..problem import Problem
+from ..synth.partition import step_box
+from .checks import _TOL, _fmt_state, _Geometry, word_violation
+from .disturbance import disturbance_signal
+from .result import RunTrace, Violation, _sample_index
+
+__all__: list[str] = []  # internal: the closed loop behind hierlt.sim.simulate
+
+_STOPPING = frozenset({"left_cell", "left_state_space", "obstacle", "no_valid_symbol",
+                       "reorient_failed"})
+_BISECT = 50          # bisection iterations when a rotation steps over its target
+
+
+@dataclass
+class _Leg:
+    name: str
+    route: np.ndarray
+    steps: list[Any]
+
+
+@dataclass
+class _Acc:
+    """Per-run accumulators of a batch."""
+
+    times: list[list[np.ndarray]]
+    states: list[list[np.ndarray]]
+    reorient: list[list[tuple[int, float, float, np.ndarray, np.ndarray, int]]]
+    contact: np.ndarray  # (B,) contact between the samples of the current step
+    violations: list[Violation] = field(default_factory=list)
+    contacts: int = 0
+    intersample_violations: int = 0
+    steps: int = 0
+    samples_checked: int = 0
+
+
+_Word = tuple[tuple[frozenset[str], ...], tuple[frozenset[str], ...]]
+
+
+class _Loop:
+    """The closed loop of one problem and mission; :meth:`batch` simulates some runs.
+
+    Parameters
+    ----------
+    problem : Problem
+    legs : list of _Leg
+        The mission, one leg per route driven.
+    substeps : int
+        RK4 substeps per sampling period.
+    max_reorient : float
+        Longest re-orientation before it counts as failed.
+    prefix_steps, loop_steps, cycles : int
+        The lasso of the observed word: samples of the prefix part and of one
+        suffix cycle, and the number of cycles.
+    planned : (tuple of frozenset, tuple of frozenset)
+        The plan's word (prefix letters, one cycle of loop letters).
+    """
+
+    def __init__(self, problem: Problem, legs: list[_Leg], substeps: int, max_reorient: float,
+                 *, prefix_steps: int, loop_steps: int, cycles: int, planned: _Word) -> None:
+        from ..dynamics import Dynamics
+
+        self.problem = problem
+        self.legs = legs
+        self.dyn = Dynamics.from_expressions(problem.state_names, problem.input_names,
+                                             problem.disturbance_names, dict(problem.dynamics))
+        self.geo = _Geometry(problem)
+        self.n = len(problem.state)
+        self.inputs = problem.input_values
+        self.dlo, self.dhi = problem.d_lower, problem.d_upper
+        self.N = substeps
+        self.h = problem.tau / substeps
+        self.periodic = problem.periodic
+        self.z_lo, self.z_hi = problem.state_lower, problem.state_upper
+        self.period = np.where(self.periodic, self.z_hi - self.z_lo, np.inf)
+        cfg = problem.synthesis
+        self.projection = cfg.valid_set == "projection"
+        self.intersample = cfg.intersample
+        self.max_reorient = max_reorient
+        self.other = np.array([i for i in range(self.n) if i not in problem.workspace.axes],
+                              dtype=np.int64)
+        # re-orientation: candidate inputs and fixed disturbance components
+        names = list(problem.input_names)
+        cand = np.ones(len(self.inputs), dtype=bool)
+        for name, value in cfg.reorient_input:
+            cand &= np.isclose(self.inputs[:, names.index(name)], value)
+        self.rot_inputs = np.flatnonzero(cand)
+        dnames = list(problem.disturbance_names)
+        self.d_fix = np.zeros(len(dnames), dtype=bool)
+        self.d_val = np.zeros(len(dnames))
+        for name, value in cfg.reorient_disturbance:
+            self.d_fix[dnames.index(name)] = True
+            self.d_val[dnames.index(name)] = value
+        self._cols: dict[int, tuple[Any, np.ndarray, np.ndarray, np.ndarray]] = {}
+        self.prefix_steps, self.loop_steps, self.cycles = prefix_steps, loop_steps, cycles
+        self.planned = planned
+        if self.projection and len(self.other) and len(self.rot_inputs) == 0:
+            raise InputError("synthesis.reorient.input matches no input of U_a; the "
+                             "re-orientation needs one")
+
+    # -- numerics ---------------------------------------------------------------
+    def wrap(self, z: np.ndarray) -> np.ndarray:
+        if self.periodic.any():
+            p = self.periodic
+            z = z.copy()
+            z[..., p] = self.z_lo[p] + np.mod(z[..., p] - self.z_lo[p], self.period[p])
+        return z
+
+    def rk4(self, z: np.ndarray, u: np.ndarray, d: np.ndarray, h: Any) -> np.ndarray:
+        f = self.dyn.f
+        k1 = f(z, u, d)
+        k2 = f(z + 0.5 * h * k1, u, d)
+        k3 = f(z + 0.5 * h * k2, u, d)
+        k4 = f(z + h * k3, u, d)
+        return z + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+
+    def wrapdiff(self, a: np.ndarray) -> np.ndarray:
+        """Differences with periodic components folded into [-P/2, P/2)."""
+        p = self.periodic
+        if not p.any():
+            return a
+        a = a.copy()
+        P = self.period[p]
+        a[..., p] = np.mod(a[..., p] + P / 2, P) - P / 2
+        return a
+
+    # -- symbols ----------------------------------------------------------------
+    def _columns(self, step: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """A step's symbol bounds as contiguous columns (n, N) and its closed-box tolerance (n,)."""
+        key = id(step)
+        if key not in self._cols:
+            tol = _TOL * (step.upper - step.lower).max(axis=0)
+            self._cols[key] = (step, np.ascontiguousarray(step.lower.T),
+                               np.ascontiguousarray(step.upper.T), tol)
+        return self._cols[key][1:]
+
+    def _tol(self, step: Any) -> np.ndarray:
+        return self._columns(step)[2]
+
+    def _inside(self, step: Any, z: np.ndarray, dims: Any = None) -> np.ndarray:
+        """Indices of the symbols of ``step`` whose closed box contains ``z`` (along ``dims``)."""
+        lo, hi, tol = self._columns(step)
+        dims = range(self.n) if dims is None else dims
+        idx = None
+        for d in dims:
+            a, b, x = lo[d] - tol[d], hi[d] + tol[d], z[d]
+            if idx is None:
+                idx = np.flatnonzero((a <= x) & (x <= b))
+            else:
+                idx = idx[(a[idx] <= x) & (x <= b[idx])]
+        return idx if idx is not None else np.arange(len(step.valid))
+
+    # -- one batch --------------------------------------------------------------
+    def batch(self, run_ids: Sequence[int], initial: np.ndarray | None,
+              seed: int) -> tuple[list[RunTrace], list[Violation], dict[str, int]]:
+        B, n = len(run_ids), self.n
+        gens = [np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(int(r),)))
+                for r in run_ids]
+        first = self.legs[0].route[0]
+        z = np.empty((B, n))
+        box_lo, box_hi = step_box(self.problem, first)
+        for b, g in enumerate(gens):
+            z[b] = initial[b] if initial is not None else box_lo + (box_hi - box_lo) * g.random(n)
+        z = self.wrap(z)
+        t = np.zeros(B)
+        alive = np.ones(B, dtype=bool)
+        ok = np.ones(B, dtype=bool)
+        K = sum(len(leg.steps) for leg in self.legs)
+        samples = np.full((B, K + 1, n), np.nan)
+        sample_t = np.full((B, K + 1), np.nan)
+        controls = np.full((B, K), -1, dtype=np.int64)
+        acc = _Acc([[np.zeros(1)] for _ in range(B)], [[z[b:b + 1].copy()] for b in range(B)],
+                   [[] for _ in range(B)], np.zeros(B, dtype=bool))
+        names = self.problem.state_names
+
+        def violate(b: int, kind: str, li: int, k: int, why: str) -> None:
+            leg = self.legs[li]
+            msg = (f"run {run_ids[b]}, route {leg.name} (leg {li}), step {k}, t={t[b]:.4g}: "
+                   f"state {_fmt_state(z[b], names)} {why}")
+            acc.violations.append(Violation(int(run_ids[b]), kind, li, leg.name, k, float(t[b]),
+                                            z[b].copy(), msg))
+            ok[b] = False
+            if kind in _STOPPING:
+                alive[b] = False
+
+        def measure(j: int, li: int, k: int) -> None:
+            cell = self.legs[li].route[k]
+            for b in np.flatnonzero(alive).tolist():
+                samples[b, j], sample_t[b, j] = z[b], t[b]
+                acc.samples_checked += 1
+                if not self.geo.in_z(z[b]):
+                    violate(b, "left_state_space", li, k, "is outside the state space Z")
+                elif self.geo.in_obstacle(z[b]):
+                    violate(b, "obstacle", li, k, "is inside an obstacle")
+                elif not self.geo.in_cell(z[b], cell):
+                    violate(b, "left_cell", li, k, f"is not in cell {list(map(int, cell))} "
+                                                   f"(sigma_{k} of the route)")
+
+        j = 0
+        for li, leg in enumerate(self.legs):
+            for k, step in enumerate(leg.steps):
+                measure(j, li, k)
+                ctrl, rot = self._lookup(step, z, alive, violate, li, k)
+                acc.contact[:] = False
+                if rot:
+                    self._reorient(rot, step, z, t, ctrl, gens, acc, j, li, k, violate)
+                act = np.flatnonzero(alive & (ctrl >= 0))
+                controls[act, j] = ctrl[act]
+                if len(act):
+                    self._control(act, ctrl[act], z, t, gens, acc)
+                acc.steps += len(act)
+                j += 1
+                for b in np.flatnonzero(acc.contact).tolist():
+                    acc.contacts += 1
+                    if self.intersample:
+                        acc.intersample_violations += 1
+                        violate(b, "intersample", li, k, "ends a step whose trajectory entered "
+                                                         "an obstacle or left Z between samples")
+        measure(K, len(self.legs) - 1, len(self.legs[-1].steps))
+        return self._finish(run_ids, ok, alive, samples, sample_t, controls, acc)
+
+    def _lookup(self, step: Any, z: np.ndarray, alive: np.ndarray,
+                violate: Callable[..., None], li: int, k: int
+                ) -> tuple[np.ndarray, list[tuple[int, np.ndarray]]]:
+        """The input of each live run at this sample: the first valid symbol containing it.
+
+        Returns the control indices (-1 where none, shape (B,)) and the runs to
+        re-orient, each with the valid symbols over its workspace position.
+        """
+        ctrl = np.full(len(z), -1, dtype=np.int64)
+        rot: list[tuple[int, np.ndarray]] = []
+        for b in np.flatnonzero(alive).tolist():
+            inside = self._inside(step, z[b])
+            good = inside[step.valid[inside]]
+            if len(good):
+                ctrl[b] = step.control[good[0]]
+                continue
+            if not self.projection or len(self.other) == 0:
+                violate(b, "no_valid_symbol", li, k,
+                        "is in no valid symbol" if len(inside) else "is in no symbol")
+                continue
+            over = self._inside(step, z[b], self.geo.axes)
+            over = over[step.valid[over]]
+            if len(over) == 0:
+                violate(b, "no_valid_symbol", li, k,
+                        "has no valid symbol over its workspace position")
+                continue
+            rot.append((b, over))
+        return ctrl, rot
+
+    def _dense_check(self, pts: np.ndarray, *, ends: bool = True) -> np.ndarray:
+        """(T, m, n) dense points of m runs -> (m,) True where a point or a chord makes contact.
+
+        With ``ends=False`` the first and last points (sampling instants, checked
+        there) are left out of the point test; every chord is tested.
+        """
+        T, m, _ = pts.shape
+        inner = pts if ends else pts[1:-1]
+        bad = (~self.geo.in_z(inner) | self.geo.in_obstacle(inner)).any(axis=0)
+        if T > 1:
+            a = pts[:-1].reshape(-1, self.n)
+            b = pts[1:].reshape(-1, self.n)
+            bad |= self.geo.segments_hit(a, b).reshape(T - 1, m).any(axis=0)
+        return bad
+
+    def _control(self, act: np.ndarray, ctrl: np.ndarray, z: np.ndarray, t: np.ndarray,
+                 gens: list[np.random.Generator], acc: _Acc) -> None:
+        N, m = self.N, len(act)
+        D = np.empty((N, m, len(self.dlo)))
+        for i, b in enumerate(act):
+            D[:, i] = disturbance_signal(gens[b], self.dlo, self.dhi, N).values
+        u = self.inputs[ctrl]
+        pts = np.empty((N + 1, m, self.n))
+        pts[0] = zz = z[act]
+        for s in range(N):
+            zz = self.wrap(self.rk4(zz, u, D[s], self.h))
+            pts[s + 1] = zz
+        z[act] = zz
+        times = t[act][None, :] + self.h * np.arange(1, N + 1)[:, None]
+        t[act] += self.problem.tau
+        for i, b in enumerate(act):
+            acc.times[b].append(times[:, i])
+            acc.states[b].append(pts[1:, i])
+        acc.contact[act] |= self._dense_check(pts, ends=False)
+
+    # -- re-orientation -----------------------------------------------------------
+    def _aim(self, z: np.ndarray, step: Any, over: np.ndarray
+             ) -> tuple[int, np.ndarray, int] | None:
+        """Nearest valid symbol over z, the direction to its centre, and the best input."""
+        o = self.other
+        lo, hi = step.lower[over][:, o], step.upper[over][:, o]
+        centre = (lo + hi) / 2
+        zo = z[o]
+        per = self.periodic[o]
+        # distance from zo to each box along o (periodic: shorter way to the box)
+        half = (hi - lo) / 2
+        delta = centre - zo
+        P = self.period[o]
+        delta = np.where(per, np.mod(delta + P / 2, P) - P / 2, delta)
+        dist = np.maximum(np.abs(delta) - half, 0.0)
+        best = int(np.argmin(np.linalg.norm(dist, axis=1)))
+        direction = delta[best]
+        norm = np.linalg.norm(direction)
+        if norm == 0:
+            return None
+        dnom = np.where(self.d_fix, self.d_val, (self.dlo + self.dhi) / 2)
+        cand = self.rot_inputs
+        vel = self.dyn.f(np.broadcast_to(z, (len(cand), self.n)), self.inputs[cand],
+                         np.broadcast_to(dnom, (len(cand), len(dnom))))[:, o]
+        score = vel @ direction / norm
+        i = int(np.argmax(score))
+        if score[i] <= 0:
+            return None
+        return int(over[best]), direction, int(cand[i])
+
+    def _rotation_disturbance(self, ia: np.ndarray, bs: np.ndarray,
+                              signals: dict[int, tuple[np.ndarray, int]],
+                              gens: list[np.random.Generator]) -> np.ndarray:
+        """The disturbance of one integration step of rotating runs ``bs``, shape (len(bs), q).
+
+        Each rotation ``i`` draws a signal over ``N`` substeps (with the
+        re-orientation's fixed components) and steps through it, drawing the
+        next one when it runs out.
+        """
+        d = np.empty((len(ia), len(self.dlo)))
+        for r, (i, b) in enumerate(zip(ia.tolist(), bs.tolist())):
+            entry = signals.get(int(i))
+            if entry is None or entry[1] >= self.N:
+                sig = disturbance_signal(gens[b], self.dlo, self.dhi, self.N).values
+                sig, pos = np.where(self.d_fix, self.d_val, sig), 0
+            else:
+                sig, pos = entry
+            d[r] = sig[pos]
+            signals[int(i)] = (sig, pos + 1)
+        return d
+
+    def _crossing(self, z0: np.ndarray, u: np.ndarray, d: np.ndarray, centre: np.ndarray,
+                  aim: np.ndarray) -> np.ndarray:
+        """Bisection for the time in ``(0, h]`` at which rotations (m, n) pass their target's
+        centre along ``aim`` (they stepped over a thin target), shape (m,)."""
+        o = self.other
+        s_lo, s_hi = np.zeros(len(z0)), np.full(len(z0), self.h)
+        for _ in range(_BISECT):
+            mid = (s_lo + s_hi) / 2
+            zm = self.rk4(z0, u, d, mid[:, None])
+            past = (self.wrapdiff(centre - zm)[:, o] * aim).sum(axis=1) <= 0
+            s_hi = np.where(past, mid, s_hi)
+            s_lo = np.where(past, s_lo, mid)
+        return s_hi
+
+    def _aim_all(self, rot: list[tuple[int, np.ndarray]], step: Any, z: np.ndarray,
+                 fail: Callable[[int], None]
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                            dict[int, np.ndarray]] | None:
+        """Aim the runs to re-orient: (runs, target symbols, directions, inputs, the valid
+        symbols over each run), or None if none can be aimed (``fail(run)`` for those)."""
+        runs, target, aim, uidx, over = [], [], [], [], {}
+        for b, cand in rot:
+            a = self._aim(z[b], step, cand)
+            if a is None:
+                fail(b)
+                continue
+            runs.append(b)
+            target.append(a[0])
+            aim.append(a[1])
+            uidx.append(a[2])
+            over[b] = cand
+        if not runs:
+            return None
+        return np.array(runs), np.array(target), np.array(aim), np.array(uidx), over
+
+    def _reorient(self, rot: list[tuple[int, np.ndarray]], step: Any, z: np.ndarray,
+                  t: np.ndarray, ctrl: np.ndarray, gens: list[np.random.Generator], acc: _Acc,
+                  j: int, li: int, k: int, violate: Callable[..., None]) -> None:
+        o = self.other
+        aimed = self._aim_all(rot, step, z, lambda b: violate(
+            b, "reorient_failed", li, k, "cannot be re-oriented toward a valid symbol with the "
+                                         "re-orientation inputs"))
+        if aimed is None:
+            return
+        runs_a, tgt, aim_a, u_a, over = aimed
+        start_z, start_t = z[runs_a].copy(), t[runs_a].copy()
+        signals: dict[int, tuple[np.ndarray, int]] = {}
+        active = np.ones(len(runs_a), dtype=bool)
+        done_at = np.full(len(runs_a), np.nan)
+        pts: list[list[np.ndarray]] = [[] for _ in runs_a]
+        tms: list[list[float]] = [[] for _ in runs_a]
+        elapsed = 0.0
+        while active.any() and elapsed < self.max_reorient:
+            ia = np.flatnonzero(active)
+            bs = runs_a[ia]
+            d = self._rotation_disturbance(ia, bs, signals, gens)
+            z0 = z[bs]
+            u = self.inputs[u_a[ia]]
+            z1 = self.wrap(self.rk4(z0, u, d, self.h))
+            lo, hi = step.lower[tgt[ia]], step.upper[tgt[ia]]
+            centre = (lo + hi) / 2
+            tol = self._tol(step)
+            entered = ((z1 >= lo - tol) & (z1 <= hi + tol)).all(axis=1)
+            ahead = (self.wrapdiff(centre - z1)[:, o] * aim_a[ia]).sum(axis=1)
+            crossed = ~entered & (ahead <= 0)
+            step_t = np.full(len(ia), self.h)
+            if crossed.any():  # stepped over the target: bisect for the centre crossing
+                c = np.flatnonzero(crossed)
+                s_hi = self._crossing(z0[c], u[c], d[c], centre[c], aim_a[ia[c]])
+                zc = self.wrap(self.rk4(z0[c], u[c], d[c], s_hi[:, None]))
+                z1[c] = zc
+                step_t[c] = s_hi
+                entered[c] = ((zc >= lo[c] - tol) & (zc <= hi[c] + tol)).all(axis=1)
+            tnew = t[bs] + step_t
+            seg = np.stack([z0, z1])
+            acc.contact[bs] |= self._dense_check(seg)
+            z[bs], t[bs] = z1, tnew
+            for r, i in enumerate(ia.tolist()):
+                pts[i].append(z1[r])
+                tms[i].append(float(tnew[r]))
+            elapsed += self.h
+            for r in np.flatnonzero(entered).tolist():
+                active[ia[r]] = False
+                done_at[ia[r]] = tnew[r] - start_t[ia[r]]
+            for r in np.flatnonzero(crossed & ~entered).tolist():  # drifted off: aim again
+                i = int(ia[r])
+                b = int(runs_a[i])
+                a = self._aim(z[b], step, over[b])
+                if a is None:
+                    active[i] = False
+                else:
+                    tgt[i], aim_a[i], u_a[i] = a
+        for i, b in enumerate(runs_a.tolist()):
+            if pts[i]:
+                acc.times[b].append(np.array(tms[i]))
+                acc.states[b].append(np.array(pts[i]))
+            if np.isnan(done_at[i]):
+                violate(b, "reorient_failed", li, k,
+                        f"did not reach a valid symbol within {self.max_reorient:g} s of rotation "
+                        f"(started at {_fmt_state(start_z[i], self.problem.state_names)})")
+                continue
+            good = self._inside(step, z[b])
+            good = good[step.valid[good]]
+            if len(good) == 0:  # cannot happen: the target is valid and contains z
+                violate(b, "reorient_failed", li, k, "ended the rotation in no valid symbol")
+                continue
+            ctrl[b] = step.control[good[0]]
+            acc.reorient[b].append((j, float(start_t[i]), float(done_at[i]), start_z[i],
+                                    z[b].copy(), int(u_a[i])))
+
+    # -- results ------------------------------------------------------------------
+    def _finish(self, run_ids: Sequence[int], ok: np.ndarray, alive: np.ndarray,
+                samples: np.ndarray, sample_t: np.ndarray, controls: np.ndarray, acc: _Acc
+                ) -> tuple[list[RunTrace], list[Violation], dict[str, int]]:
+        n, p = self.n, self.inputs.shape[1]
+        leg_steps = [len(leg.steps) for leg in self.legs]
+        sleg, sstep = _sample_index(leg_steps)
+        traces = []
+        stats = {"word_differs": 0, "formula_checked": 0}
+        for b, run in enumerate(run_ids):
+            letters: list[frozenset[str]] | None = None
+            if alive[b]:
+                letters = self.geo.labels(samples[b])
+                stats["formula_checked"] += 1
+                why = word_violation(self.problem.spec.formula, letters, self.prefix_steps,
+                                     self.loop_steps, self.cycles)
+                if why is not None:
+                    kind = "cycle_mismatch" if why.startswith("cycle") else "formula"
+                    acc.violations.append(Violation(int(run), kind, -1, "", -1,
+                                                    float(sample_t[b, -1]), samples[b, -1].copy(),
+                                                    f"run {run}: {why.split(': ', 1)[1]}"))
+                    ok[b] = False
+                if (tuple(letters[:self.prefix_steps]) != self.planned[0]
+                        or tuple(letters[self.prefix_steps:self.prefix_steps + self.loop_steps])
+                        != self.planned[1]):
+                    stats["word_differs"] += 1
+            if letters is None:  # stopped: label the samples it reached, '?' after
+                reached = ~np.isnan(samples[b]).any(axis=1)
+                letters = self.geo.labels(np.where(reached[:, None], samples[b], 0.0))
+                labels = tuple(",".join(sorted(x)) if r else "?" for x, r in zip(letters, reached))
+            else:
+                labels = tuple(",".join(sorted(x)) for x in letters)
+            c = controls[b]
+            inputs = np.where((c >= 0)[:, None], self.inputs[np.maximum(c, 0)], np.nan)
+            ro = acc.reorient[b]
+            traces.append(RunTrace(
+                int(run), bool(ok[b]), bool(alive[b]),
+                np.concatenate(acc.times[b]), np.concatenate(acc.states[b]).reshape(-1, n),
+                sample_t[b], samples[b], c, inputs.reshape(-1, p), sleg.copy(), sstep.copy(),
+                labels,
+                np.array([x[0] for x in ro], dtype=np.int64),
+                np.array([x[1] for x in ro], dtype=float),
+                np.array([x[2] for x in ro], dtype=float),
+                np.array([x[3] for x in ro], dtype=float).reshape(-1, n),
+                np.array([x[4] for x in ro], dtype=float).reshape(-1, n),
+                np.array([x[5] for x in ro], dtype=np.int64)))
+        stats.update(steps=acc.steps, samples_checked=acc.samples_checked,
+                     intersample_contacts=acc.contacts,
+                     intersample_violations=acc.intersample_violations)
+        return traces, acc.violations, stats

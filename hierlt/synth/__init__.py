@@ -1,0 +1,43 @@
+"""Layer 3: abstraction refinement and controller synthesis (Section V, Algorithm 1 of the paper).
+
+Modules, in the order the synthesis uses them:
+
+- :mod:`~hierlt.synth.partition`: the refined partition of one step of a route
+  (integer symbols and their reach cache) and the finished step controller;
+- :mod:`~hierlt.synth.coverage`: the exact test "does this box meet an invalid
+  place?" (summed-area tables) and the intersample tube check;
+- :mod:`~hierlt.synth.refine`: Algorithm 1 on one route;
+- :mod:`~hierlt.synth.certificate`: the independent re-check of a controller;
+- :mod:`~hierlt.synth.parallel`: all routes in parallel, checkpoints and the
+  artifact form of a route.
+"""
+
+from .certificate import Certificate, certify
+from .coverage import TOUCH, Coverage, SummedArea, tube_admissible
+from .parallel import SynthesisResult, route_from_tree, route_name, route_tree, synthesize_routes
+from .partition import PendingCache, StepController, StepPartition, step_box
+from .refine import Layer3, Progress, RefinerState, RouteResult, make_reach, refine_route
+
+__all__ = [
+    "Layer3",
+    "StepPartition",
+    "StepController",
+    "PendingCache",
+    "RouteResult",
+    "Progress",
+    "RefinerState",
+    "refine_route",
+    "Coverage",
+    "SummedArea",
+    "TOUCH",
+    "tube_admissible",
+    "make_reach",
+    "step_box",
+    "Certificate",
+    "SynthesisResult",
+    "synthesize_routes",
+    "certify",
+    "route_name",
+    "route_tree",
+    "route_from_tree",
+]
