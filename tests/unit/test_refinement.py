@@ -179,6 +179,26 @@ def test_plan_revision_takes_the_alternative(line):
     assert not alone.routes["a->b"].success and not alone.success
 
 
+def test_checkpoints_are_keyed_by_their_route(line, tmp_path):
+    """A finished checkpoint is served only for the route it was saved for: its hash is in
+    its own ``route-sha256`` attribute (a checkpoint has no upstream artifact)."""
+    from hierlt import artifacts
+    from hierlt.synth import synthesize_routes
+
+    route, other = np.array([[0], [1], [2], [3]]), np.array([[0], [1], [1], [2], [3]])
+    synthesize_routes(line, {"a->b": route}, jobs=1, checkpoint_dir=tmp_path)
+    meta = artifacts.read(tmp_path / "a__to__b.done.h5", "checkpoint").meta
+    assert meta.upstream_sha256 == "" and len(meta.route_sha256) == 64
+    notes: list[str] = []
+    synthesize_routes(line, {"a->b": route}, jobs=1, checkpoint_dir=tmp_path, resume=True,
+                      notify=notes.append)
+    assert notes == ["a->b: resumed from its finished checkpoint"]
+    notes.clear()
+    synthesize_routes(line, {"a->b": other}, jobs=1, checkpoint_dir=tmp_path, resume=True,
+                      notify=notes.append)
+    assert notes == []
+
+
 GRID = """
 name: grid
 state: {x: {range: [0, 3]}, y: {range: [0, 2]}}
