@@ -179,6 +179,19 @@ def test_plan_revision_takes_the_alternative(line):
     assert not alone.routes["a->b"].success and not alone.success
 
 
+def test_split_renumbers_the_cache_of_symbols_at_max_depth():
+    """Symbols at max_depth are not split but stay pending: their cache rows follow them
+    to their new numbers."""
+    s = StepPartition.initial((0,), np.zeros(2), np.ones(2), np.array([1, 4]), 2)
+    s.depth[:] = [0, 3, 0, 3]  # symbols 1 and 3 are at max_depth 3
+    s.cache.lo[:, :, 0] = np.arange(4.0)
+    assert s.split(3, "all") == 2 and s.size == 2 + 2 * 4
+    kept = s.cache.ids[:2]
+    np.testing.assert_array_equal(s.lower[kept], [[0.0, 0.25], [0.0, 0.75]])
+    np.testing.assert_array_equal(s.cache.lo[:, :2, 0], [[1.0, 3.0]] * 2)
+    assert len(s.cache) == 2 + 8 and not s.cache.have[:, 2:].any()
+
+
 def test_checkpoints_are_keyed_by_their_route(line, tmp_path):
     """A finished checkpoint is served only for the route it was saved for: its hash is in
     its own ``route-sha256`` attribute (a checkpoint has no upstream artifact)."""
