@@ -186,12 +186,12 @@ def revision_routes(problem: Problem, routes: RouteSet) -> dict[str, list[np.nda
     between the two regions. It is admissible when it has the same length,
     or when the formula has no ``X`` (X-free LTL is stutter-invariant) and the
     shortest route already has an intermediate cell, so the alternative only
-    repeats a ∅ letter. Up to ``synthesis.route_alternatives - 1`` per pair.
+    repeats a ∅ letter. Up to ``synthesis.routes_per_pair - 1`` per pair.
     """
     from .ltl import parse
     from .routing import alternative_routes
 
-    k = problem.synthesis.route_alternatives
+    k = problem.synthesis.routes_per_pair
     if k <= 1:
         return {}
     has_next = any(f.op == "X" for f in parse(problem.spec.formula).subformulas())

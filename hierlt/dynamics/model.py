@@ -11,8 +11,10 @@ assumes a C^1 vector field.
 
 from __future__ import annotations
 
+import ast
 import io
 import keyword
+import math
 import tokenize
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -57,6 +59,61 @@ _SAFE_GLOBALS = {
 }
 
 
+#: Longest expression text accepted.
+MAX_EXPRESSION_LENGTH = 10_000
+#: Largest magnitude of a number or a constant subexpression (sympy would evaluate it exactly).
+MAX_CONSTANT = 1e300
+
+
+def _constant(node: ast.AST, text: str, where: str) -> float | None:
+    """The value of a constant subexpression (None if it has a variable), refusing before
+    evaluating any that would exceed :data:`MAX_CONSTANT` (``9**9**9``, ``1e400``)."""
+    if isinstance(node, ast.Constant):
+        value = float(node.value) if isinstance(node.value, int | float) else None
+    elif isinstance(node, ast.UnaryOp):
+        inner = _constant(node.operand, text, where)
+        value = None if inner is None else (-inner if isinstance(node.op, ast.USub) else inner)
+    elif isinstance(node, ast.BinOp):
+        a, b = _constant(node.left, text, where), _constant(node.right, text, where)
+        value = None if a is None or b is None else _binop(node.op, a, b)
+    else:
+        for child in ast.iter_child_nodes(node):
+            _constant(child, text, where)
+        return None
+    if value is not None and not abs(value) <= MAX_CONSTANT:
+        raise ProblemFileError(f"constant too large in {text[:80]!r} (more than "
+                               f"{MAX_CONSTANT:g} in magnitude)", field=where)
+    return value
+
+
+def _binop(op: ast.operator, a: float, b: float) -> float | None:
+    """``a op b`` for floats; ``inf`` for a power too large, None where undefined."""
+    if isinstance(op, ast.Pow):
+        if a == 0 or abs(a) == 1:
+            return None
+        if b * math.log10(abs(a)) > math.log10(MAX_CONSTANT):
+            return math.inf
+        return abs(a) ** b
+    if isinstance(op, ast.Div):
+        return a / b if b != 0 else None
+    return {ast.Add: a + b, ast.Sub: a - b, ast.Mult: a * b}.get(type(op))
+
+
+def _check_size(text: str, where: str) -> None:
+    """Refuse an expression too long, too deep, or with a constant too large for sympy."""
+    if len(text) > MAX_EXPRESSION_LENGTH:
+        raise ProblemFileError(f"expression of {len(text)} characters (at most "
+                               f"{MAX_EXPRESSION_LENGTH})", field=where)
+    try:
+        tree = ast.parse(text.replace("^", "**"), mode="eval")
+    except (SyntaxError, ValueError, MemoryError, RecursionError) as err:
+        raise ProblemFileError(f"cannot parse expression {text[:80]!r}: {err}", field=where) from err
+    try:
+        _constant(tree.body, text, where)
+    except RecursionError as err:
+        raise ProblemFileError(f"expression {text[:80]!r} is nested too deeply", field=where) from err
+
+
 def _check_tokens(text: str, names: set[str], where: str) -> None:
     """Reject any token other than a known name, a real number or an operator."""
     try:
@@ -82,6 +139,9 @@ def _check_tokens(text: str, names: set[str], where: str) -> None:
         elif kind == tokenize.NUMBER:
             if s[-1] in "jJ":
                 raise ProblemFileError(f"complex number {s!r} in {text!r}", field=where)
+            if len(s) > 300 or not abs(float(ast.literal_eval(s))) <= MAX_CONSTANT:
+                raise ProblemFileError(f"number {s[:40]!r} in {text[:80]!r} is larger than "
+                                       f"{MAX_CONSTANT:g}", field=where)
         elif kind == tokenize.OP and s in _OPERATORS:
             continue
         elif kind == tokenize.OP and s == "%":
@@ -99,6 +159,7 @@ def _parse(text: str, local: dict[str, sp.Basic], where: str) -> sp.Expr:
     if not text.strip():
         raise ProblemFileError("empty expression", field=where)
     _check_tokens(text, set(local), where)
+    _check_size(text, where)
     try:
         expr = parse_expr(
             text, local_dict=dict(local), global_dict=dict(_SAFE_GLOBALS), transformations=_TRANSFORMATIONS
