@@ -54,7 +54,7 @@ Loader.add_implicit_resolver("tag:yaml.org,2002:float", _FLOAT_12,
 #: The event pre-scan needs no resolver: libyaml's parser where it is built (fast, and it
 #: stops at 1000 levels itself), else PyYAML's (linear per event but quadratic in the depth
 #: of flow collections, which the depth limit bounds).
-_EventLoader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+_EventLoader = getattr(yaml, "CSafeLoader", Loader)
 
 
 def _yaml_error(err: yaml.YAMLError, file: str | None) -> ProblemFileError:
@@ -119,7 +119,13 @@ def read_yaml(text: str, file: str | None) -> tuple[Any, yaml.Node | None]:
         On a syntax error or a document over the limits (with its line).
     """
     try:
-        _check_limits(yaml.parse(text, Loader=_EventLoader), file)
+        try:
+            _check_limits(yaml.parse(text, Loader=_EventLoader), file)
+        except yaml.YAMLError as err:
+            if _EventLoader is Loader or "nesting depth" in str(err):
+                raise
+            # PyYAML's messages name the character; rescan to report the same error its way
+            _check_limits(yaml.parse(text, Loader=Loader), file)
         loader = Loader(text)
         try:
             node = loader.get_single_node()

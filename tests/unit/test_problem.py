@@ -233,3 +233,196 @@ def test_error_classes() -> None:
     fse = FormulaSyntaxError("expected ')'", "F (a", 4)
     assert str(fse).splitlines() == ["formula syntax error at column 5: expected ')'", "  F (a",
                                      "      ^"]
+
+
+# ---------------------------------------------------------------------------
+# One source of truth: the dataclasses, the reader and the docs table
+# ---------------------------------------------------------------------------
+
+DOCS = Path(__file__).resolve().parents[2] / "docs" / "problem-format.md"
+
+
+def _docs_table() -> dict[str, str]:
+    """``docs/problem-format.md``'s table: field -> its default column."""
+    rows = {}
+    for line in DOCS.read_text(encoding="utf-8").splitlines():
+        cols = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cols) == 4 and cols[0].startswith("`") and cols[0] != "`field`":
+            rows[cols[0].strip("`")] = cols[2]
+    return rows
+
+
+def _rendered(default: object) -> set[str]:
+    """How the docs may write a default."""
+    if default is dataclasses.MISSING:
+        return {"required"}
+    if isinstance(default, bool):
+        return {str(default).lower()}
+    if isinstance(default, str):
+        return {f"`{default}`"}
+    if isinstance(default, int | float):
+        return {str(int(default)) if float(default).is_integer() else str(default)}
+    if default == ():
+        return {"`[]`", "`{}`", "1 each"}
+    if default is None:
+        return {"engine default"}
+    raise AssertionError(default)
+
+
+def test_docs_table_matches_the_dataclasses() -> None:
+    from hierlt.problem.model import OPTION_SECTIONS, file_key
+
+    table = _docs_table()
+    documented = set()
+    for section, cls in OPTION_SECTIONS.items():
+        for f in dataclasses.fields(cls):
+            key = f"{section}.{file_key(f).split('.')[0]}"
+            assert key in table, f"{key} is not in the docs table"
+            assert table[key] in _rendered(f.default), (key, table[key], f.default)
+            documented.add(key)
+    in_docs = {k for k in table if k.split(".")[0] in OPTION_SECTIONS}
+    assert in_docs == documented, in_docs ^ documented
+
+
+MINIMAL = ("name: mini\nstate:\n  x: {range: [0, 10]}\n  y: {range: [0, 10]}\n"
+           "input: {u: [0, 1]}\ndynamics: {x: u, y: u}\ntau: 1\n"
+           "workspace: {dims: [x, y], cells: [4, 4], regions: {a: [0, 0], b: [3, 0]}}\n")
+
+
+@pytest.mark.parametrize("section, key, value", [
+    ("synthesis", "max_depth", 9), ("synthesis", "routes_per_pair", 1),
+    ("synthesis", "split", "longest"), ("synthesis", "max_iterations", 7),
+    ("synthesis", "max_symbols", 1000), ("synthesis", "intersample", True),
+    ("simulation", "runs", 5), ("simulation", "seed", 3), ("spec", "beta", 2.5),
+    ("spec", "backend", "builtin"), ("routing", "obstacle_penalty", 1.5),
+    ("synthesis", "substeps", 4),
+])
+def test_option_read_from_its_field(section: str, key: str, value: object) -> None:
+    """A value is read; a missing key takes the dataclass default (no second copy)."""
+    from hierlt.problem.model import OPTION_SECTIONS
+
+    spec = "spec: {formula: 'F b', start: a}\n"
+    shown = str(value).lower() if isinstance(value, bool) else value
+    if section == "spec":
+        given = parse_problem(MINIMAL + f"spec: {{formula: 'F b', start: a, {key}: {shown}}}\n")
+    else:
+        given = parse_problem(MINIMAL + spec + f"{section}: {{{key}: {shown}}}\n")
+    assert getattr(getattr(given, section), key) == value
+    default = next(f.default for f in dataclasses.fields(OPTION_SECTIONS[section])
+                   if f.name == key)
+    assert getattr(getattr(parse_problem(MINIMAL + spec), section), key) == default
+
+
+def test_old_route_alternatives_names_the_new_field(office_text: str) -> None:
+    text = office_text.replace("  max_iterations: 500", "  route_alternatives: 2")
+    with pytest.raises(ProblemFileError) as info:
+        parse_problem(text, file="p.yaml")
+    assert info.value.field == "synthesis.route_alternatives"
+    assert "renamed 'routes_per_pair'" in str(info.value) and "\n" not in str(info.value)
+
+
+def test_vector_field_is_built_once_and_pickles(office: Problem) -> None:
+    import pickle
+
+    from hierlt.dynamics import Dynamics
+
+    assert isinstance(office.vector_field, Dynamics)
+    assert office.vector_field is office.vector_field
+    again = pickle.loads(pickle.dumps(office))
+    assert again == office and again.vector_field is office.vector_field
+
+
+# ---------------------------------------------------------------------------
+# Numbers as users write them (YAML 1.2), and obstacle boxes
+# ---------------------------------------------------------------------------
+
+@pytest.mark.parametrize("old, new, get, expected", [
+    ("tau: 4", "tau: 4e0", lambda p: p.tau, 4.0),
+    ("x: {range: [0, 33]}", "x: {range: [.0, 3.3E+1]}", lambda p: p.state[0].hi, 33.0),
+    ("v: [-0.5, -0.25, 0, 0.25, 0.5]", "v: [-5e-1, -2.5e-1, 0, .25, 5E-1]",
+     lambda p: p.inputs[0][1], (-0.5, -0.25, 0.0, 0.25, 0.5)),
+    ("d1: [-0.05, 0.05]", "d1: [-5e-2, 5e-2]", lambda p: p.disturbance[0][1:], (-0.05, 0.05)),
+    ("beta: 10", "beta: 1e1", lambda p: p.spec.beta, 10.0),
+    ("reorient: {input: {v: 0}", "reorient: {input: {v: 1e-6}",
+     lambda p: p.synthesis.reorient_input, (("v", 1e-6),)),
+    ("spec:\n  formula", "routing: {obstacle_penalty: 2e3}\nspec:\n  formula",
+     lambda p: p.routing.obstacle_penalty, 2000.0),
+    ("spec:\n  formula", "  obstacles: [{x: [-2e3, 1.65E0], y: [.0, 1e-1]}]\nspec:\n  formula",
+     lambda p: (0, 0) in p.workspace.obstacles and (1, 0) not in p.workspace.obstacles, True),
+    ("theta: omega + d3", "theta: 1e-3", lambda p: dict(p.dynamics)["theta"], "0.001"),
+], ids=["tau", "range", "input", "disturbance", "beta", "reorient", "penalty", "box", "dynamics"])
+def test_yaml12_numbers(office_text: str, old: str, new: str, get, expected) -> None:
+    assert get(parse_problem(office_text.replace(old, new, 1))) == expected
+
+
+def test_yaml12_numbers_stay_strings_where_quoted() -> None:
+    from hierlt.problem.loader import read_yaml
+
+    data, _ = read_yaml("a: [1e-6, 1E+3, .5, -2e3, '1e-6', 1.5, 7, .inf, 1_000]\n", None)
+    assert data["a"][:5] == [1e-6, 1000.0, 0.5, -2000.0, "1e-6"]
+    assert data["a"][5:7] == [1.5, 7] and type(data["a"][6]) is int
+    assert data["a"][7] == float("inf") and data["a"][8] == 1000
+
+
+#: The 15 wall boxes of the SCOTS vehicle example (x0, x1, y0, y1), in metres.
+PEER_MAZE = [("1", "1.2", "0", "9"), ("2.2", "2.4", "0", "5"), ("2.2", "2.4", "6", "10"),
+             ("3.4", "3.6", "0", "9"), ("4.6", "4.8", "1", "10"), ("5.8", "6", "0", "6"),
+             ("5.8", "6", "7", "10"), ("7", "7.2", "1", "10"), ("8.2", "8.4", "0", "8.5"),
+             ("8.4", "9.3", "8.3", "8.5"), ("9.3", "10", "7.1", "7.3"),
+             ("8.4", "9.3", "5.6", "5.8"), ("9.3", "10", "4.2", "4.4"),
+             ("8.4", "9.3", "2.8", "3"), ("9.3", "10", "1.4", "1.6")]
+
+
+def _exact_cells(h: str, n: int) -> set[tuple[int, int]]:
+    """The cells each box overlaps with positive area, in exact decimal arithmetic."""
+    from fractions import Fraction as F
+
+    out = set()
+    for box in PEER_MAZE:
+        a, b, c, d = map(F, box)
+        cols = [i for i in range(n) if min(b, (i + 1) * F(h)) > max(a, i * F(h))]
+        rows = [j for j in range(n) if min(d, (j + 1) * F(h)) > max(c, j * F(h))]
+        out |= {(i, j) for i in cols for j in rows}
+    return out
+
+
+@pytest.mark.parametrize("h, n, count", [("0.2", 50, 349), ("0.1", 100, 1346)])
+def test_peer_maze_obstacles(h: str, n: int, count: int) -> None:
+    boxes = ", ".join(f"{{x: [{a}, {b}], y: [{c}, {d}]}}" for a, b, c, d in PEER_MAZE)
+    text = (f"name: maze\nstate:\n  x: {{range: [0, 10]}}\n  y: {{range: [0, 10]}}\n"
+            f"input: {{u: [0, 1]}}\ndynamics: {{x: u, y: u}}\ntau: 1\n"
+            f"workspace:\n  dims: [x, y]\n  cells: [{n}, {n}]\n  obstacles: [{boxes}]\n"
+            f"  regions: {{a: [0, 0], b: [{n - 1}, 0]}}\nspec: {{formula: 'F b', start: a}}\n")
+    ws = parse_problem(text).workspace
+    assert ws.obstacle_count == count
+    assert ws.obstacles == _exact_cells(h, n)
+
+
+def test_box_tolerance_is_relative_to_the_cell() -> None:
+    from hierlt.problem.cells import box_spans
+
+    # 4.6 / 0.2 = 22.999999999999996: column 22 is not touched; a tiny real overlap is not enough
+    assert box_spans([(4.6, 4.8)], [0.0], [10.0], [50]) == [range(23, 24)]
+    assert box_spans([(4.6 - 1e-9, 4.8)], [0.0], [10.0], [50]) == [range(23, 24)]
+    assert box_spans([(4.6 - 1e-3, 4.8)], [0.0], [10.0], [50]) == [range(22, 24)]
+    assert box_spans([(3.0, 3.0)], [0.0], [10.0], [50]) == [range(15, 15)]      # no volume
+    assert box_spans([(-1.7e308, 1.7e308)], [0.0], [10.0], [50]) == [range(0, 50)]
+    assert box_spans([(20.0, 30.0)], [0.0], [10.0], [50]) == [range(49, 49)]    # outside
+
+
+# ---------------------------------------------------------------------------
+# Limits
+# ---------------------------------------------------------------------------
+
+def test_parse_size_and_default(monkeypatch) -> None:
+    from hierlt.limits import default_max_memory, parse_size
+
+    assert parse_size("8G") == 8 * 2**30 and parse_size("512M") == 2**29
+    assert parse_size("1.5GiB") == 3 * 2**29 and parse_size("1000") == 1000
+    for bad in ("", "8X", "-1G", "nan", "inf", "0"):
+        with pytest.raises(InputError):
+            parse_size(bad)
+    monkeypatch.setenv("HIERLTL_MAX_MEMORY", "3G")
+    assert default_max_memory() == 3 * 2**30
+    monkeypatch.delenv("HIERLTL_MAX_MEMORY")
+    assert 2**28 < default_max_memory()
