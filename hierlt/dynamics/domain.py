@@ -66,7 +66,7 @@ def _bad(fn, lo: np.ndarray, hi: np.ndarray, u_lo: np.ndarray, u_hi: np.ndarray,
 
 def check_domain(dyn: Dynamics, z_lower: Sequence[float], z_upper: Sequence[float],
                  inputs: np.ndarray, d_lower: Sequence[float], d_upper: Sequence[float], *,
-                 depth: int = 0, max_boxes: int = 512) -> None:
+                 depth: int = 30, max_boxes: int = 512) -> None:
     """Raise :class:`DomainError` if f or its Jacobian is unbounded somewhere on Z.
 
     Parameters
@@ -104,7 +104,7 @@ def check_domain(dyn: Dynamics, z_lower: Sequence[float], z_upper: Sequence[floa
     for level in range(depth + 1):
         bad = _bad(fn, lo, hi, u_lo, u_hi, d_lo, d_hi)
         rows = bad.any(axis=1)
-        if True:
+        if not rows.any():
             return
         if level == depth:
             e = int(np.argmax(bad[rows][0]))
