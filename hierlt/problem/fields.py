@@ -15,7 +15,7 @@ from typing import Any
 import yaml
 
 from ..errors import ProblemFileError
-from .loader import read_yaml
+from .loader import Overlong, read_yaml
 
 __all__ = ["Reader", "RENAMED", "MAX_MAGNITUDE", "MAX_INTEGER", "kind", "check_keys",
            "mapping", "number", "integer", "boolean", "choice", "interval", "name"]
@@ -87,6 +87,8 @@ class Reader:
 # ---------------------------------------------------------------------------
 
 def kind(value: Any) -> str:
+    if isinstance(value, Overlong):
+        return "an integer"
     return {bool: "a boolean", int: "an integer", float: "a number", str: "a string",
             list: "a list", dict: "a mapping", type(None): "empty"}.get(type(value),
                                                                         type(value).__name__)
@@ -115,11 +117,8 @@ def number(r: Reader, path: tuple[Any, ...], value: Any, *,
            magnitude: float = MAX_MAGNITUDE) -> float:
     """A finite number with ``|value| <= magnitude`` (a huge integer is refused, not overflowed)."""
     ok = not isinstance(value, bool) and isinstance(value, int | float)
-    if ok and isinstance(value, int):
-        ok = abs(value) <= 2**1023
-    if not ok or not math.isfinite(value):
-        shown = f"{str(value)[:20]}... ({len(str(value))} digits)" if ok else repr(value)[:40]
-        raise r.fail(path, f"expected a finite number, got {kind(value)} {shown}")
+    if not ok or abs(value) > 1e308 or not math.isfinite(value):
+        raise r.fail(path, f"expected a finite number, got {kind(value)} {value!r}"[:200])
     if abs(value) > magnitude:
         raise r.fail(path, f"expected a number of magnitude at most {magnitude:g}, got {value:g}")
     return float(value)
@@ -130,7 +129,7 @@ def integer(r: Reader, path: tuple[Any, ...], value: Any, *, minimum: int = 1,
     if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
         raise r.fail(path, f"expected an integer >= {minimum}, got {value!r}"[:200])
     if value > maximum:
-        shown = f"{str(value)[:20]}... ({len(str(value))} digits)" if value > 10**20 else value
+        shown = f"{len(str(value))} digits" if value > 10**20 else value
         raise r.fail(path, f"expected an integer <= {maximum}, got {shown}")
     return int(value)
 

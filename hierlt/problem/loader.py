@@ -20,7 +20,7 @@ import yaml
 
 from ..errors import ProblemFileError
 
-__all__ = ["MAX_DEPTH", "MAX_ALIASES", "MAX_NODES", "Loader", "read_yaml"]
+__all__ = ["MAX_DEPTH", "MAX_ALIASES", "MAX_NODES", "MAX_DIGITS", "Overlong", "Loader", "read_yaml"]
 
 #: Deepest nesting of mappings and sequences accepted (a problem file needs about 5).
 MAX_DEPTH = 64
@@ -49,6 +49,30 @@ class Loader(yaml.SafeLoader):
 
 Loader.add_implicit_resolver("tag:yaml.org,2002:float", _FLOAT_12,
                              list("-+0123456789."))
+
+#: Longest integer literal converted (Python refuses more than 4300 digits).
+MAX_DIGITS = 400
+
+
+class Overlong:
+    """Stands for an integer literal of more than :data:`MAX_DIGITS` digits (never converted),
+    so the reader names its field: ``expected a finite number, got an integer of 5000 digits``."""
+
+    def __init__(self, digits: int) -> None:
+        self.digits = digits
+
+    def __repr__(self) -> str:
+        return f"of {self.digits} digits"
+
+
+def _construct_int(loader: Loader, node: yaml.ScalarNode) -> int | Overlong:
+    digits = len(node.value.lstrip("+-").replace("_", ""))
+    if digits > MAX_DIGITS:
+        return Overlong(digits)
+    return yaml.SafeLoader.construct_yaml_int(loader, node)
+
+
+Loader.add_constructor("tag:yaml.org,2002:int", _construct_int)
 
 
 #: The event pre-scan needs no resolver: libyaml's parser where it is built (fast, and it

@@ -78,12 +78,22 @@ def test_many_aliases(tmp_path: Path, load_capped) -> None:
     ("state.x.range[0]", "x: {range: [0, 33]}", "x: {range: [-1.7e308, 1.7e308]}"),
     ("spec.beta", "beta: 10", "beta: 1e308"),
     ("synthesis.max_iterations", "max_iterations: 500", f"max_iterations: {BIG}"),
+    ("synthesis.max_symbols", "max_iterations: 500", f"max_symbols: {'9' * 350}"),
     ("simulation.seed", "seed: 0", f"seed: {2**64}"),
 ])
 def test_huge_numbers(tmp_path: Path, load_capped, field: str, old: str, new: str,
                       write_problem, line_of) -> None:
     path = write_problem(tmp_path, (old, new))
     _expect(load_capped(path), exit=2, says=(field,), line=line_of(path, new[:12]))
+
+
+@pytest.mark.parametrize("digits", [401, 5000])
+def test_integer_literal_too_long(tmp_path: Path, load_capped, write_problem, line_of,
+                                  digits: int) -> None:
+    path = write_problem(tmp_path, ("  d2: [-0.05,", f"  d2: [-{'9' * digits},"))
+    _expect(load_capped(path), exit=2, line=line_of(path, "d2: [-9"),
+            says=("disturbance.d2[0]", f"expected a finite number, got an integer of {digits} "
+                                       f"digits"))
 
 
 def test_huge_obstacle_box_is_clipped(tmp_path: Path, load_capped, write_problem) -> None:
