@@ -61,7 +61,7 @@ def _bad(fn, lo: np.ndarray, hi: np.ndarray, u_lo: np.ndarray, u_hi: np.ndarray,
         out = fn.eval(z_lo + ul + dl, z_hi + uh + dh)
     bad = np.stack([~(np.isfinite(np.broadcast_to(elo, (b * m,)))
                       & np.isfinite(np.broadcast_to(ehi, (b * m,)))) for elo, ehi in out], axis=1)
-    return bad.reshape(b, m, -1).any(axis=1)
+    return np.asarray(bad.reshape(b, m, -1).any(axis=1))
 
 
 def check_domain(dyn: Dynamics, z_lower: Sequence[float], z_upper: Sequence[float],

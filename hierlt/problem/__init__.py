@@ -16,7 +16,7 @@ Example
 -------
 >>> from hierlt.problem import load_problem
 >>> problem = load_problem("problems/office.yaml")      # doctest: +SKIP
->>> problem.workspace.cells
+>>> problem.workspace.cells                              # doctest: +SKIP
 (20, 12)
 """
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import difflib
 import math
+import sys
 import unicodedata
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -117,7 +118,8 @@ def number(r: Reader, path: tuple[Any, ...], value: Any, *,
            magnitude: float = MAX_MAGNITUDE) -> float:
     """A finite number with ``|value| <= magnitude`` (a huge integer is refused, not overflowed)."""
     ok = not isinstance(value, bool) and isinstance(value, int | float)
-    if not ok or abs(value) > 1e308 or not math.isfinite(value):
+    if not ok or (isinstance(value, int) and abs(value) > sys.float_info.max) or not math.isfinite(
+            value):
         raise r.fail(path, f"expected a finite number, got {kind(value)} {value!r}"[:200])
     if abs(value) > magnitude:
         raise r.fail(path, f"expected a number of magnitude at most {magnitude:g}, got {value:g}")
@@ -126,10 +128,12 @@ def number(r: Reader, path: tuple[Any, ...], value: Any, *,
 
 def integer(r: Reader, path: tuple[Any, ...], value: Any, *, minimum: int = 1,
             maximum: int = MAX_INTEGER) -> int:
+    if isinstance(value, Overlong):
+        raise r.fail(path, f"expected an integer <= {maximum}, got an integer {value!r}")
     if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
         raise r.fail(path, f"expected an integer >= {minimum}, got {value!r}"[:200])
     if value > maximum:
-        shown = f"{len(str(value))} digits" if value > 10**20 else value
+        shown = f"an integer of {len(str(value))} digits" if value > 10**20 else value
         raise r.fail(path, f"expected an integer <= {maximum}, got {shown}")
     return int(value)
 

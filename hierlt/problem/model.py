@@ -52,9 +52,9 @@ STAGE_SECTIONS: dict[str, tuple[str, ...]] = {
 }
 
 
-def file_key(f: dataclasses.Field) -> str | None:
-    """The file key of a dataclass field: ``metadata["key"]`` or its name (None: not in the file)."""
-    return f.metadata.get("key", f.name)
+def file_key(f: dataclasses.Field) -> str:
+    """The file key of a dataclass field: ``metadata["key"]`` or its name ("": not in the file)."""
+    return f.metadata.get("key", f.name) or ""
 
 
 def file_keys(cls: type) -> tuple[str, ...]:
@@ -62,7 +62,7 @@ def file_keys(cls: type) -> tuple[str, ...]:
     keys: dict[str, None] = {}
     for f in dataclasses.fields(cls):
         key = file_key(f)
-        if key is not None:
+        if key:
             keys[key.split(".")[0]] = None
     return tuple(keys)
 
@@ -225,10 +225,6 @@ def build_dynamics(states: tuple[str, ...], inputs: tuple[str, ...],
     return Dynamics.from_expressions(states, inputs, disturbances, dict(dynamics))
 
 
-def _required(key: str | None = None) -> Any:
-    return field(metadata={"required": True} if key is None else {"required": True, "key": key})
-
-
 @dataclass(frozen=True)
 class Problem:
     """A validated problem; every stage reads this one object.
@@ -251,15 +247,16 @@ class Problem:
         Sampling period.
     """
 
-    name: str = _required()
-    path: str = field(metadata={"key": None})
-    state: tuple[StateVar, ...] = _required()
-    inputs: tuple[tuple[str, tuple[float, ...]], ...] = _required("input")
+    name: str = field(metadata={"required": True})
+    path: str = field(metadata={"key": ""})
+    state: tuple[StateVar, ...] = field(metadata={"required": True})
+    inputs: tuple[tuple[str, tuple[float, ...]], ...] = field(
+        metadata={"required": True, "key": "input"})
     disturbance: tuple[tuple[str, float, float], ...] = field(metadata={"required": False})
-    dynamics: tuple[tuple[str, str], ...] = _required()
-    tau: float = _required()
-    workspace: Workspace = _required()
-    spec: Spec = _required()
+    dynamics: tuple[tuple[str, str], ...] = field(metadata={"required": True})
+    tau: float = field(metadata={"required": True})
+    workspace: Workspace = field(metadata={"required": True})
+    spec: Spec = field(metadata={"required": True})
     routing: RoutingConfig = RoutingConfig()
     synthesis: SynthesisConfig = SynthesisConfig()
     simulation: SimulationConfig = SimulationConfig()

@@ -53,7 +53,7 @@ _SAFE_NAME = re.compile(r"^\w[\w.\-]{0,99}$")
 # Option sections, read from their dataclasses
 # ---------------------------------------------------------------------------
 
-def _lookup(raw: Mapping[str, Any], key: str) -> Any:
+def _lookup(raw: Any, key: str) -> Any:
     for part in key.split("."):
         if not isinstance(raw, Mapping):
             return None
