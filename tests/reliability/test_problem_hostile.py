@@ -72,6 +72,7 @@ def test_many_aliases(tmp_path: Path, load_capped) -> None:
 
 @pytest.mark.parametrize("field, old, new", [
     ("tau", "tau: 4", f"tau: {BIG}"),
+    ("tau", "tau: 4", f"tau: {'9' * 350}"),      # converts to int, but not to a float
     ("state.x.range[1]", "x: {range: [0, 33]}", f"x: {{range: [0, {BIG}]}}"),
     ("input.v[0]", "v: [-0.5,", f"v: [{BIG},"),
     ("disturbance.d1[0]", "d1: [-0.05,", f"d1: [-{BIG},"),
