@@ -9,6 +9,14 @@ code across processes and runs; a changed model gives a new file.
 The cache folder is ``$HIERLTL_CACHE_DIR``, else ``~/.cache/hierltl``; if it
 cannot be written, a private temporary folder is used (compiled once per
 process then).
+
+:func:`point_kernels` generates the point kernels of a model: the RK4 flow of
+many points under constant inputs (the prefilter of the refinement) and one
+RK4 step with a step size per row (the closed loop of the simulator). They
+repeat the floating-point operations of the numpy reference in the same order
+(no fast-math, no fused multiply-add), so they match it up to the last bits
+of the libm functions; each point is computed by one thread, so results are
+bit-identical for any number of threads.
 """
 
 from __future__ import annotations
@@ -18,10 +26,24 @@ import importlib.util
 import os
 import sys
 import tempfile
+from collections.abc import Sequence
 from pathlib import Path
 from types import ModuleType
+from typing import TYPE_CHECKING
 
-__all__ = ["cache_dir", "load_module"]
+import numpy as np
+import sympy as sp
+from numpy.typing import NDArray
+from sympy.printing.pycode import PythonCodePrinter
+
+from hierlt.errors import InputError
+
+if TYPE_CHECKING:
+    from hierlt.dynamics.model import Dynamics
+
+__all__ = ["PointKernels", "cache_dir", "load_module", "point_kernels", "point_source"]
+
+Array = NDArray[np.float64]
 
 _LOADED: dict[str, ModuleType] = {}
 
@@ -82,3 +104,164 @@ def load_module(source: str, tag: str) -> ModuleType:
     spec.loader.exec_module(module)
     _LOADED[name] = module
     return module
+
+
+# ------------------------------------------------------------ point kernels
+#: Below this many rows the single-threaded variant runs (no thread launch).
+PARALLEL_MIN_ROWS = 4096
+
+
+class _Printer(PythonCodePrinter):
+    """Python code for numba: ``math`` functions, symbols renamed to kernel locals."""
+
+    def __init__(self, names: dict[sp.Symbol, str]) -> None:
+        super().__init__({"fully_qualified_modules": True, "standard": "python3", "strict": True})
+        self._names = names
+
+    def _print_Symbol(self, expr: sp.Symbol) -> str:
+        try:
+            return self._names[expr]
+        except KeyError:
+            raise InputError(f"symbol {expr} is not a declared variable of the model") from None
+
+
+def _expression_code(dynamics: Dynamics) -> list[str]:
+    """One line of code per ``f_i``, in the locals ``w0.., u0.., d0..``."""
+    names = {s: f"w{i}" for i, s in enumerate(dynamics.state_symbols)}
+    names |= {s: f"u{i}" for i, s in enumerate(dynamics.input_symbols)}
+    names |= {s: f"d{i}" for i, s in enumerate(dynamics.disturbance_symbols)}
+    printer = _Printer(names)
+    lines = []
+    for expr in dynamics.exprs:
+        try:
+            code = printer.doprint(expr)
+        except sp.printing.codeprinter.PrintMethodNotImplementedError as err:
+            raise InputError(f"cannot compile {expr}: {err}") from err
+        lines.append(f"float({code})" if expr.is_number else code)
+    return lines
+
+
+def _rk4_lines(exprs: Sequence[str], indent: str) -> list[str]:
+    """One RK4 step of the locals ``z0..`` with ``hh = 0.5 h`` and ``h6 = h / 6``.
+
+    The operations are those of the numpy reference, in its order:
+    ``k2 = f(z + (0.5 h) k1)``, ..., ``z + (h/6)(((k1 + 2 k2) + 2 k3) + k4)``.
+    """
+    n = len(exprs)
+    lines = []
+    for stage, (scale, prev) in enumerate(((None, None), ("hh", 1), ("hh", 2), ("h", 3)), start=1):
+        for i in range(n):
+            lines.append(f"w{i} = z{i}" if scale is None else f"w{i} = z{i} + {scale} * k{prev}_{i}")
+        lines += [f"k{stage}_{i} = {code}" for i, code in enumerate(exprs)]
+    lines += [f"z{i} = z{i} + h6 * (k1_{i} + 2.0 * k2_{i} + 2.0 * k3_{i} + k4_{i})" for i in range(n)]
+    return [indent + line for line in lines] or [indent + "pass"]
+
+
+def _kernel_pair(name: str, args: str, body: list[str]) -> list[str]:
+    """A kernel in a parallel (``prange``) and a single-threaded variant."""
+    out = []
+    for suffix, par, loop in (("par", True, "prange"), ("seq", False, "range")):
+        out += [
+            "",
+            f"@njit(cache=True, parallel={par}, error_model='numpy')",
+            f"def {name}_{suffix}({args}):",
+            *[line.replace("RANGE", loop) for line in body],
+        ]
+    return out
+
+
+def point_source(dynamics: Dynamics) -> str:
+    """Python source of the point kernels of ``dynamics`` (numba).
+
+    Parameters
+    ----------
+    dynamics : Dynamics
+
+    Returns
+    -------
+    str
+        A module with ``rk4_par`` and ``rk4_seq(z, u, d, hs, hstride, steps)``:
+        ``steps`` RK4 steps of size ``hs[i * hstride]`` from every row ``i``.
+        The text depends only on the expressions and the variable counts.
+
+    Raises
+    ------
+    InputError
+        If an expression uses a function that has no Python ``math`` code.
+    """
+    n, p, q = dynamics.n, dynamics.p, dynamics.q
+    exprs = _expression_code(dynamics)
+    load = [f"        z{i} = z[i, {i}]" for i in range(n)]
+    load += [f"        u{i} = u[i, {i}]" for i in range(p)]
+    load += [f"        d{i} = d[i, {i}]" for i in range(q)]
+    store = [f"        out[i, {i}] = z{i}" for i in range(n)]
+    body = [
+        "    N = z.shape[0]",
+        f"    out = np.empty((N, {n}))",
+        "    for i in RANGE(N):",
+        "        h = hs[i * hstride]",
+        "        hh = 0.5 * h",
+        "        h6 = h / 6.0",
+        *load,
+        "        for _ in range(steps):",
+        *_rk4_lines(exprs, " " * 12),
+        *store,
+        "    return out",
+    ]
+    header = [
+        '"""Point kernels generated by hierlt.dynamics.codegen. Do not edit.',
+        "",
+        f"n={n} p={p} q={q}",
+        *[f"f{i} = {code}" for i, code in enumerate(exprs)],
+        '"""',
+        "",
+        "import math  # noqa: F401",
+        "",
+        "import numpy as np",
+        "from numba import njit, prange  # noqa: F401",
+        "",
+    ]
+    return "\n".join(header + _kernel_pair("rk4", "z, u, d, hs, hstride, steps", body)) + "\n"
+
+
+class PointKernels:
+    """Compiled point kernels of one model (see :func:`point_kernels`).
+
+    The inputs are checked by :class:`~hierlt.dynamics.Dynamics`; here they
+    are made C-contiguous float64 so that each kernel compiles once.
+    """
+
+    def __init__(self, module: ModuleType) -> None:
+        self.module = module
+
+    def flow(self, z: Array, u: Array, d: Array, t: float, steps: int) -> Array:
+        """RK4 flow of points under constant inputs: shape (N, n) from z (N, n), u (N, p), d (N, q)."""
+        return self._run(z, u, d, np.array([t / steps]), 0, steps)
+
+    def rk4_step(self, z: Array, u: Array, d: Array, h: Array | float) -> Array:
+        """One RK4 step with a step size per row ``h`` (scalar, shape (N,) or (N, 1))."""
+        hs = np.ascontiguousarray(h, dtype=np.float64).reshape(-1)
+        if hs.size != 1 and hs.size != len(z):
+            raise InputError(f"h must be a scalar or have one value per row ({len(z)}), got {np.shape(h)}")
+        return self._run(z, u, d, hs, 0 if hs.size == 1 else 1, 1)
+
+    def _run(self, z: Array, u: Array, d: Array, hs: Array, hstride: int, steps: int) -> Array:
+        z, u, d = (np.ascontiguousarray(a, dtype=np.float64) for a in (z, u, d))
+        kernel = self.module.rk4_par if len(z) >= PARALLEL_MIN_ROWS else self.module.rk4_seq
+        return kernel(z, u, d, hs, hstride, int(steps))
+
+
+def point_kernels(dynamics: Dynamics) -> PointKernels:
+    """Compile (or load from the cache) the point kernels of ``dynamics``.
+
+    Parameters
+    ----------
+    dynamics : Dynamics
+
+    Returns
+    -------
+    PointKernels
+        The same module for the same expressions within a process; across
+        processes numba loads the machine code from the cache folder.
+    """
+    return PointKernels(load_module(point_source(dynamics), "point"))

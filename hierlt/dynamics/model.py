@@ -16,6 +16,8 @@ import keyword
 import tokenize
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
+from typing import TYPE_CHECKING
 
 import numpy as np
 import sympy as sp
@@ -23,7 +25,10 @@ from numpy.typing import NDArray
 from sympy.parsing.sympy_parser import convert_xor, parse_expr, standard_transformations
 
 from hierlt.dynamics.intervals import SUPPORTED_FUNCTIONS
-from hierlt.errors import ProblemFileError
+from hierlt.errors import InputError, ProblemFileError
+
+if TYPE_CHECKING:
+    from hierlt.dynamics.codegen import PointKernels
 
 __all__ = ["Dynamics", "ALLOWED_FUNCTIONS", "NON_C1_FUNCTIONS"]
 
@@ -255,6 +260,18 @@ class Dynamics:
         return sp.Matrix(self.n, self.q, [e.diff(s) for e in self.exprs for s in self.disturbance_symbols])
 
     # ------------------------------------------------------------ numerics
+    def _batch(self, z: Array, u: Array, d: Array) -> tuple[Array, Array, Array]:
+        """``z, u, d`` as float arrays of shapes (N, n), (N, p), (N, q), or InputError."""
+        z = np.asarray(z, dtype=float)
+        u = np.asarray(u, dtype=float)
+        d = np.asarray(d, dtype=float)
+        for name, arr, m in (("z", z, self.n), ("u", u, self.p), ("d", d, self.q)):
+            if arr.ndim != 2 or arr.shape[1] != m:
+                raise InputError(f"{name} must have shape (N, {m}), got {arr.shape}")
+        if not z.shape[0] == u.shape[0] == d.shape[0]:
+            raise InputError(f"batch sizes differ: {z.shape[0]}, {u.shape[0]}, {d.shape[0]}")
+        return z, u, d
+
     def f(self, z: Array, u: Array, d: Array) -> Array:
         """Evaluate the vector field on a batch.
 
@@ -267,20 +284,80 @@ class Dynamics:
         Returns
         -------
         ndarray, shape (N, n)
+
+        Raises
+        ------
+        InputError
+            On a shape that does not match the model.
         """
-        z = np.asarray(z, dtype=float)
-        u = np.asarray(u, dtype=float)
-        d = np.asarray(d, dtype=float)
-        for name, arr, m in (("z", z, self.n), ("u", u, self.p), ("d", d, self.q)):
-            if arr.ndim != 2 or arr.shape[1] != m:
-                raise ValueError(f"{name} must have shape (N, {m}), got {arr.shape}")
-        if not z.shape[0] == u.shape[0] == d.shape[0]:
-            raise ValueError(f"batch sizes differ: {z.shape[0]}, {u.shape[0]}, {d.shape[0]}")
+        z, u, d = self._batch(z, u, d)
         cols = [*z.T, *u.T, *d.T]
         out = np.empty((z.shape[0], self.n))
         for i, fi in enumerate(self._f):
             out[:, i] = fi(*cols)  # assignment broadcasts constants
         return out
+
+    @cached_property
+    def kernels(self) -> PointKernels:
+        """Compiled point kernels of this model, built on first use (numba, cached on disk)."""
+        from hierlt.dynamics.codegen import point_kernels
+
+        return point_kernels(self)
+
+    def flow(self, z: Array, u: Array, d: Array, t: float, steps: int = 8) -> Array:
+        """Nominal successors ``Phi(t, z, u, d)`` of points under constant inputs (compiled RK4).
+
+        Not an enclosure: ``steps`` classical RK4 steps of size ``t / steps``,
+        the same operations as the numpy reference, on all cores for large
+        batches (bit-identical for any number of threads). No periodic
+        wrapping.
+
+        Parameters
+        ----------
+        z : ndarray, shape (N, n)
+        u : ndarray, shape (N, p)
+        d : ndarray, shape (N, q)
+        t : float
+        steps : int
+            RK4 steps over ``[0, t]``, at least 1.
+
+        Returns
+        -------
+        ndarray, shape (N, n)
+
+        Raises
+        ------
+        InputError
+            On a shape that does not match the model, or ``steps < 1``.
+        """
+        z, u, d = self._batch(z, u, d)
+        if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
+            raise InputError(f"steps must be a positive integer, got {steps!r}")
+        return self.kernels.flow(z, u, d, float(t), int(steps))
+
+    def rk4_step(self, z: Array, u: Array, d: Array, h: Array | float) -> Array:
+        """One classical RK4 step per row, with its own step size (compiled).
+
+        Parameters
+        ----------
+        z : ndarray, shape (N, n)
+        u : ndarray, shape (N, p)
+        d : ndarray, shape (N, q)
+        h : float or ndarray, shape (N,) or (N, 1)
+            Step size, one for all rows or one per row.
+
+        Returns
+        -------
+        ndarray, shape (N, n)
+            ``z + (h/6) (k1 + 2 k2 + 2 k3 + k4)``, no periodic wrapping.
+
+        Raises
+        ------
+        InputError
+            On a shape that does not match the model.
+        """
+        z, u, d = self._batch(z, u, d)
+        return self.kernels.rk4_step(z, u, d, h)
 
     def sparsity(self) -> NDArray[np.bool_]:
         """Structural nonzeros of ``[df/dz, df/dd]``, bool array of shape (n, n + q)."""
