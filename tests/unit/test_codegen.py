@@ -14,7 +14,7 @@ import pytest
 import sympy as sp
 
 from hierlt.dynamics import Dynamics
-from hierlt.dynamics.codegen import PARALLEL_MIN_ROWS, point_kernels, point_source
+from hierlt.dynamics.codegen import PARALLEL_MIN_ROWS, cache_dir, load_module, point_kernels, point_source
 from hierlt.errors import InputError
 from hierlt.problem import load_problem
 
@@ -90,7 +90,8 @@ TEST_SYSTEMS = {
                    "c": "acosh(2 + c**2) - atanh(0.5*tanh(c)) + tan(0.3*tanh(a)) + pi*d - E*c + c**(-2)"
                         " + (a**2 + 1)**1.5 + (b**2 + 1)**(-1/3)"},
                   (0.5, 1.5), (-1, 1), (-0.1, 0.1), 0.5),
-    "constants": (["x", "y"], ["u"], ["d"], {"x": "1.5", "y": "2*E + u - 0*d"}, (-1, 1), (-1, 1), (-1, 1), 1.0),
+    "constants": (["x", "y"], ["u"], ["d"], {"x": "1.5", "y": "2*E + u - 0*d"},
+                  (-1, 1), (-1, 1), (-1, 1), 1.0),
 }
 
 
@@ -209,9 +210,8 @@ def test_generator_handles_functions_the_parser_rejects_today():
     x, u = sp.Symbol("x", real=True), sp.Symbol("u", real=True)
     exprs = (sp.Abs(x) - sp.Max(x, 0.5 * u) + sp.Min(x, 1) + sp.Piecewise((x**2, x > 0), (-x, True)),)
     dyn = Dynamics(("x",), ("u",), (), exprs, (sp.lambdify([x, u], exprs[0], modules="numpy"),))
-    z, uu = np.linspace(-2, 2, 41)[:, None], np.full((41, 1), 0.7)
-    np.testing.assert_allclose(dyn.flow(z, uu, np.zeros((41, 0)), 0.3), reference_flow(dyn, z, uu, np.zeros((41, 0)),
-                               0.3), rtol=RTOL)
+    z, uu, d = np.linspace(-2, 2, 41)[:, None], np.full((41, 1), 0.7), np.zeros((41, 0))
+    np.testing.assert_allclose(dyn.flow(z, uu, d, 0.3), reference_flow(dyn, z, uu, d, 0.3), rtol=RTOL)
     bad = Dynamics(("x",), (), (), (sp.besselj(0, x),), (sp.lambdify([x], sp.besselj(0, x)),))
     with pytest.raises(InputError, match="cannot compile"):
         point_source(bad)
@@ -240,6 +240,7 @@ def _child(cache: Path, exprs: dict) -> dict:
     return json.loads(res.stdout.strip().splitlines()[-1])
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(600)
 def test_disk_cache_across_processes(tmp_path):
     cache = tmp_path / "cache"
@@ -254,13 +255,17 @@ def test_disk_cache_across_processes(tmp_path):
     assert len(list((cache / "kernels").glob("*.py"))) == 2  # another model, another file
 
 
-@pytest.mark.timeout(600)
-def test_unwritable_cache_dir_falls_back_to_a_temporary_folder(tmp_path):
+def test_unwritable_cache_dir_falls_back_to_a_temporary_folder(tmp_path, monkeypatch):
     blocked = tmp_path / "file"
     blocked.write_text("not a folder")  # root ignores permission bits: a file blocks the folder instead
     if os.geteuid() != 0:
         blocked = tmp_path / "ro"
         blocked.mkdir()
         blocked.chmod(0o555)
-    res = _child(blocked, {"x": "-x + u*sin(y)", "y": "x + d"})
-    assert np.isfinite(res["out"]).all()
+    monkeypatch.setenv("HIERLTL_CACHE_DIR", str(blocked))
+    folder = cache_dir()
+    assert blocked not in folder.parents and os.access(folder, os.W_OK)
+    module = load_module(f"VALUE = {os.getpid()}  # {tmp_path}\n", "test")
+    where = Path(module.__file__)
+    assert module.VALUE == os.getpid() and where.is_file() and blocked not in where.parents
+    assert where.parent.name.startswith("hierltl-kernels-")
