@@ -26,6 +26,7 @@ import importlib.util
 import os
 import sys
 import tempfile
+import threading
 from collections.abc import Sequence
 from pathlib import Path
 from types import ModuleType
@@ -109,6 +110,7 @@ def load_module(source: str, tag: str) -> ModuleType:
 # ------------------------------------------------------------ point kernels
 #: Below this many rows the single-threaded variant runs (no thread launch).
 PARALLEL_MIN_ROWS = 4096
+_PARALLEL_LOCK = threading.Lock()
 
 
 class _Printer(PythonCodePrinter):
@@ -247,8 +249,10 @@ class PointKernels:
 
     def _run(self, z: Array, u: Array, d: Array, hs: Array, hstride: int, steps: int) -> Array:
         z, u, d = (np.ascontiguousarray(a, dtype=np.float64) for a in (z, u, d))
-        kernel = self.module.rk4_par if len(z) >= PARALLEL_MIN_ROWS else self.module.rk4_seq
-        return kernel(z, u, d, hs, hstride, int(steps))
+        if len(z) < PARALLEL_MIN_ROWS:
+            return self.module.rk4_seq(z, u, d, hs, hstride, int(steps))
+        with _PARALLEL_LOCK:  # numba's default (workqueue) threading layer is not thread-safe
+            return self.module.rk4_par(z, u, d, hs, hstride, int(steps))
 
 
 def point_kernels(dynamics: Dynamics) -> PointKernels:

@@ -269,3 +269,18 @@ def test_unwritable_cache_dir_falls_back_to_a_temporary_folder(tmp_path, monkeyp
     where = Path(module.__file__)
     assert module.VALUE == os.getpid() and where.is_file() and blocked not in where.parents
     assert where.parent.name.startswith("hierltl-kernels-")
+
+
+@pytest.mark.timeout(120)
+def test_concurrent_calls_from_python_threads():
+    from concurrent.futures import ThreadPoolExecutor
+
+    model = MODELS["problem:office"]
+    dyn, tau = model[0], model[4]
+    z, u, d = _points(model, PARALLEL_MIN_ROWS + 10)
+    want = dyn.flow(z, u, d, tau)
+    sizes = [len(z) - k for k in range(8)]
+    with ThreadPoolExecutor(4) as pool:
+        outs = list(pool.map(lambda m: dyn.flow(z[:m], u[:m], d[:m], tau), sizes))
+    for m, out in zip(sizes, outs):
+        np.testing.assert_array_equal(out, want[:m])
