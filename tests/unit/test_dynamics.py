@@ -7,7 +7,7 @@ import pytest
 import sympy as sp
 
 from hierlt.dynamics import Dynamics
-from hierlt.errors import ProblemFileError
+from hierlt.errors import HierltError, InputError, ProblemFileError
 
 STATES, INPUTS, DISTS = ["x", "y", "theta"], ["v", "omega"], ["d1", "d2", "d3"]
 UNICYCLE = {"x": "v*cos(theta) + d1", "y": "v*sin(theta) + d2", "theta": "omega + d3"}
@@ -131,7 +131,9 @@ def test_bad_declarations(states, exprs, match):
 
 
 def test_shape_errors(unicycle):
-    with pytest.raises(ValueError, match="shape"):
+    """Bad shapes raise InputError (exit 2), which callers may still catch as ValueError."""
+    with pytest.raises(InputError, match="shape") as info:
         unicycle.f(np.zeros((2, 2)), np.zeros((2, 2)), np.zeros((2, 3)))
-    with pytest.raises(ValueError, match="batch"):
+    assert isinstance(info.value, ValueError) and isinstance(info.value, HierltError)
+    with pytest.raises(InputError, match="batch"):
         unicycle.f(np.zeros((2, 3)), np.zeros((3, 2)), np.zeros((2, 3)))
