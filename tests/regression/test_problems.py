@@ -65,7 +65,9 @@ def test_plan_and_route(path):
     for name, cells in rs.routes.items():
         a, b = name.split("->")
         assert tuple(cells[0]) == regions[a] and tuple(cells[-1]) == regions[b]
-        assert (np.abs(np.diff(cells, axis=0)).sum(axis=1) == 1).all()  # facet neighbours
+        moves = np.abs(np.diff(cells, axis=0)).sum(axis=1)
+        stay = a == b and len(cells) == 2 and not moves.any()
+        assert stay or (moves == 1).all()  # a stay (c, c), or facet neighbours
         assert not {tuple(c) for c in cells} & ws.obstacles
         assert not {tuple(c) for c in cells[1:-1]} & set(regions.values())
     prefix, loop = observed_word(lasso.plan, rs.pair_routes())
