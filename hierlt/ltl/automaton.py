@@ -17,7 +17,7 @@ from hierlt.errors import InputError
 from hierlt.ltl.semantics import _normalize
 from hierlt.ltl.syntax import prop
 
-__all__ = ["Cube", "Guard", "Buchi"]
+__all__ = ["Cube", "Guard", "Buchi", "strongly_connected_components"]
 
 Cube = tuple[frozenset[str], frozenset[str]]
 """A conjunction of literals: ``(positive propositions, negated propositions)``."""
@@ -225,10 +225,25 @@ class Guard:
         return " | ".join(f"({t})" if len(c) > 1 else t for t, c in zip(texts, cubes))
 
 
-def _sccs(roots: Iterable[_N], succ: Callable[[_N], Iterable[_N]]) -> list[list[_N]]:
+def strongly_connected_components(
+    roots: Iterable[_N], succ: Callable[[_N], Iterable[_N]]
+) -> list[list[_N]]:
     """Tarjan's strongly connected components of the graph reachable from ``roots``.
 
-    Components are returned in reverse topological order (sinks first).
+    Iterative (no recursion, any depth); the one SCC routine of hierlt, used by
+    the translator, the emptiness checks and the planner.
+
+    Parameters
+    ----------
+    roots : iterable of hashable
+        Start nodes, explored in order.
+    succ : callable
+        ``succ(v)`` gives the successors of ``v``.
+
+    Returns
+    -------
+    list of list
+        The components, in reverse topological order (sinks first).
     """
     index: dict[_N, int] = {}
     low: dict[_N, int] = {}
@@ -274,7 +289,7 @@ def _has_accepting_cycle(
     root: _N, succ: Callable[[_N], Iterable[_N]], accepting: Callable[[_N], bool]
 ) -> bool:
     """Return whether an accepting node on a cycle is reachable from ``root``."""
-    for comp in _sccs([root], succ):
+    for comp in strongly_connected_components([root], succ):
         if not any(accepting(v) for v in comp):
             continue
         if len(comp) > 1 or comp[0] in set(succ(comp[0])):

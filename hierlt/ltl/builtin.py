@@ -41,20 +41,20 @@ from __future__ import annotations
 
 import logging
 from collections import deque
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 
 from hierlt.errors import InputError
-from hierlt.ltl.automaton import Buchi, Guard, _sccs, _var_masks
+from hierlt.ltl.automaton import Buchi, Guard, strongly_connected_components
+from hierlt.ltl.budget import Meter, TranslationBudget
+from hierlt.ltl.reduction import MAX_SIMULATION_STATES, _prune, _reduce_sba, _restrict, _Table, _wdba
 from hierlt.ltl.syntax import Formula, parse
 
-__all__ = ["translate_builtin", "MAX_SIMULATION_APS", "MAX_SIMULATION_STATES"]
+__all__ = ["translate_builtin", "MAX_SIMULATION_APS", "MAX_SIMULATION_STATES", "MAX_WDBA_APS"]
 
 log = logging.getLogger(__name__)
 
 MAX_SIMULATION_APS = 16
 """Largest proposition count for which the simulation-based reduction runs."""
-MAX_SIMULATION_STATES = 150
-"""Larger automata are only reduced by bisimulation (simulation is quadratic)."""
 
 
 class _Node:
@@ -130,7 +130,8 @@ def _product(xs: list[_Term], ys: list[_Term]) -> list[_Term]:
 class _Builder:
     """Node factory (with rewriting) and tableau expansion for one translation."""
 
-    def __init__(self) -> None:
+    def __init__(self, meter: Meter) -> None:
+        self.meter = meter
         self._table: dict[tuple, _Node] = {}
         self._expansions: dict[_Node, list[_Term]] = {}
         self._states: dict[_Node, _Node] = {}
@@ -246,44 +247,25 @@ class _Builder:
 
     # -- conversion from the public AST --------------------------------------
     def convert(self, formula: Formula) -> _Node:
-        """Return the rewritten NNF node equivalent to ``formula``."""
-        memo: dict[tuple[Formula, bool], _Node] = {}
-        dual = {"U": "R", "R": "U", "W": "M", "M": "W", "F": "G", "G": "F"}
-
-        def conv(f: Formula, neg: bool) -> _Node:
-            key = (f, neg)
-            if key in memo:
-                return memo[key]
+        """Return the rewritten node equivalent to ``formula`` (from its NNF, iteratively)."""
+        memo: dict[Formula, _Node] = {}
+        for f in formula.nnf().subformulas():      # children first
             op, args = f.op, f.args
             if op in ("true", "false"):
-                out = self.true if (op == "true") != neg else self.false
+                out = self.true if op == "true" else self.false
             elif op == "ap":
-                out = self.lit(f.name, not neg)  # type: ignore[arg-type]
-            elif op == "!":
-                out = conv(args[0], not neg)
-            elif op == "X":
-                out = self.unary("X", conv(args[0], neg))
-            elif op in ("F", "G"):
-                out = self.unary(dual[op] if neg else op, conv(args[0], neg))
+                out = self.lit(f.name, True)  # type: ignore[arg-type]
+            elif op == "!":                    # NNF: only on a proposition
+                out = self.lit(args[0].name, False)  # type: ignore[arg-type]
+            elif op in ("X", "F", "G"):
+                out = self.unary(op, memo[args[0]])
             elif op in ("&", "|"):
-                parts = [conv(args[0], neg), conv(args[1], neg)]
-                out = self.conj(parts) if (op == "&") != neg else self.disj(parts)
-            elif op == "->":
-                parts = [conv(args[0], not neg), conv(args[1], neg)]
-                out = self.conj(parts) if neg else self.disj(parts)
-            elif op in ("<->", "xor"):
-                a, na = conv(args[0], False), conv(args[0], True)
-                b, nb = conv(args[1], False), conv(args[1], True)
-                if (op == "xor") != neg:
-                    out = self.disj([self.conj([a, nb]), self.conj([na, b])])
-                else:
-                    out = self.disj([self.conj([a, b]), self.conj([na, nb])])
+                parts = [memo[args[0]], memo[args[1]]]
+                out = self.conj(parts) if op == "&" else self.disj(parts)
             else:  # U R W M
-                out = self.binary(dual[op] if neg else op, conv(args[0], neg), conv(args[1], neg))
-            memo[key] = out
-            return out
-
-        return conv(formula, False)
+                out = self.binary(op, memo[args[0]], memo[args[1]])
+            memo[f] = out
+        return memo[formula.nnf()] if formula.subformulas() else self.true
 
     # -- tableau expansion ------------------------------------------------------
     def state(self, node: _Node) -> _Node:
@@ -310,10 +292,31 @@ class _Builder:
 
     def expand(self, node: _Node) -> list[_Term]:
         """Return the DNF terms ``cube ∧ X next`` (with promises) equivalent to ``node``."""
-        cached = self._expansions.get(node)
-        if cached is not None:
-            return cached
+        done = self._expansions
+        stack = [node]
+        while stack:                 # children first, without recursion
+            n = stack[-1]
+            if n in done:
+                stack.pop()
+                continue
+            todo = [a for a in n.args if a not in done] if n.op != "X" else []
+            if todo:
+                stack.extend(todo)
+                continue
+            stack.pop()
+            done[n] = out = self._expand_one(n)
+            self.meter.edges(len(out), "expansion of one tableau state")
+        return done[node]
+
+    def _conj(self, xs: list[_Term], ys: list[_Term]) -> list[_Term]:
+        """``_product``, refused before it is built when it could exceed the edge budget."""
+        self.meter.edges(len(xs) * len(ys), "expansion of one tableau state")
+        self.meter.tick(16)
+        return _product(xs, ys)
+
+    def _expand_one(self, node: _Node) -> list[_Term]:
         op, args = node.op, node.args
+        expand = self._expansions.__getitem__
         me = frozenset((node,))
         postpone: _Term = (_EMPTY, _EMPTY, me, _EMPTY)
         promise: _Term = (_EMPTY, _EMPTY, me, me)
@@ -328,28 +331,27 @@ class _Builder:
         elif op == "&":
             out = [_ONE]
             for a in args:
-                out = _product(out, self.expand(a))
+                out = self._conj(out, expand(a))
         elif op == "|":
-            out = _reduce(t for a in args for t in self.expand(a))
+            out = _reduce(t for a in args for t in expand(a))
         elif op == "X":
             out = [(_EMPTY, _EMPTY, frozenset(args), _EMPTY)]
         elif op == "F":
-            out = _reduce([*self.expand(args[0]), promise])
+            out = _reduce([*expand(args[0]), promise])
         elif op == "G":
-            out = _product(self.expand(args[0]), [postpone])
+            out = self._conj(expand(args[0]), [postpone])
         else:
-            ea, eb = self.expand(args[0]), self.expand(args[1])
+            ea, eb = expand(args[0]), expand(args[1])
             if op == "U":
-                out = _reduce([*eb, *_product(ea, [promise])])
+                out = _reduce([*eb, *self._conj(ea, [promise])])
             elif op == "W":
-                out = _reduce([*eb, *_product(ea, [postpone])])
+                out = _reduce([*eb, *self._conj(ea, [postpone])])
             elif op == "R":
-                out = _reduce([*_product(ea, eb), *_product(eb, [postpone])])
+                out = _reduce([*self._conj(ea, eb), *self._conj(eb, [postpone])])
             elif op == "M":
-                out = _reduce([*_product(ea, eb), *_product(eb, [promise])])
+                out = _reduce([*self._conj(ea, eb), *self._conj(eb, [promise])])
             else:  # pragma: no cover
                 raise InputError(f"unknown node {op!r}")
-        self._expansions[node] = out
         return out
 
 
@@ -357,8 +359,6 @@ class _Builder:
 # Automaton construction
 # ----------------------------------------------------------------------------
 
-# An automaton with truth-table guards: state -> {dst: truth table of the guard}.
-_Table = list[dict[int, int]]
 # An edge of the generalized automaton: (src, pos, neg, dst, marks bitmask).
 _GEdge = tuple[int, frozenset[str], frozenset[str], int, int]
 
@@ -373,9 +373,12 @@ def _tableau(builder: _Builder, root: _Node) -> tuple[int, list[_GEdge], int]:
     index: dict[_Node, int] = {root: 0}
     queue = deque([root])
     raw: list[tuple[int, frozenset[str], frozenset[str], int, frozenset[_Node]]] = []
+    meter = builder.meter
     while queue:
         node = queue.popleft()
         src = index[node]
+        meter.states(len(index))
+        meter.edges(len(raw))
         for pos, neg, nexts, proms in builder.expand(node):
             dst_node = builder.state(builder.conj(sorted(nexts, key=lambda n: n.uid)))
             if dst_node is builder.false:
@@ -397,11 +400,12 @@ def _tableau(builder: _Builder, root: _Node) -> tuple[int, list[_GEdge], int]:
 class _Generalized:
     """The tableau's generalized Büchi automaton with its SCC analysis."""
 
-    def __init__(self, n: int, edges: list[_GEdge], all_marks: int) -> None:
+    def __init__(self, n: int, edges: list[_GEdge], all_marks: int, meter: Meter) -> None:
+        self.meter = meter
         self.out: list[list[_GEdge]] = [[] for _ in range(n)]
         for e in edges:
             self.out[e[0]].append(e)
-        comps = _sccs([0], lambda q: [e[3] for e in self.out[q]])
+        comps = strongly_connected_components([0], lambda q: [e[3] for e in self.out[q]])
         self.scc = {q: i for i, comp in enumerate(comps) for q in comp}
         # For each accepting SCC, the marks that matter inside it (the marks
         # that are not on every internal edge), in level order.
@@ -450,6 +454,7 @@ class _Generalized:
         while queue:
             q, level = queue.popleft()
             src = ids[(q, level)]
+            self.meter.states(len(ids), "degeneralized automaton")
             order = relevant.get(scc[q])
             if order is not None and level == len(order):
                 accepting.add(src)
@@ -472,304 +477,8 @@ class _Generalized:
         return len(ids), edges, accepting
 
 
-def _prune(init: int, out: _Table, acc: set[int]) -> list[int]:
-    """Return the states reachable from ``init`` that can reach an accepting cycle."""
-    useful: set[int] = set()
-    for comp in _sccs([init], lambda q: [d for d, g in out[q].items() if g]):
-        cyclic = len(comp) > 1 or out[comp[0]].get(comp[0], 0) != 0
-        if (cyclic and any(q in acc for q in comp)) or any(
-            d in useful for q in comp for d, g in out[q].items() if g
-        ):
-            useful.update(comp)
-    return sorted(useful)
-
-
-def _simulation(out: _Table, labels: list[int]) -> list[set[int]]:
-    """Direct simulation: ``r in sim[q]`` iff ``r`` simulates ``q``.
-
-    ``labels`` are bitmasks (acceptance, initiality) that ``r`` must include;
-    on the reversed graph this computes reverse (backward) simulation. Pairs
-    are refined with a worklist: when ``(q, r)`` is refuted, only pairs of
-    their predecessors are checked again.
-    """
-    n = len(out)
-    pred: list[set[int]] = [set() for _ in range(n)]
-    enabled = [0] * n
-    for q in range(n):
-        for d, g in out[q].items():
-            pred[d].add(q)
-            enabled[q] |= g
-    sim = [
-        {r for r in range(n) if not labels[q] & ~labels[r] and not enabled[q] & ~enabled[r]}
-        for q in range(n)
-    ]
-    work = deque((q, r) for q in range(n) for r in sorted(sim[q]) if r != q)
-    pending = set(work)
-    while work:
-        pair = work.popleft()
-        pending.discard(pair)
-        q, r = pair
-        if r not in sim[q]:
-            continue
-        out_r = out[r]
-        for p, g in out[q].items():
-            sim_p = sim[p]
-            cover = 0
-            for p2, g2 in out_r.items():
-                if p2 in sim_p:
-                    cover |= g2
-            if g & ~cover:
-                sim[q].discard(r)
-                for q2 in pred[q]:
-                    for r2 in pred[r]:
-                        if r2 != q2 and r2 in sim[q2] and (q2, r2) not in pending:
-                            pending.add((q2, r2))
-                            work.append((q2, r2))
-                break
-    return sim
-
-
-def _bisimulation(out: _Table, labels: list[int]) -> list[int]:
-    """Map each state to the smallest state bisimilar to it (partition refinement)."""
-    cls = labels[:]
-    count = len(set(cls))
-    while True:
-        sigs: dict[tuple, int] = {}
-        new = []
-        for q in range(len(out)):
-            merged: dict[int, int] = {}
-            for d, g in out[q].items():
-                merged[cls[d]] = merged.get(cls[d], 0) | g
-            new.append(sigs.setdefault((cls[q], tuple(sorted(merged.items()))), len(sigs)))
-        cls = new
-        if len(sigs) == count:
-            break
-        count = len(sigs)
-    first: dict[int, int] = {}
-    return [first.setdefault(c, q) for q, c in enumerate(cls)]
-
-
-def _quotient(out: _Table, rep: list[int], union: bool) -> _Table:
-    """Merge each state into ``rep[state]``: with all members' edges, or the representative's."""
-    merged: _Table = [{} for _ in out]
-    for q in range(len(out)) if union else set(rep):
-        for d, g in out[q].items():
-            merged[rep[q]][rep[d]] = merged[rep[q]].get(rep[d], 0) | g
-    return merged
-
-
-def _classes(sim: list[set[int]]) -> list[int]:
-    """Map each state to the smallest state that it is simulation-equivalent to."""
-    return [min(r for r in sim[q] if q in sim[r]) for q in range(len(sim))]
-
-
-def _restrict(
-    init: int, out: _Table, acc: set[int], keep: list[int]
-) -> tuple[int, _Table, set[int]]:
-    """Renumber the kept states in BFS order from ``init`` and drop edges to others."""
-    kept = set(keep)
-    order = {init: 0}
-    queue = deque([init])
-    while queue:
-        q = queue.popleft()
-        for d in sorted(out[q]):
-            if d in kept and out[q][d] and d not in order:
-                order[d] = len(order)
-                queue.append(d)
-    new_out: _Table = [{} for _ in order]
-    for q, i in order.items():
-        for d, g in out[q].items():
-            if d in order and g:
-                new_out[i][order[d]] = g
-    return 0, new_out, {order[q] for q in acc if q in order}
-
-
-def _reduce_sba(out: _Table, acc: set[int]) -> tuple[_Table, set[int]]:
-    """Quotient by direct and reverse simulation, drop little-brother edges; repeat.
-
-    State 0 is initial, before and after.
-    """
-
-    def merge(rep: list[int], union: bool) -> tuple[_Table, set[int]]:
-        quotient = _quotient(out, rep, union)
-        _, new_out, new_acc = _restrict(rep[0], quotient, acc, _prune(rep[0], quotient, acc))
-        return new_out, new_acc
-
-    if len(out) > MAX_SIMULATION_STATES:
-        return merge(_bisimulation(out, [int(q in acc) for q in range(len(out))]), union=False)
-    for _ in range(8):
-        size = (len(out), sum(map(len, out)))
-        # 1. direct simulation equivalence (the representative's edges suffice)
-        out, acc = merge(_classes(_simulation(out, [int(q in acc) for q in range(len(out))])), False)
-        # 2. reverse simulation equivalence (all the members' edges are needed)
-        inn: _Table = [{} for _ in out]
-        for q, edges in enumerate(out):
-            for d, g in edges.items():
-                inn[d][q] = g
-        labels = [int(q in acc) | (2 if q == 0 else 0) for q in range(len(out))]
-        out, acc = merge(_classes(_simulation(inn, labels)), True)
-        # 3. little brothers: an edge to p is useless on the letters that also
-        # lead to a state strictly simulating p
-        sim = _simulation(out, [int(q in acc) for q in range(len(out))])
-        pruned: _Table = []
-        for q in range(len(out)):
-            edges = dict(out[q])
-            for p1 in out[q]:
-                for p2, g2 in out[q].items():
-                    if p2 != p1 and p2 in sim[p1] and p1 not in sim[p2]:
-                        edges[p1] &= ~g2
-            pruned.append({d: g for d, g in edges.items() if g})
-        _, out, acc = _restrict(0, pruned, acc, _prune(0, pruned, acc))
-        if (len(out), sum(map(len, out))) == size or len(out) > MAX_SIMULATION_STATES:
-            break
-    return out, acc
-
-
 def _empty(aps: tuple[str, ...]) -> Buchi:
     return Buchi(aps, 1, 0, frozenset(), (), backend="builtin")
-
-
-# ----------------------------------------------------------------------------
-# Weak deterministic automata (obligation properties)
-# ----------------------------------------------------------------------------
-
-def _powerset(out: _Table, limit: int) -> tuple[_Table, list[frozenset[int]]] | None:
-    """Subset construction from state 0; ``None`` if it exceeds ``limit`` states."""
-    start = frozenset((0,))
-    ids = {start: 0}
-    subsets = [start]
-    dout: _Table = []
-    while len(dout) < len(subsets):
-        by_dst: dict[int, int] = {}
-        for q in subsets[len(dout)]:
-            for d, g in out[q].items():
-                by_dst[d] = by_dst.get(d, 0) | g
-        # split the enabled letters into blocks with the same successor set
-        enabled = 0
-        for g in by_dst.values():
-            enabled |= g
-        blocks: list[tuple[int, frozenset[int]]] = [(enabled, frozenset())]
-        for d, g in by_dst.items():
-            split = []
-            for letters, succ in blocks:
-                if letters & g:
-                    split.append((letters & g, succ | {d}))
-                if letters & ~g:
-                    split.append((letters & ~g, succ))
-            blocks = split
-        edges: dict[int, int] = {}
-        for letters, succ in blocks:
-            if succ not in ids:
-                if len(ids) >= limit:
-                    return None
-                ids[succ] = len(ids)
-                subsets.append(succ)
-            edges[ids[succ]] = letters
-        dout.append(edges)
-    return dout, subsets
-
-
-def _accepts_cycle(out: _Table, acc: set[int], starts: Iterable[int], cycle: list[int]) -> bool:
-    """Return whether the automaton accepts ``cycle^ω`` (letters as minterm numbers) from some start."""
-    k = len(cycle)
-
-    def succ(node: tuple[int, int]) -> list[tuple[int, int]]:
-        q, i = node
-        return [(d, (i + 1) % k) for d, g in out[q].items() if g >> cycle[i] & 1]
-
-    for comp in _sccs([(q, 0) for q in starts], succ):
-        if any(q in acc for q, _ in comp) and (len(comp) > 1 or comp[0] in succ(comp[0])):
-            return True
-    return False
-
-
-def _intersects(out1: _Table, acc1: set[int], out2: _Table, acc2: set[int]) -> bool:
-    """Return whether two Büchi automata (initial state 0) accept a common word."""
-
-    def succ(node: tuple[int, int]) -> list[tuple[int, int]]:
-        p, q = node
-        return [(d1, d2) for d1, g1 in out1[p].items() for d2, g2 in out2[q].items() if g1 & g2]
-
-    for comp in _sccs([(0, 0)], succ):
-        if (len(comp) > 1 or comp[0] in succ(comp[0])) and any(p in acc1 for p, _ in comp) and any(
-            q in acc2 for _, q in comp
-        ):
-            return True
-    return False
-
-
-def _wdba(
-    out: _Table, acc: set[int], n_aps: int, negation: Callable[[], tuple[_Table, set[int]] | None]
-) -> tuple[_Table, set[int]] | None:
-    """Try to replace the automaton by a minimized weak deterministic one.
-
-    The powerset automaton's SCCs are made accepting when one of their cycles
-    is accepted by the original automaton (exact for obligation properties,
-    Dax–Eisinger–Klaedtke 2007), then minimized like a DFA after a monotone
-    coloring of the SCCs (Löding 2001). The result is **verified** against the
-    automaton and against the automaton of the negation (``negation()``,
-    ``None`` if it is empty); ``None`` is returned if it is not equivalent or
-    the subset construction is too big.
-    """
-    power = _powerset(out, 4 * len(out) + 16)
-    if power is None:
-        return None
-    dout, subsets = power
-    n = len(dout)
-    comps = _sccs([0], lambda q: list(dout[q]))  # sinks first
-    color = [0] * n
-    for comp in comps:
-        members = set(comp)
-        base = max((color[d] for q in comp for d in dout[q] if d not in members), default=0)
-        if len(comp) == 1 and comp[0] not in dout[comp[0]]:
-            color[comp[0]] = base  # transient: any color that keeps the order
-            continue
-        # one cycle through comp[0] inside the SCC (BFS back to it)
-        root, parent = comp[0], {}
-        queue, found = deque([root]), None
-        while queue and found is None:
-            q = queue.popleft()
-            for d, g in dout[q].items():
-                if d == root:
-                    found = (q, g)
-                    break
-                if d in members and d not in parent:
-                    parent[d] = (q, g)
-                    queue.append(d)
-        assert found is not None
-        letters = [(found[1] & -found[1]).bit_length() - 1]
-        q = found[0]
-        while q != root:
-            q, g = parent[q]
-            letters.append((g & -g).bit_length() - 1)
-        accepting = _accepts_cycle(out, acc, subsets[root], letters[::-1])
-        c = base + ((base % 2) != (0 if accepting else 1))
-        for q in comp:
-            color[q] = c
-    rep = _bisimulation(dout, color)  # respects colors, so acceptance is kept
-    quotient = _quotient(dout, rep, union=False)
-    even = {q for q in set(rep) if color[q] % 2 == 0}
-    _, wout, wacc = _restrict(rep[0], quotient, even, sorted(set(rep)))
-    # verification: L(W) <= L(A) via the negation, L(A) <= L(W) via W's complement
-    neg = negation()
-    if neg is not None and _intersects(wout, wacc, *neg):
-        log.debug("WDBA candidate rejected: accepts a word of the negation")
-        return None
-    _, full = _var_masks(n_aps)
-    sink = len(wout)
-    cout: _Table = [dict(e) for e in wout] + [{sink: full}]
-    for q in range(len(wout)):
-        missing = full
-        for g in wout[q].values():
-            missing &= ~g
-        if missing:
-            cout[q][sink] = missing
-    cacc = {q for q in range(len(wout)) if q not in wacc} | {sink}
-    if _intersects(out, acc, cout, cacc):
-        log.debug("WDBA candidate rejected: misses a word of the automaton")
-        return None
-    _, wout, wacc = _restrict(0, wout, wacc, _prune(0, wout, wacc))
-    return wout, wacc
 
 
 # ----------------------------------------------------------------------------
@@ -787,7 +496,7 @@ def _nba(
     root = builder.convert(f)
     if root is builder.false:
         return None
-    tgba = _Generalized(*_tableau(builder, root))
+    tgba = _Generalized(*_tableau(builder, root), builder.meter)
     if 0 not in tgba.useful:
         return None
     if len(aps) > MAX_SIMULATION_APS:
@@ -807,20 +516,22 @@ def _nba(
             out[src][dst] = out[src].get(dst, 0) | tables[(pos, neg)]
         _, out, acc = _restrict(0, out, acc, _prune(0, out, acc))
         if reduce:
-            out, acc = _reduce_sba(out, acc)
+            out, acc = _reduce_sba(out, acc, builder.meter)
         log.debug("degeneralized (enter_top=%s): %d -> %d states", enter_top, n, len(out))
         if best is None or (len(out), sum(map(len, out))) < (len(best[0]), sum(map(len, best[0]))):
             best = (out, acc)
     return best
 
 
-def translate_builtin(formula: Formula | str) -> Buchi:
+def translate_builtin(formula: Formula | str, *, budget: TranslationBudget | None = None) -> Buchi:
     """Translate an LTL formula to a state-based Büchi automaton, without Spot.
 
     Parameters
     ----------
     formula : Formula or str
         The formula; text is parsed with :func:`~hierlt.ltl.syntax.parse`.
+    budget : TranslationBudget, optional
+        Limits on states, edges and time (default ``TranslationBudget()``).
 
     Returns
     -------
@@ -829,12 +540,18 @@ def translate_builtin(formula: Formula | str) -> Buchi:
         ``aps`` are the formula's propositions (sorted), ``backend`` is
         ``"builtin"``. An unsatisfiable formula gives one non-accepting state
         without edges.
+
+    Raises
+    ------
+    BudgetExceeded
+        When the automaton would exceed ``budget`` (checked before the
+        memory is allocated, and against the clock as the work goes).
     """
     f = parse(formula) if isinstance(formula, str) else formula
     if not isinstance(f, Formula):
         raise InputError(f"expected a formula or its text, got {type(formula).__name__}")
     aps = f.aps
-    builder = _Builder()
+    builder = _Builder((budget or TranslationBudget()).meter())
     nba = _nba(builder, f, aps)
     if nba is None:
         return _empty(aps)
@@ -848,7 +565,7 @@ def translate_builtin(formula: Formula | str) -> Buchi:
             assert not isinstance(neg, _Generalized)  # few propositions
             return neg
 
-        weak = _wdba(out, acc, len(aps), negation)
+        weak = _wdba(out, acc, len(aps), negation, builder.meter)
         if weak is not None and len(weak[0]) <= len(out):
             log.debug("weak deterministic automaton: %d -> %d states", len(out), len(weak[0]))
             out, acc = weak

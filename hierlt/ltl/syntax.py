@@ -30,7 +30,7 @@ import re
 from dataclasses import dataclass, field
 from functools import cached_property
 
-from hierlt.errors import FormulaSyntaxError
+from hierlt.errors import FormulaSyntaxError, InputError
 
 __all__ = [
     "Formula",
@@ -41,7 +41,21 @@ __all__ = [
     "UNARY_OPS",
     "BINARY_OPS",
     "NNF_OPS",
+    "MAX_TOKENS",
+    "FormulaTooLarge",
 ]
+
+MAX_TOKENS = 200_000
+"""Largest formula :func:`parse` accepts, in tokens (names, operators, parentheses).
+
+A bound on memory before anything is built: 3000 conjuncts are about 6000
+tokens. Translation has its own budgets (see :mod:`hierlt.ltl.budget`).
+"""
+
+
+class FormulaTooLarge(InputError):
+    """A formula with more than :data:`MAX_TOKENS` tokens: bad input (exit 2), refused
+    before parsing because no translation of it could fit a budget."""
 
 UNARY_OPS: frozenset[str] = frozenset({"!", "X", "F", "G"})
 """Operators with one argument."""
@@ -95,11 +109,17 @@ class Formula:
         return self._hash
 
     def __eq__(self, other: object) -> bool:
-        if self is other:
-            return True
-        if not isinstance(other, Formula) or self._hash != other._hash:
+        if not isinstance(other, Formula):
             return False
-        return self.op == other.op and self.name == other.name and self.args == other.args
+        stack = [(self, other)]      # iterative: formulas may be thousands of levels deep
+        while stack:
+            f, g = stack.pop()
+            if f is g:
+                continue
+            if f._hash != g._hash or f.op != g.op or f.name != g.name:
+                return False
+            stack.extend(zip(f.args, g.args))
+        return True
 
     # -- convenience builders ------------------------------------------------
     def __and__(self, other: Formula) -> Formula:
@@ -130,20 +150,14 @@ class Formula:
 
     def subformulas(self) -> tuple[Formula, ...]:
         """Return the distinct subformulas, children before parents."""
-        seen: dict[Formula, None] = {}
-
-        def visit(f: Formula) -> None:
-            if f not in seen:
-                for a in f.args:
-                    visit(a)
-                seen[f] = None
-
-        visit(self)
-        return tuple(seen)
+        return tuple(_postorder(self))
 
     def size(self) -> int:
-        """Return the number of nodes of the syntax tree."""
-        return 1 + sum(a.size() for a in self.args)
+        """Return the number of nodes of the syntax tree (shared subtrees counted each time)."""
+        sizes: dict[Formula, int] = {}
+        for f in _postorder(self):
+            sizes[f] = 1 + sum(sizes[a] for a in f.args)
+        return sizes[self]
 
     # -- transformations -----------------------------------------------------
     def nnf(self) -> Formula:
@@ -154,26 +168,29 @@ class Formula:
         (``<->`` and ``xor`` duplicate their operands, so nested
         equivalences grow exponentially.)
         """
-        return _nnf(self, False, {})
+        return _nnf(self)
 
     # -- printing ------------------------------------------------------------
     def __str__(self) -> str:
-        op, args = self.op, self.args
-        if op in ("true", "false"):
-            return op
-        if op == "ap":
-            return _format_name(self.name)  # type: ignore[arg-type]
-        if op in UNARY_OPS:
-            a = args[0]
-            return op + (f"({a})" if a.op in BINARY_OPS else str(a))
-        left, right = args
-        ls = str(left)
-        rs = str(right)
-        if left.op in BINARY_OPS and not (left.op == op and op in ("&", "|")):
-            ls = f"({ls})"
-        if right.op in BINARY_OPS:
-            rs = f"({rs})"
-        return f"{ls} {op} {rs}"
+        text: dict[Formula, str] = {}
+        for f in _postorder(self):
+            op, args = f.op, f.args
+            if op in ("true", "false"):
+                text[f] = op
+            elif op == "ap":
+                text[f] = _format_name(f.name)  # type: ignore[arg-type]
+            elif op in UNARY_OPS:
+                a = text[args[0]]
+                text[f] = op + (f"({a})" if args[0].op in BINARY_OPS else a)
+            else:
+                left, right = args
+                ls, rs = text[left], text[right]
+                if left.op in BINARY_OPS and not (left.op == op and op in ("&", "|")):
+                    ls = f"({ls})"
+                if right.op in BINARY_OPS:
+                    rs = f"({rs})"
+                text[f] = f"{ls} {op} {rs}"
+        return text[self]
 
     def __repr__(self) -> str:
         return f"parse({str(self)!r})"
@@ -199,39 +216,78 @@ def _format_name(name: str) -> str:
 _DUAL = {"U": "R", "R": "U", "W": "M", "M": "W", "F": "G", "G": "F", "&": "|", "|": "&"}
 
 
-def _nnf(f: Formula, neg: bool, memo: dict[tuple[Formula, bool], Formula]) -> Formula:
-    key = (f, neg)
-    if key in memo:
-        return memo[key]
-    op, args = f.op, f.args
-    if op == "true" or op == "false":
-        out = f if not neg else (FALSE if op == "true" else TRUE)
-    elif op == "ap":
-        out = Formula("!", (f,)) if neg else f
-    elif op == "!":
-        out = _nnf(args[0], not neg, memo)
-    elif op == "X":
-        out = Formula("X", (_nnf(args[0], neg, memo),))
-    elif op in ("F", "G"):
-        out = Formula(_DUAL[op] if neg else op, (_nnf(args[0], neg, memo),))
-    elif op == "->":
-        # a -> b  ==  !a | b
-        out = _nnf(Formula("|", (Formula("!", (args[0],)), args[1])), neg, memo)
-    elif op in ("<->", "xor"):
-        a, b = args
-        # a <-> b == (a & b) | (!a & !b);  a xor b == (a & !b) | (!a & b)
-        if (op == "xor") != neg:
-            x, y = _nnf(a, False, memo), _nnf(b, True, memo)
-            nx, ny = _nnf(a, True, memo), _nnf(b, False, memo)
+def _postorder(root: Formula) -> list[Formula]:
+    """The distinct subformulas of ``root``, children before parents (iterative)."""
+    seen: dict[Formula, None] = {}
+    stack: list[tuple[Formula, bool]] = [(root, False)]
+    while stack:
+        f, done = stack.pop()
+        if f in seen:
+            continue
+        if done:
+            seen[f] = None
         else:
-            x, y = _nnf(a, False, memo), _nnf(b, False, memo)
-            nx, ny = _nnf(a, True, memo), _nnf(b, True, memo)
-        out = Formula("|", (Formula("&", (x, y)), Formula("&", (nx, ny))))
-    else:  # & | U R W M
-        new_op = _DUAL[op] if neg else op
-        out = Formula(new_op, (_nnf(args[0], neg, memo), _nnf(args[1], neg, memo)))
-    memo[key] = out
-    return out
+            stack.append((f, True))
+            stack.extend((a, False) for a in reversed(f.args) if a not in seen)
+    return list(seen)
+
+
+def _nnf(root: Formula) -> Formula:
+    """Negation normal form of ``root``: the one NNF of hierlt (the builtin
+    translator starts from it). Iterative, memoized on (subformula, polarity)."""
+    memo: dict[tuple[Formula, bool], Formula] = {}
+    stack: list[tuple[Formula, bool]] = [(root, False)]
+    while stack:
+        f, neg = stack[-1]
+        if (f, neg) in memo:
+            stack.pop()
+            continue
+        needs = _nnf_needs(f, neg)
+        todo = [k for k in needs if k not in memo]
+        if todo:
+            stack.extend(todo)
+            continue
+        stack.pop()
+        memo[(f, neg)] = _nnf_node(f, neg, memo)
+    return memo[(root, False)]
+
+
+def _nnf_needs(f: Formula, neg: bool) -> list[tuple[Formula, bool]]:
+    """The (subformula, polarity) pairs whose NNF the NNF of ``(f, neg)`` is built from."""
+    op, args = f.op, f.args
+    if op == "!":
+        return [(args[0], not neg)]
+    if op == "->":
+        return [(args[0], not neg), (args[1], neg)]
+    if op in ("<->", "xor"):
+        return [(a, p) for a in args for p in (False, True)]
+    return [(a, neg) for a in args]
+
+
+def _nnf_node(f: Formula, neg: bool, memo: dict[tuple[Formula, bool], Formula]) -> Formula:
+    op, args = f.op, f.args
+    if op in ("true", "false"):
+        return f if not neg else (FALSE if op == "true" else TRUE)
+    if op == "ap":
+        return Formula("!", (f,)) if neg else f
+    if op == "!":
+        return memo[(args[0], not neg)]
+    if op == "X":
+        return Formula("X", (memo[(args[0], neg)],))
+    if op in ("F", "G"):
+        return Formula(_DUAL[op] if neg else op, (memo[(args[0], neg)],))
+    if op == "->":  # a -> b == !a | b
+        x, y = memo[(args[0], not neg)], memo[(args[1], neg)]
+        return Formula("&" if neg else "|", (x, y))
+    if op in ("<->", "xor"):
+        # a <-> b == (a & b) | (!a & !b);  a xor b == (a & !b) | (!a & b)
+        a, b = args
+        flip = (op == "xor") != neg
+        x, y = memo[(a, False)], memo[(b, flip)]
+        nx, ny = memo[(a, True)], memo[(b, not flip)]
+        return Formula("|", (Formula("&", (x, y)), Formula("&", (nx, ny))))
+    new_op = _DUAL[op] if neg else op  # & | U R W M
+    return Formula(new_op, (memo[(args[0], neg)], memo[(args[1], neg)]))
 
 
 # ----------------------------------------------------------------------------
@@ -283,6 +339,11 @@ def _tokenize(text: str) -> list[_Token]:
     tokens: list[_Token] = []
     i, n = 0, len(text)
     while i < n:
+        if len(tokens) >= MAX_TOKENS:
+            raise FormulaTooLarge(
+                f"the formula has more than {MAX_TOKENS} tokens ({n} characters); "
+                "no translator handles formulas this large, so it is refused before parsing"
+            )
         c = text[i]
         if c.isspace():
             i += 1
@@ -338,69 +399,77 @@ def _tokenize(text: str) -> list[_Token]:
     return tokens
 
 
-class _Parser:
-    def __init__(self, text: str) -> None:
-        self.text = text
-        self.tokens = _tokenize(text)
-        self.pos = 0
+def _parse_tokens(text: str, tokens: list[_Token]) -> Formula:
+    """Operator-precedence parse with explicit stacks (no recursion, any depth).
 
-    def peek(self) -> _Token:
-        return self.tokens[self.pos]
+    ``ops`` holds ``"("`` tokens, unary operator tokens and binary operator
+    tokens; ``vals`` the operands built so far.
+    """
+    ops: list[_Token] = []
+    vals: list[Formula] = []
 
-    def error(self, message: str, tok: _Token) -> FormulaSyntaxError:
-        return FormulaSyntaxError(message, self.text, tok.col)
+    def fail(message: str, tok: _Token) -> FormulaSyntaxError:
+        return FormulaSyntaxError(message, text, tok.col)
 
-    def parse(self) -> Formula:
-        if self.peek().kind == "end":
-            raise self.error("empty formula", self.peek())
-        f = self.binary(1)
-        tok = self.peek()
-        if tok.kind == ")":
-            raise self.error("unbalanced ')'", tok)
-        if tok.kind != "end":
-            raise self.error(f"expected a binary operator, got {tok.text!r}", tok)
-        return f
+    def reduce_binary() -> None:
+        right, left = vals.pop(), vals.pop()
+        vals.append(Formula(ops.pop().kind, (left, right)))
 
-    def binary(self, min_prec: int) -> Formula:
-        left = self.unary()
-        while True:
-            tok = self.peek()
-            if tok.kind not in _BINARY_PREC:
-                return left
-            prec, right_assoc = _BINARY_PREC[tok.kind]
-            if prec < min_prec:
-                return left
-            self.pos += 1
-            right = self.binary(prec if right_assoc else prec + 1)
-            left = Formula(tok.kind, (left, right))
+    def operand_done() -> None:  # unary operators bind tightest
+        while ops and ops[-1].kind in UNARY_OPS:
+            vals.append(Formula(ops.pop().kind, (vals.pop(),)))
 
-    def unary(self) -> Formula:
-        tok = self.peek()
-        self.pos += 1
-        if tok.kind in UNARY_OPS:
-            return Formula(tok.kind, (self.unary(),))
-        if tok.kind == "ap":
-            return prop(tok.value)  # type: ignore[arg-type]
-        if tok.kind == "xor" and tok.text == "xor":  # an operand named xor, as Spot reads it
-            return prop("xor")
-        if tok.kind == "const":
-            return TRUE if tok.value == "true" else FALSE
-        if tok.kind == "(":
-            inner = self.binary(1)
-            close = self.peek()
-            if close.kind != ")":
-                raise self.error(f"expected ')' to close the '(' at column {tok.col + 1}", close)
-            self.pos += 1
-            return inner
-        self.pos -= 1
-        if tok.kind == "end":
-            prev = self.tokens[self.pos - 1].text if self.pos else ""
-            raise self.error(f"expected a formula after {prev!r}", tok)
-        raise self.error(f"expected a formula, got {tok.text!r}", tok)
+    if tokens[0].kind == "end":
+        raise fail("empty formula", tokens[0])
+    expect_operand = True
+    for k, tok in enumerate(tokens):
+        kind = tok.kind
+        if expect_operand:
+            if kind in UNARY_OPS or kind == "(":
+                ops.append(tok)
+                continue
+            if kind == "ap" or (kind == "xor" and tok.text == "xor"):  # Spot reads a bare xor so
+                vals.append(prop(tok.value if kind == "ap" else "xor"))  # type: ignore[arg-type]
+            elif kind == "const":
+                vals.append(TRUE if tok.value == "true" else FALSE)
+            elif kind == "end":
+                raise fail(f"expected a formula after {tokens[k - 1].text!r}", tok)
+            else:
+                raise fail(f"expected a formula, got {tok.text!r}", tok)
+            expect_operand = False
+            operand_done()
+        elif kind in _BINARY_PREC:
+            prec, right_assoc = _BINARY_PREC[kind]
+            while ops and ops[-1].kind in _BINARY_PREC:
+                top = _BINARY_PREC[ops[-1].kind][0]
+                if top < prec or (top == prec and right_assoc):
+                    break
+                reduce_binary()
+            ops.append(tok)
+            expect_operand = True
+        else:
+            while ops and ops[-1].kind in _BINARY_PREC:
+                reduce_binary()
+            opened = ops[-1] if ops else None
+            if kind == ")":
+                if opened is None:
+                    raise fail("unbalanced ')'", tok)
+                ops.pop()
+                operand_done()
+            elif opened is not None:
+                raise fail(f"expected ')' to close the '(' at column {opened.col + 1}", tok)
+            elif kind != "end":
+                raise fail(f"expected a binary operator, got {tok.text!r}", tok)
+    return vals[0]
 
 
 def parse(text: str) -> Formula:
     """Parse an LTL formula written in Spot's syntax.
+
+    The parser has no recursion, so the nesting depth is not limited; the
+    size is: a formula of more than :data:`MAX_TOKENS` tokens raises
+    :class:`FormulaTooLarge` (an :class:`~hierlt.errors.InputError`, exit 2)
+    before anything is built, since neither translator could handle it.
 
     Parameters
     ----------
@@ -417,10 +486,9 @@ def parse(text: str) -> Formula:
     FormulaSyntaxError
         If ``text`` is not a formula; ``column`` is the 0-based offset of the
         offending token (the end of the text when input ends too early).
+    FormulaTooLarge
+        If ``text`` has more than :data:`MAX_TOKENS` tokens.
     """
     if not isinstance(text, str):
         raise FormulaSyntaxError(f"expected a string, got {type(text).__name__}", str(text), 0)
-    try:
-        return _Parser(text).parse()
-    except RecursionError:
-        raise FormulaSyntaxError("formula nested too deeply", text, 0) from None
+    return _parse_tokens(text, _tokenize(text))

@@ -248,7 +248,17 @@ def test_parse_rejects_non_text() -> None:
         parse(None)  # type: ignore[arg-type]
 
 
-def test_deep_nesting_is_a_syntax_error_not_a_crash() -> None:
+def test_deep_nesting_parses_without_recursion() -> None:
     assert parse("(" * 200 + "a" + ")" * 200) == a
-    with pytest.raises(FormulaSyntaxError, match="nested too deeply"):
-        parse("(" * 5000 + "a" + ")" * 5000)
+    assert parse("(" * 5000 + "a" + ")" * 5000) == a
+    deep = parse(" U ".join(f"p{i}" for i in range(5000)))        # right associative chain
+    assert deep.size() == 9999 and parse(str(deep)) == deep
+    assert len(parse("!" * 5000 + "a").nnf().subformulas()) == 1
+
+
+def test_too_many_tokens_is_refused_before_parsing() -> None:
+    from hierlt.ltl.syntax import MAX_TOKENS, FormulaTooLarge
+
+    with pytest.raises(FormulaTooLarge, match="tokens") as info:
+        parse(" & ".join(["a"] * (MAX_TOKENS // 2 + 1)))
+    assert isinstance(info.value, InputError) and info.value.exit_code == 2
