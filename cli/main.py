@@ -166,12 +166,11 @@ def ltl2ba(
 ) -> None:
     """Translate LTL formulas to state-based Büchi automata (HOA v1 or dot)."""
     with _guard(debug):
-        from hierlt.ltl import translate
+        from hierlt.ltl import check_backend, translate
 
         if fmt not in ("hoa", "dot"):
             raise InputError(f"--format must be hoa or dot, got {fmt!r}")
-        if backend not in ("auto", "spot", "builtin"):
-            raise InputError(f"--backend must be auto, spot or builtin, got {backend!r}")
+        check_backend(backend, "--backend")
         for f in formulas:
             aut = translate(f, backend=backend)
             sys.stdout.write((aut.to_hoa(name=f) if fmt == "hoa" else aut.to_dot()).rstrip()
@@ -185,8 +184,9 @@ def plan(problem: ProblemArg, out_dir: OutOpt = None, backend: Annotated[
          debug: DebugOpt = False) -> None:
     """Layer 1: the optimal accepting lasso of the RoI system (plan.h5)."""
     with _guard(debug):
-        if backend not in (None, "auto", "spot", "builtin"):
-            raise InputError(f"--backend must be auto, spot or builtin, got {backend!r}")
+        if backend is not None:
+            from hierlt.ltl import check_backend
+            check_backend(backend, "--backend")
         run = _run(problem, out_dir, force, quiet, as_json)
         res = run.plan(backend=backend, force=force or backend is not None)
         p = res.plan

@@ -646,7 +646,7 @@ def _spec(r: _Reader, raw: Any, workspace: Workspace) -> Spec:
     formula = raw["formula"]
     if not isinstance(formula, str) or not formula.strip():
         raise r.fail((*path, "formula"), "expected an LTL formula as a string")
-    from .ltl import parse  # local: the LTL package is heavier than the schema
+    from .ltl import BACKENDS, parse  # local: the LTL package is heavier than the schema
 
     try:
         aps = parse(formula).props()
@@ -678,8 +678,7 @@ def _spec(r: _Reader, raw: Any, workspace: Workspace) -> Spec:
         exclude=exclude,
         directed=_boolean(r, (*path, "directed"), raw.get("directed", False)),
         beta=beta,
-        backend=_choice(r, (*path, "backend"), raw.get("backend", "auto"),
-                        ("auto", "spot", "builtin")),
+        backend=_choice(r, (*path, "backend"), raw.get("backend", "auto"), BACKENDS),
     )
 
 

@@ -15,13 +15,17 @@ The automaton's :attr:`Buchi.backend` names the one that ran.
 
 from __future__ import annotations
 
+import dataclasses
+import logging
+
 from hierlt.errors import InputError
 from hierlt.ltl.automaton import Buchi, Cube, Guard
+from hierlt.ltl.budget import TranslationBudget
 from hierlt.ltl.builtin import translate_builtin
 from hierlt.ltl.semantics import evaluate, holds, holds_at
+from hierlt.ltl.spot_backend import SpotTimeout, spot_timeout, translate_spot, translate_spot_with_timeout
 from hierlt.ltl.spot_backend import available as spot_available
-from hierlt.ltl.spot_backend import translate_spot
-from hierlt.ltl.syntax import FALSE, TRUE, Formula, parse, prop
+from hierlt.ltl.syntax import FALSE, TRUE, Formula, FormulaTooLarge, parse, prop
 
 __all__ = [
     "Formula",
@@ -41,7 +45,12 @@ __all__ = [
     "available_backends",
     "spot_available",
     "BACKENDS",
+    "check_backend",
+    "TranslationBudget",
+    "FormulaTooLarge",
 ]
+
+log = logging.getLogger(__name__)
 
 BACKENDS: tuple[str, ...] = ("auto", "builtin", "spot")
 """Accepted values of ``translate(..., backend=...)``."""
@@ -52,7 +61,21 @@ def available_backends() -> tuple[str, ...]:
     return ("builtin", "spot") if spot_available() else ("builtin",)
 
 
-def translate(formula: str | Formula, backend: str = "auto") -> Buchi:
+def check_backend(name: object, what: str = "LTL backend") -> str:
+    """Return ``name`` if it is one of :data:`BACKENDS`; the one check of backend names.
+
+    Raises
+    ------
+    InputError
+        For anything else; the message names ``what`` and the choices.
+    """
+    if not isinstance(name, str) or name not in BACKENDS:
+        raise InputError(f"{what} must be one of {', '.join(BACKENDS)}, got {name!r}")
+    return name
+
+
+def translate(formula: str | Formula, backend: str = "auto", *,
+              budget: TranslationBudget | None = None, spot_timeout: float | None = None) -> Buchi:
     """Translate an LTL formula to a state-based Büchi automaton.
 
     Parameters
@@ -62,6 +85,14 @@ def translate(formula: str | Formula, backend: str = "auto") -> Buchi:
     backend : {"auto", "builtin", "spot"}
         ``"auto"`` uses Spot when it can be imported, else the builtin
         translator.
+    budget : TranslationBudget, optional
+        Size and time limits of the builtin translator.
+    spot_timeout : float, optional
+        Seconds Spot may take (default ``$HIERLTL_SPOT_TIMEOUT``, else 30).
+        Spot runs in a forked child process; when it times out (or dies),
+        a warning is logged and the builtin translator is used instead,
+        and the automaton's ``backend`` says so:
+        ``"builtin (spot timed out after 30 s)"``.
 
     Returns
     -------
@@ -77,12 +108,22 @@ def translate(formula: str | Formula, backend: str = "auto") -> Buchi:
         If ``backend="spot"`` and Spot cannot be imported.
     InputError
         For an unknown backend name.
+    BudgetExceeded
+        When the builtin translation exceeds ``budget``.
     """
-    if backend not in BACKENDS:
-        raise InputError(f"unknown LTL backend {backend!r}; expected one of {', '.join(BACKENDS)}")
+    check_backend(backend)
     f = parse(formula) if isinstance(formula, str) else formula
     if not isinstance(f, Formula):
         raise InputError(f"expected a formula or its text, got {type(formula).__name__}")
     if backend == "spot" or (backend == "auto" and spot_available()):
-        return translate_spot(f)
-    return translate_builtin(f)
+        limit = spot_timeout_of(spot_timeout)
+        try:
+            return translate_spot_with_timeout(f, limit)
+        except SpotTimeout as exc:
+            log.warning("%s on %s; using the builtin translator", exc, f)
+            aut = translate_builtin(f, budget=budget)
+            return dataclasses.replace(aut, backend=f"builtin ({exc})")
+    return translate_builtin(f, budget=budget)
+
+
+spot_timeout_of = spot_timeout  # the keyword of translate() shadows the function's name

@@ -8,17 +8,24 @@ used, and :func:`translate_spot` raises
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import os
+import pickle
+import select
+import signal
+import time
 import warnings
 from functools import lru_cache
 from types import ModuleType
 from typing import Any
 
-from hierlt.errors import BackendUnavailable
+from hierlt.errors import BackendUnavailable, InputError
 from hierlt.ltl.automaton import Buchi, Guard
 from hierlt.ltl.syntax import Formula, parse
 
-__all__ = ["available", "translate_spot", "spot_version", "TRANSLATE_OPTIONS"]
+__all__ = ["available", "translate_spot", "translate_spot_with_timeout", "SpotTimeout",
+           "spot_timeout", "DEFAULT_SPOT_TIMEOUT", "TRANSLATE_OPTIONS"]
 
 log = logging.getLogger(__name__)
 
@@ -43,12 +50,6 @@ def _spot() -> ModuleType | None:
 def available() -> bool:
     """Return whether Spot can be imported (checked once, then cached)."""
     return _spot() is not None
-
-
-def spot_version() -> str | None:
-    """Return Spot's version string, or ``None`` when Spot is not available."""
-    spot = _spot()
-    return None if spot is None else str(spot.version())
 
 
 def _require() -> ModuleType:
@@ -132,3 +133,88 @@ def translate_spot(formula: Formula | str) -> Buchi:
     return Buchi(
         aps, n, int(aut.get_init_state_number()), accepting, tuple(edges), backend="spot"
     )
+
+
+DEFAULT_SPOT_TIMEOUT = 30.0
+"""Seconds Spot may take on one formula before the builtin translator is used."""
+
+
+class SpotTimeout(Exception):
+    """Spot did not finish within its time limit (or its child process died)."""
+
+
+def spot_timeout(value: float | None = None) -> float:
+    """The Spot time limit: ``value``, else ``$HIERLTL_SPOT_TIMEOUT``, else the default.
+
+    Raises
+    ------
+    InputError
+        A limit that is not a positive finite number.
+    """
+    raw: object = value if value is not None else os.environ.get("HIERLTL_SPOT_TIMEOUT")
+    if raw is None:
+        return DEFAULT_SPOT_TIMEOUT
+    try:
+        seconds = float(raw)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        seconds = float("nan")
+    if not (0 < seconds < float("inf")):
+        raise InputError(f"the Spot time limit (HIERLTL_SPOT_TIMEOUT) must be a positive "
+                         f"number of seconds, got {raw!r}")
+    return seconds
+
+
+def translate_spot_with_timeout(formula: Formula, timeout: float) -> Buchi:
+    """:func:`translate_spot` in a forked child process, killed after ``timeout`` seconds.
+
+    Spot holds the GIL while it works, so a thread cannot stop it; the child
+    sends back the pickled :class:`Buchi` (our own dataclass) through a pipe.
+    Where ``fork`` does not exist, Spot runs in this process without a limit.
+
+    Raises
+    ------
+    SpotTimeout
+        The child did not answer in time, or died (e.g. a crash inside Spot).
+    BackendUnavailable
+        If Spot cannot be imported.
+    """
+    _require()
+    if not hasattr(os, "fork"):  # pragma: no cover - Windows
+        return translate_spot(formula)
+    read_fd, write_fd = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # pragma: no cover - the child
+        os.close(read_fd)
+        code = 0
+        try:
+            payload = pickle.dumps(("ok", translate_spot(formula)))
+        except BaseException as exc:  # reported to the parent, which decides
+            payload, code = pickle.dumps(("error", f"{type(exc).__name__}: {exc}")), 1
+        with os.fdopen(write_fd, "wb") as pipe:
+            pipe.write(payload)
+        os._exit(code)
+    os.close(write_fd)
+    chunks: list[bytes] = []
+    deadline = time.monotonic() + timeout
+    try:
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0 or not select.select([read_fd], [], [], left)[0]:
+                raise SpotTimeout(f"spot timed out after {timeout:g} s")
+            chunk = os.read(read_fd, 1 << 20)
+            if not chunk:
+                break
+            chunks.append(chunk)
+    finally:
+        os.close(read_fd)
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGKILL)
+        os.waitpid(pid, 0)
+    try:
+        status, value = pickle.loads(b"".join(chunks))
+    except Exception as exc:
+        raise SpotTimeout(f"spot's process died ({exc})") from None
+    if status != "ok":
+        raise SpotTimeout(f"spot failed: {value}")
+    return value
+
