@@ -97,12 +97,14 @@ from __future__ import annotations
 
 import heapq
 import math
+import sys
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from fractions import Fraction
 from typing import Any, Protocol
 
 from .errors import InputError, NoRoute, Unsatisfiable
+from .ltl.automaton import strongly_connected_components
 from .routing import Grid, Route, route_cost
 
 __all__ = [
@@ -172,12 +174,18 @@ class RoiSystem:
     unreachable : tuple of (str, str)
         All ordered pairs of distinct regions with no route avoiding the
         other regions (whatever the spec asked for).
+    terminal : tuple of RoiEdge
+        Terminal stays ``r -> r``: a plan may *end* in ``(r)^ω`` (stay at
+        ``r`` forever) along one of them, but they are not S_Pi edges (no
+        prefix and no longer loop uses them). See "Terminal stays" in the
+        module docstring.
     """
 
     regions: tuple[str, ...]
     edges: tuple[RoiEdge, ...]
     dropped: tuple[Pair, ...] = ()
     unreachable: tuple[Pair, ...] = ()
+    terminal: tuple[RoiEdge, ...] = ()
     _out: dict[str, tuple[RoiEdge, ...]] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -196,6 +204,14 @@ class RoiSystem:
                                  f"and gap an integer >= 0, got {e.weight}, {e.gap}")
             seen.add((e.src, e.dst))
             out[e.src].append(e)
+        for e in self.terminal:
+            if e.src != e.dst or e.src not in out or e.gap != 0 or (e.src, e.src) in seen:
+                raise InputError(f"terminal stay {e.src} -> {e.dst} must be a stay at a region "
+                                 f"without a stay edge, with gap 0")
+            if not (math.isfinite(e.weight) and e.weight >= 0):
+                raise InputError(f"terminal stay at {e.src}: weight must be finite >= 0")
+            seen.add((e.src, e.src))
+        object.__setattr__(self, "terminal", tuple(self.terminal))
         object.__setattr__(self, "regions", regions)
         object.__setattr__(self, "edges", tuple(self.edges))
         object.__setattr__(self, "_out", {r: tuple(es) for r, es in out.items()})
@@ -282,11 +298,13 @@ def build_roi_system(
         As returned by :func:`hierlt.routing.all_region_routes`; a missing key
         counts as no route.
     transitions : "all", "auto" or iterable of [a, b]
-        ``"all"``: every ordered pair of distinct regions (no stays); pairs
-        without a route are dropped and listed in ``dropped``. ``"auto"``: the
-        pairs that have a route (nothing is reported dropped). A list: exactly
-        these pairs; ``[a, a]`` is a stay. Unless ``directed``, a listed pair
-        gives both directions.
+        ``"all"``: every ordered pair of distinct regions; pairs without a
+        route are dropped and listed in ``dropped``. ``"auto"``: the pairs
+        that have a route (nothing is reported dropped). Both also give every
+        region a *terminal stay* (``RoiSystem.terminal``): the plan may end
+        by staying there. A list: exactly these pairs; ``[a, a]`` is a stay
+        that any part of the plan may use. Unless ``directed``, a listed
+        pair gives both directions.
     exclude : iterable of [a, b]
         Pairs removed (both directions unless ``directed``).
     directed : bool
@@ -338,7 +356,13 @@ def build_roi_system(
         w = route_cost(grid, r) if grid is not None else float(len(r) - 1)
         edges.append(RoiEdge(a, b, w, len(r) - 2))
     dropped = tuple(missing) if transitions == "all" else ()
-    return RoiSystem(names, tuple(edges), dropped, unreachable)
+    terminal = []
+    for a in names if isinstance(transitions, str) else ():
+        r = routes.get((a, a))
+        if r is not None:
+            w = route_cost(grid, r) if grid is not None else float(len(r) - 1)
+            terminal.append(RoiEdge(a, a, w, 0))
+    return RoiSystem(names, tuple(edges), dropped, unreachable, tuple(terminal))
 
 
 # --------------------------------------------------------------------------- product
@@ -361,6 +385,9 @@ class _Product:
             for j, _, f in row:
                 out.setdefault(self.names[j], []).append((j, f))
             self.out_by_region.append(out)
+
+
+_MAX_COST = Fraction(sys.float_info.max)
 
 
 def _exact(x: float) -> Fraction:
@@ -498,13 +525,13 @@ def _canonical(prefix: tuple[str, ...], suffix: tuple[str, ...]
 
 
 def _solve(buchi: _Automaton, roi: RoiSystem, start: str, beta: float
-           ) -> tuple[_Candidate, Fraction, int, int]:
-    """Best plan candidate, the product optimum (P-MAS-TG cost) and the product size."""
+           ) -> tuple[_Candidate, int, int]:
+    """Best plan candidate and the product size (states, edges)."""
     if start not in roi.regions:
         raise InputError(f"start {start!r} is not a region ({', '.join(roi.regions)})")
     if not (math.isfinite(beta) and beta >= 0):
         raise InputError(f"beta must be finite and >= 0, got {beta}")
-    weights = {(e.src, e.dst): _exact(e.weight) for e in roi.edges}
+    weights = _weights(roi)
     b = _exact(beta)
     scale = math.lcm(b.denominator, *(w.denominator for w in weights.values()))
     wint = {ab: int(w * scale) for ab, w in weights.items()}
@@ -535,7 +562,6 @@ def _solve(buchi: _Automaton, roi: RoiSystem, start: str, beta: float
     # The cheapest accepting cycle through each loop entry v is a region walk
     # w^k with w primitive; these walks (up to rotation) are the candidate loops.
     loops: dict[tuple[str, ...], int] = {}
-    product_opt: int | None = None
     for v in range(n):
         if (cv := cyc[v]) is None:
             continue
@@ -547,19 +573,23 @@ def _solve(buchi: _Automaton, roi: RoiSystem, start: str, beta: float
         while back[-1] != y:
             back.append(from_y[y][1][back[-1]])
         walk = tuple(p.names[i] for i in nodes + back[::-1])    # closed: walk[-1] == walk[0]
-        total = (stems[v][0] // base) * b.denominator + b.numerator * (enc // base)
-        product_opt = total if product_opt is None or total < product_opt else product_opt
         _, root = _canonical(walk[:1], walk[:-1])
         root = min(root[i:] + root[:i] for i in range(len(root)))
         loops[root] = cost(root + root[:1])
-    if product_opt is None:
-        raise Unsatisfiable(f"no accepting lasso from {start}")
     for walk in _region_cycles(roi, wint):     # loops the automaton may close in several laps
         _, root = _canonical(walk[:1], walk[:-1])
         root = min(root[i:] + root[:i] for i in range(len(root)))
         loops.setdefault(root, cost(root + root[:1]))
-    d_min = min(d for d, _, _ in stems.values()) // base
-    best: _Candidate | None = None
+    def candidate(prefix: tuple[str, ...], suffix: tuple[str, ...]) -> _Candidate:
+        prefix, suffix = _canonical(prefix, suffix)
+        pc, sc = cost(prefix + suffix[:1]), cost(suffix + suffix[:1])
+        return _Candidate((pc * b.denominator + b.numerator * sc, sc, len(prefix), len(suffix),
+                           prefix + suffix), prefix, suffix)
+
+    found = [candidate(pre, (e.src,)) for e in roi.terminal
+             for pre in _terminal_prefixes(buchi, p, stems, e.src, start)]
+    best: _Candidate | None = min(found, key=lambda c: c.key, default=None)
+    d_min = min((d for d, _, _ in stems.values()), default=0) // base
     for loop, cw in sorted(loops.items(), key=lambda item: (item[1], item[0])):
         if best is not None and d_min * b.denominator + b.numerator * cw > best.key[0]:
             break
@@ -570,16 +600,45 @@ def _solve(buchi: _Automaton, roi: RoiSystem, start: str, beta: float
             continue
         low = min(entries)[0]
         for d, x, pos in entries:
-            if d != low:
-                continue
-            prefix, suffix = _canonical(stems[x][1][:-1], loop[pos:] + loop[:pos])
-            pc, sc = cost(prefix + suffix[:1]), cost(suffix + suffix[:1])
-            key = (pc * b.denominator + b.numerator * sc, sc, len(prefix), len(suffix),
-                   prefix + suffix)
-            if best is None or key < best.key:
-                best = _Candidate(key, prefix, suffix)
-    assert best is not None
-    return best, Fraction(product_opt, scale * b.denominator), n, sum(map(len, p.adj))
+            if d == low:
+                c = candidate(stems[x][1][:-1], loop[pos:] + loop[:pos])
+                best = c if best is None or c.key < best.key else best
+    if best is None:
+        raise Unsatisfiable(f"no accepting lasso from {start}")
+    return best, n, sum(map(len, p.adj))
+
+
+def _weights(roi: RoiSystem) -> dict[Pair, Fraction]:
+    """Exact weights of the S_Pi edges and of the terminal stays."""
+    return {(e.src, e.dst): _exact(e.weight) for e in roi.edges + roi.terminal}
+
+
+def _terminal_prefixes(buchi: _Automaton, p: _Product, stems: dict, region: str, start: str
+                       ) -> list[tuple[str, ...]]:
+    """Prefixes after which staying at ``region`` forever is accepted.
+
+    The stay reads ``{region}`` at every step, so from a product node
+    ``(region, q)`` it is accepted iff, in the graph of the automaton's
+    ``{region}``-transitions, ``q`` reaches a cycle through an accepting
+    state. A prefix is the stem to such a node without its last region, or
+    ``(start,)`` when the start node itself qualifies (the first stay step
+    then belongs to the prefix).
+    """
+    letter = frozenset({region})
+
+    def succ(q: int) -> tuple[int, ...]:
+        return tuple(buchi.successors(q, letter))
+
+    good: set[int] = set()
+    for comp in strongly_connected_components(range(buchi.n_states), succ):
+        cyclic = len(comp) > 1 or comp[0] in succ(comp[0])
+        if (cyclic and any(q in buchi.accepting for q in comp)) or any(
+                d in good for q in comp for d in succ(q)):
+            good.update(comp)
+    out = [stems[x][1][:-1] for x in p.by_region.get(region, ()) if p.qs[x] in good and x in stems]
+    if region == start and any(p.qs[x] in good for x in p.init):
+        out.append((start,))
+    return out
 
 
 def _region_cycles(roi: RoiSystem, wint: dict[Pair, int]) -> list[tuple[str, ...]]:
@@ -633,7 +692,10 @@ def _lasso_entries(p: _Product, w: tuple[str, ...]) -> list[tuple[int, int]]:
                 hot.append((i, j))
     if not hot:
         return []
-    comp = _strong_components(succ)
+    comp = [0] * len(succ)
+    for label, members in enumerate(strongly_connected_components(range(len(succ)), succ.__getitem__)):
+        for i in members:
+            comp[i] = label
     good = {i for i, j in hot if comp[i] == comp[j]}
     pred: list[list[int]] = [[] for _ in ids]
     for i, js in enumerate(succ):
@@ -646,46 +708,6 @@ def _lasso_entries(p: _Product, w: tuple[str, ...]) -> list[tuple[int, int]]:
                 good.add(i)
                 todo.append(i)
     return sorted(key for key, i in ids.items() if i in good)
-
-
-def _strong_components(succ: list[list[int]]) -> list[int]:
-    """Strongly connected component label of every node (iterative Tarjan)."""
-    n = len(succ)
-    index, low, comp = [-1] * n, [0] * n, [-1] * n
-    stack: list[int] = []
-    on_stack = [False] * n
-    counter = labels = 0
-    for root in range(n):
-        if index[root] >= 0:
-            continue
-        work = [(root, 0)]
-        while work:
-            v, k = work.pop()
-            if k == 0:
-                index[v] = low[v] = counter
-                counter += 1
-                stack.append(v)
-                on_stack[v] = True
-            if k < len(succ[v]):
-                work.append((v, k + 1))
-                u = succ[v][k]
-                if index[u] < 0:
-                    work.append((u, 0))
-                elif on_stack[u]:
-                    low[v] = min(low[v], index[u])
-                continue
-            for u in succ[v]:          # all children done: fold their low links
-                if on_stack[u]:
-                    low[v] = min(low[v], low[u])
-            if low[v] == index[v]:
-                while True:
-                    u = stack.pop()
-                    on_stack[u] = False
-                    comp[u] = labels
-                    if u == v:
-                        break
-                labels += 1
-    return comp
 
 
 def plan(buchi: _Automaton, roi: RoiSystem, start: str, beta: float = 1.0) -> Plan:
@@ -722,9 +744,9 @@ def plan(buchi: _Automaton, roi: RoiSystem, start: str, beta: float = 1.0) -> Pl
     the product (one per end of a flagged edge) plus one small pattern-graph
     search per candidate loop that could still win.
     """
-    best, _, n_states, n_edges = _solve(buchi, roi, start, beta)
+    best, n_states, n_edges = _solve(buchi, roi, start, beta)
     prefix, suffix = best.prefix, best.suffix
-    weights = {(e.src, e.dst): _exact(e.weight) for e in roi.edges}
+    weights = _weights(roi)
 
     def cost(seq: tuple[str, ...]) -> Fraction:
         return sum((weights[ab] for ab in zip(seq, seq[1:], strict=False)), Fraction(0))
@@ -732,8 +754,11 @@ def plan(buchi: _Automaton, roi: RoiSystem, start: str, beta: float = 1.0) -> Pl
     pc, sc = cost(prefix + suffix[:1]), cost(suffix + suffix[:1])
     path = prefix + suffix + suffix[:1]
     pairs = tuple(dict.fromkeys(zip(path, path[1:], strict=False)))
-    return Plan(prefix, suffix, float(pc + _exact(beta) * sc), float(pc), float(sc), pairs,
-                n_states, n_edges)
+    total = pc + _exact(beta) * sc
+    if total > _MAX_COST:
+        raise InputError(f"the plan's cost {float(pc):g} + beta * {float(sc):g} does not fit a "
+                         f"float (beta = {beta:g}); use a smaller beta or smaller weights")
+    return Plan(prefix, suffix, float(total), float(pc), float(sc), pairs, n_states, n_edges)
 
 
 # --------------------------------------------------------------------------- words

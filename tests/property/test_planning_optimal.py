@@ -23,7 +23,7 @@ from hypothesis import strategies as st
 
 from hierlt.errors import NoRoute, Unsatisfiable
 from hierlt.ltl import Buchi, Guard, available_backends, holds, parse, translate
-from hierlt.planning import EMPTY, RoiEdge, RoiSystem, _solve, observed_word, plan
+from hierlt.planning import EMPTY, RoiEdge, RoiSystem, observed_word, plan
 from hierlt.routing import Grid, all_region_routes, route, route_cost
 
 BOUND = 4
@@ -189,10 +189,8 @@ def check_against_brute_force(buchi: Buchi, roi: RoiSystem, beta: float) -> None
     assert buchi.accepts(pre, loop)
     assert p.suffix[0] in {e.dst for e in roi.successors(p.prefix[-1])}
     assert math.isclose(p.cost, p.prefix_cost + beta * p.suffix_cost)
-    _, product_optimum, _, _ = _solve(buchi, roi, "r0", beta)
-    assert p.cost <= product_optimum + 1e-9
-    if best_product is not None:
-        assert product_optimum <= best_product
+    if best_product is not None:        # never worse than the P-MAS-TG product optimum
+        assert p.cost <= best_product + 1e-9
     # Region-level optimality is claimed only where the plan itself fits the bound; the
     # planner guarantees the product-level (P-MAS-TG) optimum above. A region lasso whose
     # automaton run needs several laps of the suffix can be cheaper (see the README).

@@ -10,7 +10,6 @@ from hierlt.planning import (
     EMPTY,
     RoiEdge,
     RoiSystem,
-    _solve,
     build_roi_system,
     observed_cells,
     observed_word,
@@ -87,10 +86,9 @@ def test_office_plan_beta_one(office, buchi):
     assert (p.prefix_cost, p.suffix_cost, p.cost) == (12, 17 + 22 + 19, 70)
     assert p.pairs == (("p1", "p2"), ("p2", "p4"), ("p4", "p3"), ("p3", "p2"))
     assert holds(parse(OFFICE_FORMULA), *observed_word(p, routes))
-    # never worse than the P-MAS-TG product optimum, which depends on the automaton
-    _, product_optimum, _, _ = _solve(buchi, roi, "p1", 1.0)
-    assert product_optimum in (104, 107)       # 107 with Spot's automaton
-    assert p.cost <= product_optimum
+    # never worse than the P-MAS-TG product optimum (104 with the builtin automaton,
+    # 107 with Spot's), which depends on the automaton
+    assert p.cost <= 104
 
 
 def test_office_roi_system(office):
@@ -289,3 +287,53 @@ def test_observed_word_needs_the_routes():
     p = plan(translate("G F b"), two_regions(0, 0), "a")
     with pytest.raises(InputError, match="a -> b"):
         observed_word(p, {})
+
+
+# ---------------------------------------------------------------------------
+# Terminal stays (plain reach-avoid) and cost overflow
+# ---------------------------------------------------------------------------
+
+@pytest.mark.parametrize("backend", available_backends())
+@pytest.mark.parametrize("transitions", ["all", "auto"])
+def test_reach_ends_in_a_terminal_stay(office, backend, transitions):
+    grid, regions, routes, _ = office
+    roi = build_roi_system(regions, routes, transitions, grid=grid)
+    assert {e.src for e in roi.terminal} == set(regions)
+    assert not any(e.src == e.dst for e in roi.edges)       # not S_Pi edges
+    p = plan(translate("F p3", backend=backend), roi, "p1", 10)
+    assert (p.prefix, p.suffix) == (("p1",), ("p3",))        # not the round trip (p3 p1)
+    assert p.pairs[-1] == ("p3", "p3") and p.suffix_cost == 1
+    assert holds(parse("F p3"), *observed_word(p, routes))
+    p = plan(translate("G p1", backend=backend), roi, "p1")  # stay where it starts
+    assert (p.prefix, p.suffix, p.cost) == (("p1",), ("p1",), 2)
+
+
+@pytest.mark.parametrize("buchi", automata())
+def test_office_plan_unchanged_by_terminal_stays(office, buchi):
+    _, _, _, roi = office
+    assert roi.terminal
+    p = plan(buchi, roi, "p1", 10)
+    assert (p.prefix, p.suffix) == (("p1", "p2", "p4", "p3"), ("p2", "p4"))
+
+
+def test_explicit_transitions_have_no_terminal_stays(office):
+    grid, regions, routes, _ = office
+    roi = build_roi_system(regions, routes, [["p1", "p3"]], grid=grid)
+    assert roi.terminal == ()
+    p = plan(translate("F p3", backend="builtin"), roi, "p1")
+    assert (p.prefix, p.suffix) == (("p1",), ("p3", "p1"))     # the listed edges only
+
+
+def test_terminal_stay_is_validated():
+    with pytest.raises(InputError, match="terminal stay"):
+        RoiSystem(("a", "b"), (), terminal=(RoiEdge("a", "b", 1.0, 0),))
+    with pytest.raises(InputError, match="terminal stay"):
+        RoiSystem(("a",), (RoiEdge("a", "a", 1.0, 0),), terminal=(RoiEdge("a", "a", 1.0, 0),))
+
+
+def test_huge_beta_is_an_input_error_not_a_crash(office):
+    _, _, _, roi = office
+    buchi = translate(OFFICE_FORMULA, backend="builtin")
+    assert plan(buchi, roi, "p1", 1e300).cost > 1e300
+    with pytest.raises(InputError, match="does not fit a float"):
+        plan(buchi, roi, "p1", 1e308)
