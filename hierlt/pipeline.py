@@ -188,8 +188,10 @@ def revision_routes(problem: Problem, routes: RouteSet) -> dict[str, list[np.nda
     shortest route already has an intermediate cell, so the alternative only
     repeats a ∅ letter. Up to ``synthesis.route_alternatives - 1`` per pair.
     """
+    from itertools import islice
+
     from .ltl import parse
-    from .routing import alternative_routes
+    from .routing import iter_alternatives
 
     k = problem.synthesis.route_alternatives
     if k <= 1:
@@ -201,14 +203,10 @@ def revision_routes(problem: Problem, routes: RouteSet) -> dict[str, list[np.nda
     for name, primary in routes.routes.items():
         a, b = name.split("->")
         avoid = frozenset(c for n, c in cells.items() if n not in (a, b))
-        alts = []
-        for r in alternative_routes(grid, cells[a], cells[b], 4 * k, avoid=avoid)[1:]:
-            same = len(r) == len(primary)
-            if same or (not has_next and len(primary) >= 3):
-                alts.append(np.array(r, dtype=np.int64))
-            if len(alts) == k - 1:
-                break
-        out[name] = alts
+        longer = not has_next and len(primary) >= 3
+        found = iter_alternatives(grid, cells[a], cells[b], avoid=avoid, longer=longer)
+        same = (r for r in found if longer or len(r) == len(primary))
+        out[name] = [np.array(r, dtype=np.int64) for r in islice(same, k - 1)]
     return out
 
 

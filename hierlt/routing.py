@@ -38,7 +38,7 @@ from __future__ import annotations
 import heapq
 import itertools
 import math
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from fractions import Fraction
 from functools import cached_property
@@ -56,6 +56,7 @@ __all__ = [
     "route_cost",
     "all_region_routes",
     "alternative_routes",
+    "iter_alternatives",
 ]
 
 Cell = tuple[int, ...]
@@ -140,17 +141,6 @@ class Grid:
     def is_free(self, cell: Cell) -> bool:
         """Whether ``cell`` is inside the grid and not an obstacle."""
         return _inside(self.cells, cell) and tuple(cell) not in self.obstacles
-
-    def touches_obstacle(self, cell: Cell) -> bool:
-        """Whether a facet neighbour of ``cell`` inside the grid is an obstacle."""
-        return any(
-            tuple(cell[:k]) + (cell[k] + s,) + tuple(cell[k + 1:]) in self.obstacles
-            for k in range(self.ndim) for s in (-1, 1)
-        )
-
-    def step_cost(self, cell: Cell) -> float:
-        """Cost of entering ``cell``: ``1``, plus the penalty if it touches an obstacle."""
-        return 1.0 + (self.obstacle_penalty if self.touches_obstacle(cell) else 0.0)
 
     @cached_property
     def _topo(self) -> _Topology:
@@ -475,3 +465,130 @@ def alternative_routes(grid: Grid, src: Cell, dst: Cell, k: int, *,
             seen.add(p)
             found.append(p)
     return sorted(found, key=lambda p: (_int_cost(grid, p), p))
+
+
+def iter_alternatives(grid: Grid, src: Cell, dst: Cell, *, avoid: frozenset[Cell] = frozenset(),
+                      longer: bool = False, max_extra: int = 8) -> Iterator[Route]:
+    """Lazily yield the alternatives to ``route(grid, src, dst, avoid=avoid)`` (plan revision).
+
+    1. The other **cheapest** routes, in lexicographic order of their cells:
+       a depth-first search in the DAG of tight edges (``u -> v`` with
+       ``d(u) = enter(v) + d(v)``, ``d`` the cost to ``dst``), in ascending
+       cell order. Every branch of that DAG reaches ``dst``, so each route
+       costs O(its length): the first alternative of a 581-cell route comes
+       in milliseconds, where Yen's algorithm took minutes.
+    2. With ``longer``, the longer simple routes, cheapest first. On a grid
+       without penalty (costs are lengths, and lengths have the parity of
+       the shortest one) the routes of length ``L + 2``, ``L + 4``, ... up to
+       ``L + max_extra`` are enumerated by a depth-first search pruned by
+       the remaining distance, each length in lexicographic order. With an
+       obstacle penalty, networkx's ``shortest_simple_paths`` (Yen) gives
+       them in order of cost.
+
+    Both orders are those of :func:`alternative_routes` (which sorts by cost,
+    then cells) wherever its finite candidate set does not cut a cost level.
+
+    Parameters
+    ----------
+    grid : Grid
+    src, dst : Cell
+        The ends, as in :func:`route`.
+    avoid : frozenset of Cell, optional
+        Cells no route passes through (the other regions).
+    longer : bool, default False
+        Also yield routes costlier than the cheapest (admissible for
+        stutter-invariant formulas when the route has an intermediate cell).
+    max_extra : int, default 8
+        Longest detour, in steps, of the penalty-free step 2.
+
+    Yields
+    ------
+    Route
+        Distinct simple routes ``(src, ..., dst)``, never the primary route.
+        Nothing when ``src == dst``.
+
+    Raises
+    ------
+    InputError, NoRoute
+        As in :func:`route` (raised at the first ``next``).
+    """
+    first = route(grid, src, dst, avoid=avoid)
+    if first[0] == first[-1]:
+        return
+    src, dst = first[0], first[-1]
+    t = grid._topo
+    s, d = grid.index(src), grid.index(dst)
+    blocked = [grid.index(c) for c in {tuple(c) for c in avoid} - {src, dst} if _inside(grid.cells, c)]
+    dist = _search(t, d, blocked, {len(t.coords)})   # the sentinel is never settled: all costs
+    for path in _tight_paths(t, dist, s, d):
+        if path != first:
+            yield path
+    if not longer:
+        return
+    if not t.uniform:
+        yield from _yen_longer(grid, first, blocked)
+        return
+    length = len(first) - 1
+    for extra in range(2, max_extra + 1, 2):
+        yield from _paths_of_length(t, dist, s, d, length + extra)
+
+
+def _tight_paths(t: _Topology, dist: list[int], s: int, d: int) -> Iterator[Route]:
+    """All cheapest paths s -> d (DAG of tight edges), lexicographically."""
+    stack = [iter(t.nbrs[s])]
+    path = [s]
+    while stack:
+        cur = path[-1]
+        if cur == d:
+            yield tuple(t.coords[i] for i in path)
+            stack.pop()
+            path.pop()
+            continue
+        for j in stack[-1]:
+            if dist[j] >= 0 and dist[j] + t.enter[j] == dist[cur]:
+                path.append(j)
+                stack.append(iter(t.nbrs[j]))
+                break
+        else:
+            stack.pop()
+            path.pop()
+
+
+def _paths_of_length(t: _Topology, dist: list[int], s: int, d: int, steps: int
+                     ) -> Iterator[Route]:
+    """Simple paths s -> d of exactly ``steps`` unit steps, lexicographically (uniform costs)."""
+    unit = t.den
+    stack = [iter(t.nbrs[s])]
+    path, on = [s], {s}
+    while stack:
+        cur = path[-1]
+        if cur == d:
+            yield tuple(t.coords[i] for i in path)
+        else:
+            left = steps - len(path)         # steps still to take after the next one
+            for j in stack[-1]:
+                if j in on or dist[j] < 0 or dist[j] > left * unit or (j == d) != (left == 0):
+                    continue
+                path.append(j)
+                on.add(j)
+                stack.append(iter(t.nbrs[j]))
+                break
+            else:
+                pass
+            if path[-1] != cur:
+                continue
+        stack.pop()
+        on.discard(path.pop())
+
+
+def _yen_longer(grid: Grid, first: Route, blocked: list[int]) -> Iterator[Route]:
+    """Costlier simple routes with obstacle penalties, by networkx's Yen algorithm."""
+    t = grid._topo
+    cut = {t.coords[i] for i in blocked}
+    view = nx.subgraph_view(grid.graph(), filter_node=lambda c: c not in cut,
+                            filter_edge=lambda u, v: u != v)
+    low = _int_cost(grid, first)
+    for path in nx.shortest_simple_paths(view, first[0], first[-1], weight="weight"):
+        p = tuple(path)
+        if _int_cost(grid, p) > low:
+            yield p

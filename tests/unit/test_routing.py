@@ -13,6 +13,7 @@ from hierlt.routing import (
     Grid,
     all_region_routes,
     alternative_routes,
+    iter_alternatives,
     route,
     route_cost,
 )
@@ -188,3 +189,53 @@ def test_three_dimensional_grid():
     r = route(grid, (0, 0, 0), (2, 2, 2))
     assert is_path(grid, r) and len(r) - 1 == 6
     assert r == min(tuple(p) for p in nx.all_shortest_paths(grid.graph(), (0, 0, 0), (2, 2, 2)))
+
+
+def _serpentine(rows: int = 100, cols: int = 100, every: int = 20) -> Grid:
+    """Walls across the grid every ``every`` rows, with a two-cell gap at alternating ends."""
+    obstacles = set()
+    for r in range(every // 2, rows, every):
+        gap = (cols - 2, cols - 1) if (r // every) % 2 == 0 else (0, 1)
+        obstacles |= {(r, c) for c in range(cols) if c not in gap}
+    return Grid((rows, cols), frozenset(obstacles))
+
+
+@pytest.mark.timeout(30)
+def test_first_alternative_of_a_long_route_is_fast():
+    import itertools
+    import time
+
+    grid = _serpentine()
+    primary = route(grid, (0, 0), (99, 99))
+    assert len(primary) > 500
+    t0 = time.perf_counter()
+    alts = iter_alternatives(grid, (0, 0), (99, 99), longer=True)
+    first = next(alts)
+    assert time.perf_counter() - t0 < 1.0
+    assert first != primary and len(first) == len(primary)
+    assert first[0] == (0, 0) and first[-1] == (99, 99)
+    assert all(grid.is_free(c) for c in first)
+    more = list(itertools.islice(alts, 5))
+    assert len(set(more) | {first, primary}) == 7
+
+
+def test_iter_alternatives_matches_yen_order_on_small_grids():
+    import itertools
+
+    grid = Grid((6, 6), frozenset({(1, 1), (2, 2)}))
+    for src, dst in [((0, 0), (3, 3)), ((0, 0), (0, 5)), ((5, 0), (0, 5))]:
+        old = alternative_routes(grid, src, dst, 8)[1:]
+        new = list(itertools.islice(iter_alternatives(grid, src, dst, longer=True), 7))
+        cost = len(old[-1])
+        # the order is defined up to the last cost level, which Yen's finite set may cut
+        assert [r for r in old if len(r) < cost] == [r for r in new if len(r) < cost]
+        assert all(len(r) == len(new[0]) for r in iter_alternatives(grid, src, dst))
+    assert list(iter_alternatives(grid, (0, 0), (0, 0))) == []
+
+
+def test_iter_alternatives_are_simple_and_distinct():
+    grid = Grid((5, 5), frozenset({(2, 1), (2, 2), (2, 3)}))
+    routes = list(iter_alternatives(grid, (0, 2), (4, 2), longer=True, max_extra=4))
+    assert len(routes) == len(set(routes)) > 3
+    assert all(len(set(r)) == len(r) for r in routes)
+    assert [len(r) for r in routes] == sorted(len(r) for r in routes)
