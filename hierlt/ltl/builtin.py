@@ -127,6 +127,24 @@ def _product(xs: list[_Term], ys: list[_Term]) -> list[_Term]:
     return _reduce(out)
 
 
+def _operands(f: Formula) -> list[Formula]:
+    """The children of ``f``, with a whole chain of ``&`` (``|``) read as one n-ary node."""
+    if f.op not in ("&", "|"):
+        return [a for a in f.args if f.op != "!"]
+    out, stack = [], [f]
+    while stack:
+        g = stack.pop()
+        if g.op == f.op:
+            stack.extend(reversed(g.args))
+        else:
+            out.append(g)
+    return out
+
+
+MAX_STATE_CONJUNCTS = 64
+"""States with more conjuncts skip the (quadratic) removal of redundant conjuncts."""
+
+
 class _Builder:
     """Node factory (with rewriting) and tableau expansion for one translation."""
 
@@ -247,25 +265,42 @@ class _Builder:
 
     # -- conversion from the public AST --------------------------------------
     def convert(self, formula: Formula) -> _Node:
-        """Return the rewritten node equivalent to ``formula`` (from its NNF, iteratively)."""
+        """Return the rewritten node equivalent to ``formula`` (from its NNF, iteratively).
+
+        A chain of ``&`` (or ``|``) becomes one n-ary node at once, so 3000
+        conjuncts cost linear, not quadratic, time.
+        """
         memo: dict[Formula, _Node] = {}
-        for f in formula.nnf().subformulas():      # children first
-            op, args = f.op, f.args
-            if op in ("true", "false"):
-                out = self.true if op == "true" else self.false
-            elif op == "ap":
-                out = self.lit(f.name, True)  # type: ignore[arg-type]
-            elif op == "!":                    # NNF: only on a proposition
-                out = self.lit(args[0].name, False)  # type: ignore[arg-type]
-            elif op in ("X", "F", "G"):
-                out = self.unary(op, memo[args[0]])
-            elif op in ("&", "|"):
-                parts = [memo[args[0]], memo[args[1]]]
-                out = self.conj(parts) if op == "&" else self.disj(parts)
-            else:  # U R W M
-                out = self.binary(op, memo[args[0]], memo[args[1]])
-            memo[f] = out
-        return memo[formula.nnf()] if formula.subformulas() else self.true
+        root = formula.nnf()
+        stack = [root]
+        while stack:
+            f = stack[-1]
+            if f in memo:
+                stack.pop()
+                continue
+            kids = _operands(f)
+            todo = [k for k in kids if k not in memo]
+            if todo:
+                stack.extend(todo)
+                continue
+            stack.pop()
+            self.meter.tick(256)
+            memo[f] = self._convert_one(f, [memo[k] for k in kids])
+        return memo[root]
+
+    def _convert_one(self, f: Formula, parts: list[_Node]) -> _Node:
+        op = f.op
+        if op in ("true", "false"):
+            return self.true if op == "true" else self.false
+        if op == "ap":
+            return self.lit(f.name, True)  # type: ignore[arg-type]
+        if op == "!":                       # NNF: only on a proposition
+            return self.lit(f.args[0].name, False)  # type: ignore[arg-type]
+        if op in ("X", "F", "G"):
+            return self.unary(op, parts[0])
+        if op in ("&", "|"):
+            return self.conj(parts) if op == "&" else self.disj(parts)
+        return self.binary(op, parts[0], parts[1])  # U R W M
 
     # -- tableau expansion ------------------------------------------------------
     def state(self, node: _Node) -> _Node:
@@ -276,13 +311,14 @@ class _Builder:
         exactly those without ``c``, so both states have the same edges (the
         edge is redirected to a bisimilar state).
         """
-        if node.op != "&":
+        if node.op != "&" or len(node.args) > MAX_STATE_CONJUNCTS:
             return node
         cached = self._states.get(node)
         if cached is not None:
             return cached
         keep = list(node.args)
         for c in sorted(node.args, key=lambda c: -c.uid):
+            self.meter.tick()
             ec = self.expand(c)
             if any(d is not c and _entails(self.expand(d), ec) for d in keep):
                 keep.remove(c)
