@@ -52,7 +52,7 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-BACKENDS: tuple[str, ...] = ("auto", "builtin", "spot")
+BACKENDS: tuple[str, ...] = ("auto", "spot", "builtin")
 """Accepted values of ``translate(..., backend=...)``."""
 
 
@@ -70,7 +70,8 @@ def check_backend(name: object, what: str = "LTL backend") -> str:
         For anything else; the message names ``what`` and the choices.
     """
     if not isinstance(name, str) or name not in BACKENDS:
-        raise InputError(f"{what} must be one of {', '.join(BACKENDS)}, got {name!r}")
+        raise InputError(f"{what} must be {', '.join(BACKENDS[:-1])} or {BACKENDS[-1]}, "
+                         f"got {name!r}")
     return name
 
 

@@ -130,7 +130,7 @@ def test_backend_names_are_checked_in_one_place():
 
     assert [check_backend(b) for b in NAMES] == list(NAMES)
     for bad in ("Spot", "", None, 3):
-        with pytest.raises(InputError, match="auto, builtin, spot"):
+        with pytest.raises(InputError, match="must be auto, spot or builtin"):
             check_backend(bad)
     with pytest.raises(InputError, match="--backend"):
         check_backend("ltl3ba", "--backend")

@@ -203,7 +203,7 @@ def test_auto_backend() -> None:
 
 
 def test_unknown_backend() -> None:
-    with pytest.raises(InputError, match="unknown LTL backend"):
+    with pytest.raises(InputError, match="LTL backend must be auto, spot or builtin"):
         translate("a", backend="ltl3ba")
 
 
