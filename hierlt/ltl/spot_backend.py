@@ -185,6 +185,10 @@ def translate_spot_with_timeout(formula: Formula, timeout: float) -> Buchi:
     pid = os.fork()
     if pid == 0:  # pragma: no cover - the child
         os.close(read_fd)
+        with contextlib.suppress(Exception):  # Linux: die with the parent (PR_SET_PDEATHSIG)
+            import ctypes
+
+            ctypes.CDLL(None).prctl(1, signal.SIGKILL)
         code = 0
         try:
             payload = pickle.dumps(("ok", translate_spot(formula)))
