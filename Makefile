@@ -20,21 +20,22 @@ $(STAMP): pyproject.toml
 
 test: install
 	$(BIN)/python -m pytest -q -m "not slow" -p no:cacheprovider
+	$(BIN)/python -m pytest -q -p no:cacheprovider --doctest-modules hierlt cli
 
 test-slow: install
 	$(BIN)/python -m pytest -q -m slow -p no:cacheprovider
 
 demo: install
 	$(BIN)/hierltl simulate problems/office.yaml
-	$(BIN)/hierltl plot problems/office.yaml --route 'p3->p2' --runs 3 -o runs/office/p3-p2.png
-	$(BIN)/hierltl plot problems/office.yaml -o runs/office/mission.png
+	$(BIN)/hierltl plot problems/office.yaml --route 'p3->p2' --runs 3 --image runs/office/p3-p2.png
+	$(BIN)/hierltl plot problems/office.yaml --image runs/office/mission.png
 
 bench: install
 	@for b in bench/bench_*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done
 
 lint: install
 	$(BIN)/ruff check hierlt cli tests bench
-	$(BIN)/mypy hierlt
+	$(BIN)/mypy hierlt cli
 
 clean:
-	rm -rf runs .pytest_cache .hypothesis
+	rm -rf runs build dist .pytest_cache .hypothesis

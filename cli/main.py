@@ -1,41 +1,96 @@
 """The ``hierltl`` command line: parse options, call one library function, render.
 
 Exit codes: 0 success; 1 the problem has no solution (unsatisfiable formula,
-no route, no controller, a failed check); 2 bad input (file, YAML, schema,
-formula, options). Errors are one line on stderr; ``--debug`` shows the
-traceback.
+no route, no controller, a failed check) or a budget was reached; 2 bad input
+(file, YAML, schema, formula, options); 3 an unexpected crash (a bug); 130
+interrupted (SIGINT or SIGTERM). Errors are one line on stderr; ``--debug``
+shows the traceback.
 """
 
 from __future__ import annotations
 
-import json
-import os
+import inspect
+import io
+import signal
 import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
+from types import FrameType
 from typing import Annotated, Any
 
 import typer
-from rich.console import Console
+import typer.core
 from rich.table import Table
 
 from hierlt.errors import HierltError, InputError, SynthesisFailed, VerificationFailed
 
-app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+try:                                        # typer >= 0.22 ships its own copy of click
+    from typer._click.exceptions import ClickException
+except ImportError:                         # pragma: no cover
+    from click.exceptions import ClickException  # type: ignore[no-redef]
+
+from .options import parse_box, parse_values, positive_finite, size_option
+from .output import emit, err, esc, out, print_table, sym
+
+__all__ = ["app", "main"]
+
+
+class _OneLineErrors(typer.core.TyperGroup):
+    """Usage errors (an unknown option, ``--jobs abc``) as one line on stderr, exit 2."""
+
+    def main(self, *args: Any, standalone_mode: bool = True, **kwargs: Any) -> Any:
+        try:
+            rv = super().main(*args, standalone_mode=False, **kwargs)
+        except ClickException as e:
+            if type(e).__name__ == "NoArgsIsHelpError":     # plain `hierltl`: the help
+                e.show()
+                sys.exit(0)
+            hint = f" (see '{e.ctx.command_path} --help')" if getattr(e, "ctx", None) else ""
+            err.print(f"error: {esc(e.format_message())}{esc(hint)}", markup=True)
+            sys.exit(e.exit_code)
+        except typer.Abort:                                 # end of input at a prompt
+            err.print("interrupted")
+            sys.exit(130)
+        if standalone_mode:
+            sys.exit(rv if isinstance(rv, int) else 0)
+        return rv
+
+
+app = typer.Typer(cls=_OneLineErrors, add_completion=True, no_args_is_help=True,
+                  pretty_exceptions_enable=False,
                   help="Provably correct controllers for nonlinear systems under LTL "
                        "specifications (plan -> route -> synthesize -> simulate).")
-out = Console(highlight=False, soft_wrap=True)
-err = Console(stderr=True, highlight=False, soft_wrap=True)
 
 ProblemArg = Annotated[Path, typer.Argument(help="The YAML problem file.", show_default=False)]
-OutOpt = Annotated[Path | None, typer.Option("--out", "-o", help="Output folder "
+OutOpt = Annotated[Path | None, typer.Option("--out", "-o", help="Output folder of the run "
                                              "(default runs/<name>/).", show_default=False)]
-JsonOpt = Annotated[bool, typer.Option("--json", help="Print the result as JSON on stdout.")]
+JsonOpt = Annotated[bool, typer.Option("--json", help="Print the result as JSON on stdout "
+                                       "(non-finite numbers as \"inf\", \"-inf\", \"nan\").")]
 ForceOpt = Annotated[bool, typer.Option("--force", help="Rerun the stage even if its "
                                         "artifact is fresh.")]
 QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="Print only errors (and --json).")]
-DebugOpt = Annotated[bool, typer.Option("--debug", help="Show tracebacks.")]
+DebugOpt = Annotated[bool, typer.Option("--debug", envvar="HIERLTL_DEBUG", show_envvar=True,
+                                        help="Show tracebacks.")]
+JobsOpt = Annotated[int | None, typer.Option("--jobs", "-j", min=1, envvar="HIERLTL_JOBS",
+                                             show_envvar=True, help="Parallel processes for "
+                                             "synthesis (default: number of cores).")]
+
+ProgressOpt = Annotated[bool, typer.Option("--progress", envvar="HIERLTL_PROGRESS", show_envvar=True,
+                                           help="Show the progress bar even when stderr is "
+                                           "not a terminal.")]
+
+
+@dataclass
+class _Settings:
+    """The global options of this invocation (set by the app's callback)."""
+
+    max_memory: int | None = None
+    noted: bool = False   # said once that a stage ignores max_memory
+
+
+_settings = _Settings()
 
 
 def _version(value: bool) -> None:
@@ -50,63 +105,86 @@ def _version(value: bool) -> None:
 @app.callback()
 def _main(version: Annotated[bool, typer.Option("--version", callback=_version, is_eager=True,
                                                 help="Print the version and exit.")] = False,
+          max_memory: Annotated[str | None, typer.Option(
+              "--max-memory", envvar="HIERLTL_MAX_MEMORY", show_envvar=True,
+              callback=size_option, metavar="SIZE",
+              help="Memory budget of a run, e.g. 8G or 512M (binary units).")] = None,
           ) -> None:
     """Provably correct controllers for nonlinear systems under LTL specifications."""
+    global _settings
+    _settings = _Settings(max_memory=max_memory)  # type: ignore[arg-type]  # the callback made it int
+
+
+def _budget(method: Callable[..., Any]) -> dict[str, Any]:
+    """The global budgets that ``method`` of the library takes, as keyword arguments."""
+    settings = _settings
+    if settings.max_memory is None:
+        return {}
+    if "max_memory" in inspect.signature(method).parameters:
+        return {"max_memory": settings.max_memory}
+    if not settings.noted:
+        settings.noted = True
+        err.print(f"note: {method.__name__} takes no memory budget yet; --max-memory is ignored")
+    return {}
 
 
 @contextmanager
 def _guard(debug: bool) -> Iterator[None]:
-    """Turn the library's errors into one line on stderr and an exit code."""
+    """Turn errors into one line on stderr and an exit code (see the module docstring)."""
     try:
         yield
     except HierltError as e:
-        if debug or os.environ.get("HIERLTL_DEBUG"):
+        if debug:
             raise
         # The message is plain text: "[lo, hi]" or "[/x]" must not be read as markup.
-        err.print(f"[bold red]error:[/] {_esc(str(e))}", markup=True, highlight=False)
+        err.print(f"[bold red]error:[/] {esc(e)}", markup=True, highlight=False)
         raise typer.Exit(e.exit_code) from None
     except OSError as e:
         # e.g. an --out folder that is a file or not writable: bad input, not a crash.
-        if debug or os.environ.get("HIERLTL_DEBUG"):
+        if debug:
             raise
         where = f"{e.filename}: " if e.filename else ""
-        err.print(f"[bold red]error:[/] {_esc(where + (e.strerror or str(e)))}", markup=True,
+        err.print(f"[bold red]error:[/] {esc(where + (e.strerror or str(e)))}", markup=True,
                   highlight=False)
         raise typer.Exit(2) from None
     except KeyboardInterrupt:
         err.print("interrupted")
         raise typer.Exit(130) from None
+    except Exception as e:
+        if debug:
+            raise
+        first = (str(e).strip().splitlines() or [""])[0]
+        err.print(f"[bold red]error:[/] unexpected {esc(type(e).__name__)}: {esc(first)} "
+                  f"(a bug in hierltl: rerun with --debug for the traceback)", markup=True,
+                  highlight=False)
+        raise typer.Exit(3) from None
 
 
-def _esc(text: str) -> str:
-    """Escape rich markup in plain text (file names, messages, formulas)."""
-    from rich.markup import escape
+class _Notes:
+    """The run's notes (reruns, loads, writes) on stderr, and which files were written."""
 
-    return escape(str(text))
+    def __init__(self, talk: bool) -> None:
+        self.talk = talk
+        self.written: set[str] = set()
+
+    def __call__(self, message: str) -> None:
+        if message.startswith("wrote "):
+            self.written.add(message.removeprefix("wrote "))
+        if self.talk:
+            err.print(f"[dim]{esc(message)}[/]")
+
+    def verb(self, path: Path) -> str:
+        """``wrote`` if this command wrote ``path``, ``using`` if it only loaded it."""
+        return "wrote" if str(path) in self.written else "using"
 
 
-def _run(problem_file: Path, out_dir: Path | None, force: bool, quiet: bool, as_json: bool):
+def _run(problem_file: Path, out_dir: Path | None, force: bool, talk: bool) -> tuple[Any, _Notes]:
     from hierlt.pipeline import Run
     from hierlt.problem import load_problem
 
     problem = load_problem(problem_file)
-    talk = not (quiet or as_json)
-    return Run(problem, out_dir, force=force,
-               notify=(lambda m: err.print(f"[dim]{_esc(m)}[/]")) if talk else None)
-
-
-def _emit(data: Any) -> None:
-    sys.stdout.write(json.dumps(data, indent=2, default=_jsonable) + "\n")
-
-
-def _jsonable(v: Any) -> Any:
-    import numpy as np
-
-    if isinstance(v, np.ndarray):
-        return v.tolist()
-    if isinstance(v, np.generic):
-        return v.item()
-    return str(v)
+    notes = _Notes(talk)
+    return Run(problem, out_dir, force=force, notify=notes), notes
 
 
 @app.command()
@@ -136,9 +214,9 @@ def check(problem: ProblemArg, as_json: JsonOpt = False, debug: DebugOpt = False
                          for s, row in zip(p.state_names, sparsity, strict=True)}},
         }
         if as_json:
-            _emit(summary)
+            emit(summary)
             return
-        out.print(f"[bold]{_esc(p.name)}[/]: {_esc(str(problem))} is valid")
+        out.print(f"[bold]{esc(p.name)}[/]: {esc(str(problem))} is valid")
         state = ", ".join(f"{s.name} in [{s.lo:g}, {s.hi:g}]" + (" (periodic)" if s.periodic else "")
                           for s in p.state)
         out.print(f"  state     {state}")
@@ -147,14 +225,14 @@ def check(problem: ProblemArg, as_json: JsonOpt = False, debug: DebugOpt = False
         out.print(f"  regions   {', '.join(f'{n} {list(c)}' for n, c in ws.regions)}")
         out.print(f"  inputs    {len(p.input_values)} = " +
                   " x ".join(f"{n}({len(v)})" for n, v in p.inputs))
-        out.print(f"  formula   {_esc(p.spec.formula)}   (start {p.spec.start})")
+        out.print(f"  formula   {esc(p.spec.formula)}   (start {p.spec.start})")
         table = Table(title="Jacobian sparsity of f (x = structurally nonzero)", box=None)
         table.add_column("")
         for c in summary["jacobian_sparsity"]["columns"]:
             table.add_column(c, justify="center")
         for s, row in zip(p.state_names, sparsity, strict=True):
             table.add_row(f"d{s}/", *("x" if b else "." for b in row))
-        out.print(table)
+        print_table(table)
 
 
 @app.command()
@@ -187,7 +265,7 @@ def plan(problem: ProblemArg, out_dir: OutOpt = None, backend: Annotated[
     with _guard(debug):
         if backend not in (None, "auto", "spot", "builtin"):
             raise InputError(f"--backend must be auto, spot or builtin, got {backend!r}")
-        run = _run(problem, out_dir, force, quiet, as_json)
+        run, notes = _run(problem, out_dir, force, not (quiet or as_json))
         res = run.plan(backend=backend, force=force or backend is not None)
         p = res.plan
         data = {"prefix": list(p.prefix), "suffix": list(p.suffix), "cost": p.cost,
@@ -195,10 +273,11 @@ def plan(problem: ProblemArg, out_dir: OutOpt = None, backend: Annotated[
                 "automaton_states": res.automaton_states,
                 "product_states": p.product_states, "file": str(run.path("plan"))}
         if as_json:
-            _emit(data)
+            emit(data)
         elif not quiet:
-            out.print(f"plan  {' '.join(p.prefix)} ({' '.join(p.suffix)})^ω   cost {p.cost:g} "
-                      f"(prefix {p.prefix_cost:g} + β·suffix {p.suffix_cost:g})")
+            out.print(f"plan  {' '.join(p.prefix)} ({' '.join(p.suffix)})^{sym('ω')}   cost "
+                      f"{p.cost:g} (prefix {p.prefix_cost:g} + {sym('β')}{sym('·')}suffix "
+                      f"{p.suffix_cost:g})")
             out.print(f"pairs {', '.join(f'{a}->{b}' for a, b in p.pairs)}")
             out.print(f"[dim]{res.backend} automaton: {res.automaton_states} states; product: "
                       f"{p.product_states} states; {res.seconds * 1e3:.1f} ms[/]")
@@ -209,10 +288,10 @@ def route(problem: ProblemArg, out_dir: OutOpt = None, force: ForceOpt = False,
           as_json: JsonOpt = False, quiet: QuietOpt = False, debug: DebugOpt = False) -> None:
     """Layer 2: a shortest obstacle-free cell route per pair of the plan (route.h5)."""
     with _guard(debug):
-        run = _run(problem, out_dir, force, quiet, as_json)
+        run, notes = _run(problem, out_dir, force, not (quiet or as_json))
         rs = run.route(force=force)
         if as_json:
-            _emit({"routes": {k: v.tolist() for k, v in rs.routes.items()},
+            emit({"routes": {k: v.tolist() for k, v in rs.routes.items()},
                    "file": str(run.path("route"))})
         elif not quiet:
             for name, cells in rs.routes.items():
@@ -238,8 +317,8 @@ def reach(
         from hierlt.refinement import make_reach
 
         p = load_problem(problem)
-        lo, hi = _parse_box(box, p.state_names)
-        u = _parse_values(input_, p.input_names, "--input")
+        lo, hi = parse_box(box, p.state_names)
+        u = parse_values(input_, p.input_names, "--input")
         syn = dataclasses.replace(p.synthesis, global_bounds=global_bounds,
                                   substeps=substeps if substeps is not None else
                                   p.synthesis.substeps)
@@ -248,58 +327,15 @@ def reach(
         rs = make_reach(dataclasses.replace(p, synthesis=syn))
         rlo, rhi = rs.reach(lo[None], hi[None], u[None])
         if as_json:
-            _emit({"lower": rlo[0].tolist(), "upper": rhi[0].tolist()})
+            emit({"lower": rlo[0].tolist(), "upper": rhi[0].tolist()})
             return
         for name, a, b in zip(p.state_names, rlo[0], rhi[0], strict=True):
             out.print(f"{name:>8} in [{a:.9g}, {b:.9g}]   width {b - a:.6g}")
 
 
-def _parse_values(text: str, names: tuple[str, ...], what: str):
-    import numpy as np
-
-    vals: dict[str, float] = {}
-    for part in filter(None, (s.strip() for s in text.split(","))):
-        key, sep, value = part.partition("=")
-        key = key.strip()
-        if not sep or key not in names:
-            raise InputError(f"{what}: expected name=value with names {', '.join(names)}, "
-                             f"got {part!r}")
-        try:
-            vals[key] = float(value)
-        except ValueError:
-            raise InputError(f"{what}: {key}: {value!r} is not a number") from None
-    missing = [n for n in names if n not in vals]
-    if missing:
-        raise InputError(f"{what}: missing {', '.join(missing)}")
-    return np.array([vals[n] for n in names])
-
-
-def _parse_box(text: str, names: tuple[str, ...]):
-    import numpy as np
-
-    lo: dict[str, float] = {}
-    hi: dict[str, float] = {}
-    for part in filter(None, (s.strip() for s in text.split(","))):
-        key, sep, rng = part.partition("=")
-        key = key.strip()
-        a, colon, b = rng.partition(":")
-        if not sep or key not in names or not colon:
-            raise InputError(f"--box: expected name=lo:hi with names {', '.join(names)}, "
-                             f"got {part!r}")
-        try:
-            lo[key], hi[key] = float(a), float(b)
-        except ValueError:
-            raise InputError(f"--box: {key}: {rng!r} is not lo:hi") from None
-        if lo[key] > hi[key]:
-            raise InputError(f"--box: {key}: lo > hi")
-    missing = [n for n in names if n not in lo]
-    if missing:
-        raise InputError(f"--box: missing {', '.join(missing)}")
-    return np.array([lo[n] for n in names]), np.array([hi[n] for n in names])
-
-
-def _progress_display(quiet: bool) -> tuple[Any, Callable[..., None] | None]:
-    if quiet or not err.is_terminal and not os.environ.get("HIERLTL_PROGRESS"):
+def _progress_display(quiet: bool, force: bool) -> tuple[Any, Callable[..., None] | None]:
+    """A progress bar on stderr when it is a terminal (or ``force``), and its update function."""
+    if quiet or not (err.is_terminal or force):
         return None, None
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
@@ -343,13 +379,21 @@ def _synth_json(res: Any, path: Path) -> dict[str, Any]:
                        for name, r in res.routes.items()}}
 
 
+def _cells(route: Any, steps: Any, shown: int = 5) -> str:
+    """The first ``shown`` cells ``route[k]`` for ``k`` in ``steps``, and their count."""
+    cells = [str(list(map(int, route[k]))) for k in steps]
+    if len(cells) <= shown:
+        return ", ".join(cells) or "none"
+    return (f"{', '.join(cells[:shown])} and {len(cells) - shown} more ({len(cells)} in all; "
+            f"the list is empty_steps in synth.h5)")
+
+
 def _raise_if_failed(res: Any) -> None:
     bad = [(n, r) for n, r in res.routes.items() if not r.success]
     if bad:
         n, r = bad[0]
-        cells = ", ".join(str(list(map(int, r.route[k]))) for k in r.empty_steps) or "none"
         raise SynthesisFailed(f"no controller for route {n}: {r.message}; cells where V stayed "
-                              f"empty: {cells}. Try a larger synthesis.max_iterations or "
+                              f"empty: {_cells(r.route, r.empty_steps)}. Try a larger synthesis.max_iterations or "
                               f"--time-limit, a finer synthesis.initial_split, or another tau")
     for n, c in res.certificates.items():
         if not c.ok:
@@ -359,15 +403,17 @@ def _raise_if_failed(res: Any) -> None:
 @app.command()
 def synthesize(
     problem: ProblemArg, out_dir: OutOpt = None, force: ForceOpt = False,
-    jobs: Annotated[int | None, typer.Option("--jobs", "-j", help="Parallel processes "
-                                             "(default: number of cores).")] = None,
-    time_limit: Annotated[float | None, typer.Option(help="Seconds for the whole "
-                                                      "synthesis.")] = None,
+    jobs: JobsOpt = None,
+    time_limit: Annotated[float | None, typer.Option(
+        callback=positive_finite, envvar="HIERLTL_TIME_LIMIT", show_envvar=True,
+        help="Seconds for the whole synthesis.")] = None,
     resume: Annotated[bool, typer.Option("--resume", help="Continue from the checkpoints "
                                          "of an interrupted run.")] = False,
-    checkpoint_every: Annotated[float, typer.Option(help="Seconds between checkpoints of a "
+    checkpoint_every: Annotated[float, typer.Option(callback=positive_finite,
+                                                    help="Seconds between checkpoints of a "
                                                     "running route.")] = 30.0,
-    as_json: JsonOpt = False, quiet: QuietOpt = False, debug: DebugOpt = False,
+    as_json: JsonOpt = False, quiet: QuietOpt = False, progress: ProgressOpt = False,
+    debug: DebugOpt = False,
 ) -> None:
     """Layer 3: abstraction refinement per route, then the certificate (synth.h5).
 
@@ -375,26 +421,16 @@ def synthesize(
     interrupted run (even one killed with kill -9) where it stopped.
     """
     with _guard(debug):
-        if jobs is not None and jobs < 1:
-            raise InputError("--jobs must be >= 1")
-        if time_limit is not None and time_limit <= 0:
-            raise InputError("--time-limit must be > 0")
-        run = _run(problem, out_dir, force, quiet, as_json)
-        bar, update = _progress_display(quiet or as_json)
-        if checkpoint_every <= 0:
-            raise InputError("--checkpoint-every must be > 0")
-        kw = {"force": force or resume, "jobs": jobs, "time_limit": time_limit,
-              "resume": resume, "checkpoint_every": checkpoint_every}
-        if bar is not None:
-            with bar:
-                res = run.synthesize(progress=update, **kw)
-        else:
-            res = run.synthesize(**kw)
+        run, notes = _run(problem, out_dir, force, not (quiet or as_json))
+        res = _synthesize_with(run, quiet or as_json, progress, force=force or resume, jobs=jobs,
+                               time_limit=time_limit, resume=resume,
+                               checkpoint_every=checkpoint_every)
         if as_json:
-            _emit(_synth_json(res, run.path("synth")))
+            emit(_synth_json(res, run.path("synth")))
         elif not quiet:
-            out.print(_synth_table(res))
-            out.print(f"[dim]{res.seconds:.1f} s in all; wrote {run.path('synth')}[/]")
+            print_table(_synth_table(res))
+            out.print(f"[dim]{res.seconds:.1f} s in all; {notes.verb(run.path('synth'))} "
+                      f"{run.path('synth')}[/]")
         _raise_if_failed(res)
 
 
@@ -403,22 +439,18 @@ def verify(problem: ProblemArg, out_dir: OutOpt = None, as_json: JsonOpt = False
            quiet: QuietOpt = False, debug: DebugOpt = False) -> None:
     """Re-check every controller in synth.h5 with fresh reach computations."""
     with _guard(debug):
-        run = _run(problem, out_dir, False, quiet, as_json)
+        run, notes = _run(problem, out_dir, False, not (quiet or as_json))
         certs = run.verify()
         if as_json:
-            _emit({name: {"ok": c.ok, "checked": c.checked, "message": c.message}
+            emit({name: {"ok": c.ok, "checked": c.checked, "message": c.message}
                    for name, c in certs.items()})
         elif not quiet:
             for name, c in certs.items():
                 mark = "[green]ok[/]" if c.ok else "[red]FAILED[/]"
-                out.print(f"{name:>10}  {mark}  {_esc(c.message)}")
+                out.print(f"{name:>10}  {mark}  {esc(c.message)}")
         bad = [n for n, c in certs.items() if not c.ok]
         if bad:
             raise VerificationFailed(f"route {bad[0]}: {certs[bad[0]].message}")
-
-
-def _parse_state(text: str, names: tuple[str, ...]):
-    return _parse_values(text, names, "--initial")
 
 
 @app.command()
@@ -431,9 +463,9 @@ def simulate(
                                                "simulation.cycles).")] = None,
     initial: Annotated[str | None, typer.Option(help="Initial state, e.g. "
                                                 "'x=6,y=2.5,theta=0'.")] = None,
-    jobs: Annotated[int | None, typer.Option("--jobs", "-j", help="Processes for synthesis, "
-                                             "if it must run.")] = None,
-    as_json: JsonOpt = False, quiet: QuietOpt = False, debug: DebugOpt = False,
+    jobs: JobsOpt = None,
+    as_json: JsonOpt = False, quiet: QuietOpt = False, progress: ProgressOpt = False,
+    debug: DebugOpt = False,
 ) -> None:
     """Closed loop of the true system under random disturbances, checked (sim.h5).
 
@@ -443,62 +475,69 @@ def simulate(
         for name, v, lo in (("--runs", runs, 1), ("--seed", seed, 0), ("--cycles", cycles, 1)):
             if v is not None and v < lo:
                 raise InputError(f"{name} must be >= {lo}")
-        run = _run(problem, out_dir, force, quiet, as_json)
-        init = _parse_state(initial, run.problem.state_names) if initial else None
-        bar, update = _progress_display(quiet or as_json)
-        synth = _synthesize_with(run, bar, update, jobs=jobs)
+        run, notes = _run(problem, out_dir, force, not (quiet or as_json))
+        init = parse_values(initial, run.problem.state_names, "--initial") if initial else None
+        synth = _synthesize_with(run, quiet or as_json, progress, jobs=jobs)
         if not (quiet or as_json):
-            out.print(_synth_table(synth))
+            print_table(_synth_table(synth))
         _raise_if_failed(synth)
-        res = run.simulate(force=force, runs=runs, seed=seed, cycles=cycles, initial=init)
+        res = run.simulate(force=force, runs=runs, seed=seed, cycles=cycles, initial=init,
+                           **_budget(run.simulate))
         c = res.counts
         summary = {"success": res.success, "status": res.status, "message": res.message,
                    "runs": c.runs, "runs_ok": c.runs_ok, "steps": c.steps,
                    "counts": dict(c.__dict__), "file": str(run.path("sim"))}
         if as_json:
-            _emit(summary)
+            emit(summary)
         elif not quiet:
             t = Table(title="Closed loop", box=None)
             t.add_column("check")
             t.add_column("count", justify="right")
             for key, value in c.__dict__.items():
                 t.add_row(key.replace("_", " "), str(value))
-            out.print(t)
+            print_table(t)
             mark = "[green]all checks hold[/]" if res.success else "[red]violations[/]"
-            out.print(f"{mark}: {c.runs_ok}/{c.runs} runs ok   [dim]wrote {run.path('sim')}[/]")
+            out.print(f"{mark}: {c.runs_ok}/{c.runs} runs ok   [dim]{notes.verb(run.path('sim'))} "
+                      f"{run.path('sim')}[/]")
         if not res.success:
             raise VerificationFailed(res.message)
 
 
-def _synthesize_with(run: Any, bar: Any, update: Any, **kw: Any) -> Any:
-    if bar is not None:
-        with bar:
-            return run.synthesize(progress=update, **kw)
-    return run.synthesize(**kw)
+def _synthesize_with(run: Any, quiet: bool, progress: bool, **kw: Any) -> Any:
+    """``run.synthesize(**kw)`` under the progress bar, with the global budgets."""
+    bar, update = _progress_display(quiet, progress)
+    kw.update(_budget(run.synthesize))
+    if bar is None:
+        return run.synthesize(**kw)
+    with bar:
+        return run.synthesize(progress=update, **kw)
 
 
 @app.command()
 def plot(
     problem: ProblemArg,
-    out_dir: Annotated[Path | None, typer.Option("--out", help="Output folder of the run "
-                                                 "(default runs/<name>/).")] = None,
+    out_dir: OutOpt = None,
     route_name: Annotated[str | None, typer.Option("--route", help="A route, e.g. 'p3->p2' "
                                                    "(default: the whole mission).")] = None,
     runs: Annotated[int, typer.Option("--runs", help="Trajectories to draw.")] = 1,
-    output: Annotated[Path | None, typer.Option("--output", "-o", help="PNG or SVG file "
-                                                "(default <out>/<route or mission>.png).")] = None,
-    debug: DebugOpt = False,
+    image: Annotated[Path | None, typer.Option("--image", help="The PNG or SVG file to write "
+                                               "(default <out>/<route or mission>.png).")] = None,
+    quiet: QuietOpt = False, debug: DebugOpt = False,
 ) -> None:
-    """Draw the paper's figure: map, refined partition, valid symbols, trajectories."""
+    """Draw the paper's figure: map, refined partition, valid symbols, trajectories.
+
+    Runs plan, route and synthesize first where their artifacts are missing or stale,
+    and says so.
+    """
     with _guard(debug):
         from hierlt import plotting
 
         if runs < 0:
             raise InputError("--runs must be >= 0")
-        run = _run(problem, out_dir, False, True, False)
+        run, _ = _run(problem, out_dir, False, not quiet)
         planned = run.plan()
         routes = run.route()
-        synth = run.synthesize()
+        synth = _synthesize_with(run, quiet, False)
         sim = run.simulation_on_disk() if runs > 0 else None
         chosen = list(range(min(runs, len(sim.runs)))) if sim is not None else []
         if route_name is not None:
@@ -511,8 +550,9 @@ def plot(
             fig = plotting.plot_mission(run.problem, planned.plan, routes, synth, sim=sim,
                                         run=chosen)
         default = (route_name or "mission").replace("->", "-") + ".png"
-        path = plotting.save(fig, output or run.out / default)
-        out.print(str(path))
+        path = plotting.save(fig, image or run.out / default)
+        if not quiet:
+            out.print(f"wrote {esc(path)}")
 
 
 @app.command()
@@ -524,33 +564,41 @@ def show(file: Annotated[Path, typer.Argument(help="A hierlt HDF5 artifact.")],
 
         s = summary(file)
         if as_json:
-            _emit(s)
+            emit(s)
             return
         a = s["attrs"]
         head = (f"{a.get('encoding-type', '?')} v{a.get('encoding-version', '?')}  (hierlt "
                 f"{a.get('hierlt-version', '?')}, schema {a.get('schema-version', '?')})")
-        out.print(f"[bold]{_esc(str(file))}[/]  {_esc(head)}")
+        out.print(f"[bold]{esc(str(file))}[/]  {esc(head)}")
         for key in ("problem", "created", "inputs-sha256", "upstream-sha256", "content-sha256"):
             if key in a:
-                out.print(f"  {key:16} {_esc(str(a[key]))}")
+                out.print(f"  {key:16} {esc(str(a[key]))}")
         for name, attrs in s["groups"].items():
             if name.count("/") > 2:
                 continue
             extra = {k: v for k, v in attrs.items() if not k.startswith("encoding")
                      and not k.endswith(".json") and len(str(v)) < 80}
-            out.print(f"  /{_esc(name)}  [dim]{_esc(str(attrs.get('encoding-type', '')))}[/] "
-                      + _esc(" ".join(f"{k}={v}" for k, v in list(extra.items())[:8])))
+            out.print(f"  /{esc(name)}  [dim]{esc(str(attrs.get('encoding-type', '')))}[/] "
+                      + esc(" ".join(f"{k}={v}" for k, v in list(extra.items())[:8])))
         shown = 0
         for name, d in s["datasets"].items():
             if shown < 40:
-                out.print(f"    {_esc(name)}  {tuple(d['shape'])} {d['dtype']}")
+                out.print(f"    {esc(name)}  {tuple(d['shape'])} {d['dtype']}")
             shown += 1
         if shown > 40:
             out.print(f"    ... and {shown - 40} more datasets (use --json)")
 
 
+def _sigterm(signum: int, frame: FrameType | None) -> None:
+    raise KeyboardInterrupt
+
+
 def main() -> None:
-    """Console entry point."""
+    """Console entry point: SIGTERM interrupts like Ctrl-C; unencodable characters never crash."""
+    signal.signal(signal.SIGTERM, _sigterm)
+    for stream in (sys.stdout, sys.stderr):
+        if isinstance(stream, io.TextIOWrapper):
+            stream.reconfigure(errors="replace")
     app()
 
 

@@ -16,9 +16,13 @@ adds the HDF5 artifacts, staleness checks and reruns that the CLI uses.
 from __future__ import annotations
 
 from importlib import import_module
+from importlib import metadata as _metadata
 from typing import Any
 
-__version__ = "0.1.0"
+try:
+    __version__ = _metadata.version("hierltl")
+except _metadata.PackageNotFoundError:  # a source tree that is not installed
+    __version__ = "0+unknown"
 
 __all__ = ["__version__", "load_problem", "plan", "route", "synthesize", "simulate", "Run"]
 

@@ -19,43 +19,11 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
-from typer.testing import CliRunner, Result
-
-from cli.main import app
+from clitools import failed, hierltl_cmd, invoke, ok
 from hierlt.errors import ProblemFileError
-
-runner = CliRunner()
 
 OFFICE_JACOBIAN = {"x": "..xx..", "y": "..x.x.", "theta": ".....x"}
 OFFICE_REGIONS = {"p1": [4, 1], "p2": [14, 1], "p3": [4, 10], "p4": [14, 10]}
-
-
-def invoke(*args, env: dict | None = None) -> Result:
-    return runner.invoke(app, [str(a) for a in args], env=env)
-
-
-def ok(result: Result) -> Result:
-    assert result.exit_code == 0, (result.exit_code, result.stderr, result.exception)
-    assert "Traceback" not in result.stderr
-    return result
-
-
-def failed(result: Result, code: int, *fragments: str, lines: int = 1) -> str:
-    """Check a failed command: its exit code, one error line on stderr (plus ``lines - 1``
-    continuation lines), no traceback, nothing on stdout. Returns the first line."""
-    assert result.exit_code == code, (result.exit_code, result.stdout, result.stderr)
-    assert isinstance(result.exception, SystemExit), result.exception   # no uncaught error
-    assert "Traceback" not in result.stderr and "Traceback" not in result.stdout
-    assert result.stdout == ""
-    err = result.stderr.rstrip("\n").splitlines()
-    notes = next((i for i, line in enumerate(err) if line.startswith("error: ")), 0)
-    assert all(not n.startswith("error") for n in err[:notes])  # progress notes may come first
-    err = err[notes:]
-    assert len(err) == lines, result.stderr
-    assert err[0].startswith("error: "), err[0]
-    for fragment in fragments:
-        assert fragment in result.stderr, f"{fragment!r} not in {result.stderr!r}"
-    return err[0]
 
 
 @pytest.fixture(scope="module")
@@ -139,8 +107,7 @@ def test_debug_reraises(tmp_path: Path, write_problem) -> None:
 def test_entry_point_traceback_only_with_debug(tmp_path: Path, write_problem) -> None:
     """The real process: one line and exit 2; with --debug the Python traceback (exit 1)."""
     path = write_problem(tmp_path, tau="0")
-    exe = Path(sys.executable).with_name("hierltl")
-    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "cli.main"]
+    cmd = hierltl_cmd()
     plain, debug = (subprocess.Popen([*cmd, "check", str(path), *extra], stdout=subprocess.PIPE,
                                      stderr=subprocess.PIPE, text=True)
                     for extra in ([], ["--debug"]))           # both at once: each takes ~1 s
@@ -339,8 +306,8 @@ def test_reach_text(office_path: Path) -> None:
     (["ltl2ba", "G F a", "--backend", "ltl3ba"], "--backend must be auto, spot or builtin"),
     (["ltl2ba", "G F a", "--format", "svg"], "--format must be hoa or dot"),
     (["plan", "{office}", "--out", "{tmp}", "--backend", "nope"], "--backend must be"),
-    (["synthesize", "{office}", "--out", "{tmp}", "--jobs", "0"], "--jobs must be >= 1"),
-    (["synthesize", "{office}", "--out", "{tmp}", "--time-limit", "0"], "--time-limit must be > 0"),
+    (["synthesize", "{office}", "--out", "{tmp}", "--jobs", "0"], "--jobs"),
+    (["synthesize", "{office}", "--out", "{tmp}", "--time-limit", "0"], "must be a finite number > 0, got 0"),
 ], ids=["box-missing-dim", "box-lo-gt-hi", "box-not-number", "box-unknown-dim", "box-no-colon",
         "input-missing", "input-not-number", "substeps-0", "ltl2ba-backend", "ltl2ba-format",
         "plan-backend", "jobs-0", "time-limit-0"])
@@ -354,10 +321,10 @@ def test_bad_option(office_path: Path, tmp_path: Path, args: list[str], says: st
                                   ["plan", "{office}", "--no-such-option"], ["show"]],
                          ids=["jobs-not-int", "unknown-option", "missing-argument"])
 def test_usage_error(office_path: Path, args: list[str]) -> None:
-    """Errors click finds itself also exit 2 (with click's usage text)."""
+    """Errors click finds itself also exit 2, in one line without click's usage panel."""
     res = invoke(*[a.format(office=office_path) for a in args])
-    assert res.exit_code == 2 and "Traceback" not in res.stderr
-    assert "Usage:" in res.stderr
+    line = failed(res, 2, "--help")
+    assert "Usage:" not in res.stderr and "╭" not in res.stderr, line
 
 
 def test_out_dir_that_is_a_file(office_path: Path, tmp_path: Path) -> None:

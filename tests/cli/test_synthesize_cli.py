@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from cli.main import app
+from hierltl_cli.main import app
 
 TOY = Path(__file__).resolve().parents[2] / "problems" / "toy2d.yaml"
 
@@ -66,17 +66,29 @@ def test_pipeline_simulate_and_plot(runner, tmp_path):
     assert data["counts"]["formula_violations"] == 0
     for stage in ("plan", "route", "synth", "sim"):
         assert (d / f"{stage}.h5").exists()
-    res = runner.invoke(app, ["plot", str(TOY), "--out", str(d), "--route", "p1->p2",
-                              "--runs", "2", "-o", str(tmp_path / "r.svg")])
+    res = runner.invoke(app, ["plot", str(TOY), "-o", str(d), "--route", "p1->p2",
+                              "--runs", "2", "--image", str(tmp_path / "r.svg")])
     assert res.exit_code == 0, res.output
     assert (tmp_path / "r.svg").read_text().lstrip().startswith("<?xml")
+    assert res.stdout == f"wrote {tmp_path / 'r.svg'}\n"
+    assert f"using {d / 'synth.h5'}" in res.stderr           # it says what it loads
     res = runner.invoke(app, ["plot", str(TOY), "--out", str(d), "--route", "p9->p1"])
     assert res.exit_code == 2 and "no route 'p9->p1'" in res.stderr
     # a second simulate with the same options loads sim.h5; other options rerun it
     res = runner.invoke(app, ["simulate", str(TOY), "--out", str(d), "--runs", "5"])
-    assert res.exit_code == 0 and "using" in res.stderr and "sim.h5" in res.stderr
+    assert res.exit_code == 0 and f"using {d / 'sim.h5'}" in res.stderr
+    assert f"runs ok   using {d / 'sim.h5'}" in res.stdout              # loaded, not written
+    res = runner.invoke(app, ["simulate", str(TOY), "--out", str(d), "--runs", "4"])
+    assert res.exit_code == 0 and f"runs ok   wrote {d / 'sim.h5'}" in res.stdout
     res = runner.invoke(app, ["simulate", str(TOY), "--out", str(d), "--runs", "3", "--json"])
     assert res.exit_code == 0 and json.loads(res.stdout)["runs"] == 3
+    # the default image is <out>/<route>.png; a stale synth.h5 is rerun, and plot says so
+    with h5py.File(d / "synth.h5", "a") as f:
+        f.attrs["inputs-sha256"] = "0" * 64
+    res = runner.invoke(app, ["plot", str(TOY), "-o", str(d), "--route", "p1->p2", "--runs", "0"])
+    assert res.exit_code == 0, res.output
+    assert "synth.h5 is stale" in res.stderr and "rerunning synth" in res.stderr
+    assert res.stdout == f"wrote {d / 'p1-p2.png'}\n" and (d / "p1-p2.png").stat().st_size > 0
 
 
 def test_initial_state_option(runner, tmp_path):
