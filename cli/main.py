@@ -13,7 +13,7 @@ import inspect
 import io
 import signal
 import sys
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -40,14 +40,17 @@ __all__ = ["app", "main"]
 class _OneLineErrors(typer.core.TyperGroup):
     """Usage errors (an unknown option, ``--jobs abc``) as one line on stderr, exit 2."""
 
-    def main(self, *args: Any, standalone_mode: bool = True, **kwargs: Any) -> Any:
+    def main(self, args: Sequence[str] | None = None, prog_name: str | None = None,
+             complete_var: str | None = None, standalone_mode: bool = True,
+             windows_expand_args: bool = True, **extra: Any) -> Any:
         try:
-            rv = super().main(*args, standalone_mode=False, **kwargs)
+            rv = super().main(args, prog_name, complete_var, False, windows_expand_args, **extra)
         except ClickException as e:
             if type(e).__name__ == "NoArgsIsHelpError":     # plain `hierltl`: the help
                 e.show()
                 sys.exit(0)
-            hint = f" (see '{e.ctx.command_path} --help')" if getattr(e, "ctx", None) else ""
+            ctx = getattr(e, "ctx", None)
+            hint = f" (see '{ctx.command_path} --help')" if ctx is not None else ""
             err.print(f"error: {esc(e.format_message())}{esc(hint)}", markup=True)
             sys.exit(e.exit_code)
         except typer.Abort:                                 # end of input at a prompt
@@ -199,7 +202,7 @@ def check(problem: ProblemArg, as_json: JsonOpt = False, debug: DebugOpt = False
                                         dict(p.dynamics))
         sparsity = dyn.sparsity()
         ws = p.workspace
-        summary = {
+        summary: dict[str, Any] = {
             "name": p.name, "state": {s.name: [s.lo, s.hi] for s in p.state},
             "periodic": [s.name for s in p.state if s.periodic],
             "grid": list(ws.cells), "dims": list(ws.dims), "obstacles": len(ws.obstacles),
@@ -384,8 +387,8 @@ def _cells(route: Any, steps: Any, shown: int = 5) -> str:
     cells = [str(list(map(int, route[k]))) for k in steps]
     if len(cells) <= shown:
         return ", ".join(cells) or "none"
-    return (f"{', '.join(cells[:shown])} and {len(cells) - shown} more ({len(cells)} in all; "
-            f"the list is empty_steps in synth.h5)")
+    return (f"{', '.join(cells[:shown])} and {len(cells) - shown} more ({len(cells)} in all: "
+            f"the route's empty_steps in synth.h5)")
 
 
 def _raise_if_failed(res: Any) -> None:
@@ -393,8 +396,9 @@ def _raise_if_failed(res: Any) -> None:
     if bad:
         n, r = bad[0]
         raise SynthesisFailed(f"no controller for route {n}: {r.message}; cells where V stayed "
-                              f"empty: {_cells(r.route, r.empty_steps)}. Try a larger synthesis.max_iterations or "
-                              f"--time-limit, a finer synthesis.initial_split, or another tau")
+                              f"empty: {_cells(r.route, r.empty_steps)}. Try a larger "
+                              f"synthesis.max_iterations or --time-limit, a finer "
+                              f"synthesis.initial_split, or another tau")
     for n, c in res.certificates.items():
         if not c.ok:
             raise VerificationFailed(f"certificate failed for route {n}: {c.message}")

@@ -72,5 +72,8 @@ def emit(data: Any) -> None:
 
 
 def print_table(table: Any) -> None:
-    """Print a rich table at its natural width when stdout is not a terminal."""
-    out.print(table, width=None if out.is_terminal else _UNLIMITED)
+    """Print a rich table; at its natural width, not the 80 columns, when stdout is not a terminal."""
+    if out.is_terminal:
+        out.print(table)
+    else:
+        Console(file=out.file, width=_UNLIMITED, highlight=False, soft_wrap=True).print(table)

@@ -12,15 +12,16 @@ import itertools
 import json
 import shutil
 import subprocess
-import sys
 from collections import deque
 from pathlib import Path
 
 import h5py
 import numpy as np
 import pytest
-from clitools import failed, hierltl_cmd, invoke, ok
+
 from hierlt.errors import ProblemFileError
+
+from clitools import failed, hierltl_cmd, invoke, ok
 
 OFFICE_JACOBIAN = {"x": "..xx..", "y": "..x.x.", "theta": ".....x"}
 OFFICE_REGIONS = {"p1": [4, 1], "p2": [14, 1], "p3": [4, 10], "p4": [14, 10]}

@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
+
 from clitools import MEMORY_CAP
 
 ROOT = Path(__file__).resolve().parents[2]

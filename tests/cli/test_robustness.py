@@ -15,9 +15,10 @@ import time
 from pathlib import Path
 
 import pytest
-from clitools import MEMORY_CAP, failed, hierltl_cmd, invoke, ok, run_capped
 
 from hierlt.errors import BudgetExceeded, InputError
+
+from clitools import MEMORY_CAP, failed, hierltl_cmd, invoke, ok, run_capped
 
 pytestmark = [pytest.mark.timeout(120), pytest.mark.usefixtures("memory_cap")]
 

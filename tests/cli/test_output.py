@@ -1,0 +1,121 @@
+"""What the CLI prints: long lists, tables through a pipe, completion, environment variables."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import hierltl_cli.main as cli_main
+from hierlt.errors import SynthesisFailed
+from hierltl_cli.options import parse_size
+
+from clitools import MEMORY_CAP, failed, hierltl_cmd, invoke, ok
+
+pytestmark = pytest.mark.timeout(120)
+
+
+def test_a_long_list_of_cells_names_the_first_few_and_the_count() -> None:
+    route = np.array([[i, 0] for i in range(300)])
+    text = cli_main._cells(route, range(298))
+    assert text.startswith("[0, 0], [1, 0], [2, 0], [3, 0], [4, 0] and 293 more (298 in all")
+    assert "[5, 0]" not in text and "empty_steps in synth.h5" in text
+    assert cli_main._cells(route, [7, 9]) == "[7, 0], [9, 0]"
+    assert cli_main._cells(route, []) == "none"
+
+
+def test_failed_synthesis_message_is_short() -> None:
+    @dataclasses.dataclass
+    class Route:
+        success: bool = False
+        message: str = "ran out of 1 iterations"
+        route: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((300, 2), int))
+        empty_steps: tuple[int, ...] = tuple(range(298))
+
+    res = type("Res", (), {"routes": {"a->b": Route()}, "certificates": {}})()
+    with pytest.raises(SynthesisFailed) as e:
+        cli_main._raise_if_failed(res)
+    assert len(str(e.value)) < 300 and "298 in all" in str(e.value)
+
+
+def test_synthesize_table_is_not_cut_when_piped(toy2d_path: Path, tmp_path: Path) -> None:
+    """Through a real pipe with a 40-column COLUMNS: every figure of the table in full."""
+    data = json.loads(ok(invoke("synthesize", toy2d_path, "--out", tmp_path, "--jobs", "1",
+                                "--json")).stdout)
+    res = subprocess.run([*hierltl_cmd(), "synthesize", str(toy2d_path), "--out", str(tmp_path)],
+                         capture_output=True, text=True, timeout=60, env={"COLUMNS": "40",
+                         "PATH": "/usr/bin:/bin"}, preexec_fn=_cap)
+    assert res.returncode == 0, res.stderr
+    assert "…" not in res.stdout
+    rows = {line.split()[0]: line.split() for line in res.stdout.splitlines()
+            if line.split() and line.split()[0] in data["routes"]}
+    assert set(rows) == set(data["routes"])
+    for name, r in data["routes"].items():
+        assert rows[name][1:5] == [r["status"], str(r["iterations"]), f"{r['symbols']:,}",
+                                   f"{r['valid_symbols']:,}"]
+        assert rows[name][-1] == "ok"
+    assert res.stdout.splitlines()[-1].endswith(f"using {tmp_path / 'synth.h5'}")
+
+
+def _cap() -> None:
+    import resource
+
+    resource.setrlimit(resource.RLIMIT_AS, (MEMORY_CAP, MEMORY_CAP))
+
+
+def test_shell_completion() -> None:
+    assert "--install-completion" in ok(invoke("--help")).stdout
+    res = subprocess.run([*hierltl_cmd(), "--show-completion"], capture_output=True, text=True,
+                         timeout=60, env={"SHELL": "/bin/bash", "PATH": "/usr/bin:/bin"},
+                         preexec_fn=_cap)
+    assert res.returncode == 0, res.stderr
+    assert "complete" in res.stdout and "_HIERLTL_COMPLETE" in res.stdout
+
+
+def test_environment_variables(office_path: Path, tmp_path: Path) -> None:
+    failed(invoke("synthesize", office_path, "--out", tmp_path, env={"HIERLTL_JOBS": "0"}), 2,
+           "--jobs")
+    failed(invoke("synthesize", office_path, "--out", tmp_path,
+                  env={"HIERLTL_TIME_LIMIT": "nan"}), 2, "--time-limit")
+    failed(invoke("check", office_path, env={"HIERLTL_MAX_MEMORY": "a lot"}), 2, "--max-memory")
+    assert not tmp_path.joinpath("plan.h5").exists()
+    help_text = ok(invoke("synthesize", "--help", env={"COLUMNS": "200"})).stdout
+    for var in ("HIERLTL_JOBS", "HIERLTL_TIME_LIMIT", "HIERLTL_DEBUG", "HIERLTL_PROGRESS"):
+        assert var in help_text, var
+
+
+def test_max_memory_reaches_the_library(toy2d_path: Path, tmp_path: Path, monkeypatch) -> None:
+    """--max-memory goes to the stages that take a memory budget; the others say they do not."""
+    import hierlt.pipeline
+
+    seen = {}
+    real = hierlt.pipeline.Run.synthesize
+
+    def synthesize(self, *, max_memory: int | None = None, **kw):
+        seen["max_memory"] = max_memory
+        return real(self, **kw)
+
+    monkeypatch.setattr(hierlt.pipeline.Run, "synthesize", synthesize)
+    res = ok(invoke("--max-memory", "1.5G", "synthesize", toy2d_path, "--out", tmp_path,
+                    "--jobs", "1", "--quiet"))
+    assert seen == {"max_memory": 3 * 2**29} and res.stderr == ""
+    monkeypatch.setattr(hierlt.pipeline.Run, "synthesize", real)
+    res = ok(invoke("--max-memory", "8G", "synthesize", toy2d_path, "--out", tmp_path, "-q"))
+    assert res.stderr.startswith("note: synthesize takes no memory budget yet")
+
+
+@pytest.mark.parametrize(("text", "size"), [("8G", 8 * 2**30), ("512M", 512 * 2**20),
+                                            ("1.5GiB", 3 * 2**29), ("2kb", 2048), ("1000", 1000),
+                                            (" 1T ", 2**40), ("1e3", 1000)])
+def test_parse_size(text: str, size: int) -> None:
+    assert parse_size(text) == size
+
+
+@pytest.mark.parametrize("text", ["", "G", "-1G", "nan", "inf", "1e999G", "0", "0.5", "8X", "8 G B"])
+def test_parse_size_rejects(text: str) -> None:
+    with pytest.raises(ValueError, match="expected a size"):
+        parse_size(text)
