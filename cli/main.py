@@ -13,55 +13,25 @@ import inspect
 import io
 import signal
 import sys
-from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from types import FrameType
 from typing import Annotated, Any
 
 import typer
-import typer.core
 from rich.table import Table
 
-from hierlt.errors import HierltError, InputError, SynthesisFailed, VerificationFailed
+from hierlt.errors import InputError, SynthesisFailed, VerificationFailed
 
-try:                                        # typer >= 0.22 ships its own copy of click
-    from typer._click.exceptions import ClickException
-except ImportError:                         # pragma: no cover
-    from click.exceptions import ClickException  # type: ignore[no-redef]
-
+from .exits import OneLineErrors, guard, sigterm_interrupts
 from .options import parse_box, parse_values, positive_finite, size_option
 from .output import emit, err, esc, out, print_table, sym
 
 __all__ = ["app", "main"]
 
 
-class _OneLineErrors(typer.core.TyperGroup):
-    """Usage errors (an unknown option, ``--jobs abc``) as one line on stderr, exit 2."""
 
-    def main(self, args: Sequence[str] | None = None, prog_name: str | None = None,
-             complete_var: str | None = None, standalone_mode: bool = True,
-             windows_expand_args: bool = True, **extra: Any) -> Any:
-        try:
-            rv = super().main(args, prog_name, complete_var, False, windows_expand_args, **extra)
-        except ClickException as e:
-            if type(e).__name__ == "NoArgsIsHelpError":     # plain `hierltl`: the help
-                e.show()
-                sys.exit(0)
-            ctx = getattr(e, "ctx", None)
-            hint = f" (see '{ctx.command_path} --help')" if ctx is not None else ""
-            err.print(f"error: {esc(e.format_message())}{esc(hint)}", markup=True)
-            sys.exit(e.exit_code)
-        except typer.Abort:                                 # end of input at a prompt
-            err.print("interrupted")
-            sys.exit(130)
-        if standalone_mode:
-            sys.exit(rv if isinstance(rv, int) else 0)
-        return rv
-
-
-app = typer.Typer(cls=_OneLineErrors, add_completion=True, no_args_is_help=True,
+app = typer.Typer(cls=OneLineErrors, add_completion=True, no_args_is_help=True,
                   pretty_exceptions_enable=False,
                   help="Provably correct controllers for nonlinear systems under LTL "
                        "specifications (plan -> route -> synthesize -> simulate).")
@@ -131,37 +101,6 @@ def _budget(method: Callable[..., Any]) -> dict[str, Any]:
     return {}
 
 
-@contextmanager
-def _guard(debug: bool) -> Iterator[None]:
-    """Turn errors into one line on stderr and an exit code (see the module docstring)."""
-    try:
-        yield
-    except HierltError as e:
-        if debug:
-            raise
-        # The message is plain text: "[lo, hi]" or "[/x]" must not be read as markup.
-        err.print(f"[bold red]error:[/] {esc(e)}", markup=True, highlight=False)
-        raise typer.Exit(e.exit_code) from None
-    except OSError as e:
-        # e.g. an --out folder that is a file or not writable: bad input, not a crash.
-        if debug:
-            raise
-        where = f"{e.filename}: " if e.filename else ""
-        err.print(f"[bold red]error:[/] {esc(where + (e.strerror or str(e)))}", markup=True,
-                  highlight=False)
-        raise typer.Exit(2) from None
-    except KeyboardInterrupt:
-        err.print("interrupted")
-        raise typer.Exit(130) from None
-    except Exception as e:
-        if debug:
-            raise
-        first = (str(e).strip().splitlines() or [""])[0]
-        err.print(f"[bold red]error:[/] unexpected {esc(type(e).__name__)}: {esc(first)} "
-                  f"(a bug in hierltl: rerun with --debug for the traceback)", markup=True,
-                  highlight=False)
-        raise typer.Exit(3) from None
-
 
 class _Notes:
     """The run's notes (reruns, loads, writes) on stderr, and which files were written."""
@@ -193,7 +132,7 @@ def _run(problem_file: Path, out_dir: Path | None, force: bool, talk: bool) -> t
 @app.command()
 def check(problem: ProblemArg, as_json: JsonOpt = False, debug: DebugOpt = False) -> None:
     """Validate a problem file and summarize it."""
-    with _guard(debug):
+    with guard(debug):
         from hierlt.dynamics import Dynamics
         from hierlt.problem import load_problem
 
@@ -246,7 +185,7 @@ def ltl2ba(
     debug: DebugOpt = False,
 ) -> None:
     """Translate LTL formulas to state-based Büchi automata (HOA v1 or dot)."""
-    with _guard(debug):
+    with guard(debug):
         from hierlt.ltl import translate
 
         if fmt not in ("hoa", "dot"):
@@ -265,7 +204,7 @@ def plan(problem: ProblemArg, out_dir: OutOpt = None, backend: Annotated[
          force: ForceOpt = False, as_json: JsonOpt = False, quiet: QuietOpt = False,
          debug: DebugOpt = False) -> None:
     """Layer 1: the optimal accepting lasso of the RoI system (plan.h5)."""
-    with _guard(debug):
+    with guard(debug):
         if backend not in (None, "auto", "spot", "builtin"):
             raise InputError(f"--backend must be auto, spot or builtin, got {backend!r}")
         run, notes = _run(problem, out_dir, force, not (quiet or as_json))
@@ -290,7 +229,7 @@ def plan(problem: ProblemArg, out_dir: OutOpt = None, backend: Annotated[
 def route(problem: ProblemArg, out_dir: OutOpt = None, force: ForceOpt = False,
           as_json: JsonOpt = False, quiet: QuietOpt = False, debug: DebugOpt = False) -> None:
     """Layer 2: a shortest obstacle-free cell route per pair of the plan (route.h5)."""
-    with _guard(debug):
+    with guard(debug):
         run, notes = _run(problem, out_dir, force, not (quiet or as_json))
         rs = run.route(force=force)
         if as_json:
@@ -313,7 +252,7 @@ def reach(
     as_json: JsonOpt = False, debug: DebugOpt = False,
 ) -> None:
     """Over-approximate the states reachable at time tau from a box (Theorem 1)."""
-    with _guard(debug):
+    with guard(debug):
         import dataclasses
 
         from hierlt.problem import load_problem
@@ -424,7 +363,7 @@ def synthesize(
     Every route is checkpointed as soon as it is done; --resume picks up an
     interrupted run (even one killed with kill -9) where it stopped.
     """
-    with _guard(debug):
+    with guard(debug):
         run, notes = _run(problem, out_dir, force, not (quiet or as_json))
         res = _synthesize_with(run, quiet or as_json, progress, force=force or resume, jobs=jobs,
                                time_limit=time_limit, resume=resume,
@@ -442,7 +381,7 @@ def synthesize(
 def verify(problem: ProblemArg, out_dir: OutOpt = None, as_json: JsonOpt = False,
            quiet: QuietOpt = False, debug: DebugOpt = False) -> None:
     """Re-check every controller in synth.h5 with fresh reach computations."""
-    with _guard(debug):
+    with guard(debug):
         run, notes = _run(problem, out_dir, False, not (quiet or as_json))
         certs = run.verify()
         if as_json:
@@ -475,7 +414,7 @@ def simulate(
 
     Runs plan, route and synthesize first where their artifacts are missing or stale.
     """
-    with _guard(debug):
+    with guard(debug):
         for name, v, lo in (("--runs", runs, 1), ("--seed", seed, 0), ("--cycles", cycles, 1)):
             if v is not None and v < lo:
                 raise InputError(f"{name} must be >= {lo}")
@@ -533,7 +472,7 @@ def plot(
     Runs plan, route and synthesize first where their artifacts are missing or stale,
     and says so.
     """
-    with _guard(debug):
+    with guard(debug):
         from hierlt import plotting
 
         if runs < 0:
@@ -563,7 +502,7 @@ def plot(
 def show(file: Annotated[Path, typer.Argument(help="A hierlt HDF5 artifact.")],
          as_json: JsonOpt = False, debug: DebugOpt = False) -> None:
     """Summarize an HDF5 artifact: provenance, groups and datasets."""
-    with _guard(debug):
+    with guard(debug):
         from hierlt.artifacts import summary
 
         s = summary(file)
@@ -593,13 +532,9 @@ def show(file: Annotated[Path, typer.Argument(help="A hierlt HDF5 artifact.")],
             out.print(f"    ... and {shown - 40} more datasets (use --json)")
 
 
-def _sigterm(signum: int, frame: FrameType | None) -> None:
-    raise KeyboardInterrupt
-
-
 def main() -> None:
     """Console entry point: SIGTERM interrupts like Ctrl-C; unencodable characters never crash."""
-    signal.signal(signal.SIGTERM, _sigterm)
+    signal.signal(signal.SIGTERM, sigterm_interrupts)
     for stream in (sys.stdout, sys.stderr):
         if isinstance(stream, io.TextIOWrapper):
             stream.reconfigure(errors="replace")

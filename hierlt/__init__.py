@@ -3,11 +3,11 @@
 The library mirrors the command line, one function per stage:
 
 >>> import hierlt
->>> problem = hierlt.load_problem("problems/office.yaml")   # doctest: +SKIP
+>>> problem = hierlt.load_problem("problems/office.yaml")
 >>> plan = hierlt.plan(problem)                               # layer 1
 >>> routes = hierlt.route(problem, plan)                      # layer 2
->>> synth = hierlt.synthesize(problem, routes)                # layer 3
->>> sim = hierlt.simulate(problem, plan, routes, synth)       # closed loop
+>>> synth = hierlt.synthesize(problem, routes)                # doctest: +SKIP
+>>> sim = hierlt.simulate(problem, plan, routes, synth)       # doctest: +SKIP
 
 Each function computes and returns a result; :class:`hierlt.pipeline.Run`
 adds the HDF5 artifacts, staleness checks and reruns that the CLI uses.

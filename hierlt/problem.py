@@ -9,7 +9,7 @@ field.
 Example
 -------
 >>> from hierlt.problem import load_problem
->>> problem = load_problem("problems/office.yaml")      # doctest: +SKIP
+>>> problem = load_problem("problems/office.yaml")
 >>> problem.workspace.cells
 (20, 12)
 """

@@ -21,7 +21,7 @@ import pytest
 
 from hierlt.errors import ProblemFileError
 
-from clitools import failed, hierltl_cmd, invoke, ok
+from clitools import failed, hierltl_cmd, invoke, ok, run_capped
 
 OFFICE_JACOBIAN = {"x": "..xx..", "y": "..x.x.", "theta": ".....x"}
 OFFICE_REGIONS = {"p1": [4, 1], "p2": [14, 1], "p3": [4, 10], "p4": [14, 10]}
@@ -430,6 +430,23 @@ def test_synthesize_json(toy2d_out) -> None:
     assert data["success"] is True and data["file"] == str(out / "synth.h5")
     assert data["routes"] and all(r["success"] and r["certificate"] for r in data["routes"].values())
     assert {p.name for p in out.iterdir()} >= {"plan.h5", "route.h5", "synth.h5"}
+
+
+@pytest.mark.timeout(120)
+def test_synthesize_table_is_not_cut_when_piped(toy2d_path: Path, toy2d_out) -> None:
+    """Through a real pipe with a 40-column COLUMNS: every figure of the table in full."""
+    out, data = toy2d_out
+    res = run_capped(["synthesize", toy2d_path, "--out", out], env={"COLUMNS": "40"})
+    assert res.returncode == 0, res.stderr
+    assert "…" not in res.stdout
+    rows = {line.split()[0]: line.split() for line in res.stdout.splitlines()
+            if line.split() and line.split()[0] in data["routes"]}
+    assert set(rows) == set(data["routes"])
+    for name, r in data["routes"].items():
+        assert rows[name][1:5] == [r["status"], str(r["iterations"]), f"{r['symbols']:,}",
+                                   f"{r['valid_symbols']:,}"]
+        assert rows[name][-1] == "ok"
+    assert res.stdout.splitlines()[-1].endswith(f"using {out / 'synth.h5'}")
 
 
 def test_verify(toy2d_path: Path, toy2d_out) -> None:

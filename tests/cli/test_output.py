@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import json
 import subprocess
 from pathlib import Path
 
@@ -40,25 +39,6 @@ def test_failed_synthesis_message_is_short() -> None:
     with pytest.raises(SynthesisFailed) as e:
         cli_main._raise_if_failed(res)
     assert len(str(e.value)) < 300 and "298 in all" in str(e.value)
-
-
-def test_synthesize_table_is_not_cut_when_piped(toy2d_path: Path, tmp_path: Path) -> None:
-    """Through a real pipe with a 40-column COLUMNS: every figure of the table in full."""
-    data = json.loads(ok(invoke("synthesize", toy2d_path, "--out", tmp_path, "--jobs", "1",
-                                "--json")).stdout)
-    res = subprocess.run([*hierltl_cmd(), "synthesize", str(toy2d_path), "--out", str(tmp_path)],
-                         capture_output=True, text=True, timeout=60, env={"COLUMNS": "40",
-                         "PATH": "/usr/bin:/bin"}, preexec_fn=_cap)
-    assert res.returncode == 0, res.stderr
-    assert "…" not in res.stdout
-    rows = {line.split()[0]: line.split() for line in res.stdout.splitlines()
-            if line.split() and line.split()[0] in data["routes"]}
-    assert set(rows) == set(data["routes"])
-    for name, r in data["routes"].items():
-        assert rows[name][1:5] == [r["status"], str(r["iterations"]), f"{r['symbols']:,}",
-                                   f"{r['valid_symbols']:,}"]
-        assert rows[name][-1] == "ok"
-    assert res.stdout.splitlines()[-1].endswith(f"using {tmp_path / 'synth.h5'}")
 
 
 def _cap() -> None:

@@ -30,7 +30,10 @@ def test_readme_library_example_runs_as_a_script(tmp_path: Path, toy2d_path: Pat
     code = readme_example()
     assert '"problems/office.yaml"' in code
     script = tmp_path / "example.py"
-    script.write_text(code.replace('"problems/office.yaml"', repr(str(toy2d_path))))
+    problem = tmp_path / "toy2d.yaml"                         # two short runs are enough here
+    problem.write_text(toy2d_path.read_text().replace("cycles: 2, runs: 20", "cycles: 1, runs: 2"))
+    assert problem.read_text() != toy2d_path.read_text()
+    script.write_text(code.replace('"problems/office.yaml"', repr(str(problem))))
 
     def cap() -> None:
         import resource

@@ -1,0 +1,89 @@
+"""Exit codes and error lines of the CLI (listed in the module docstring of :mod:`.main`).
+
+Every error is one line on stderr: click's usage errors (exit 2), the library's
+:class:`~hierlt.errors.HierltError` (its ``exit_code``), an ``OSError`` on a user's
+path (exit 2), an unexpected exception (exit 3, a bug), and an interrupt (130).
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from types import FrameType
+from typing import Any
+
+import typer
+import typer.core
+
+from hierlt.errors import HierltError
+
+from .output import err, esc
+
+try:                                        # typer >= 0.22 ships its own copy of click
+    from typer._click.exceptions import ClickException
+except ImportError:                         # pragma: no cover
+    from click.exceptions import ClickException  # type: ignore[no-redef]
+
+__all__ = ["OneLineErrors", "guard", "sigterm_interrupts"]
+
+
+class OneLineErrors(typer.core.TyperGroup):
+    """Usage errors (an unknown option, ``--jobs abc``) as one line on stderr, exit 2."""
+
+    def main(self, args: Sequence[str] | None = None, prog_name: str | None = None,
+             complete_var: str | None = None, standalone_mode: bool = True,
+             windows_expand_args: bool = True, **extra: Any) -> Any:
+        try:
+            rv = super().main(args, prog_name, complete_var, False, windows_expand_args, **extra)
+        except ClickException as e:
+            if type(e).__name__ == "NoArgsIsHelpError":     # plain `hierltl`: the help
+                e.show()
+                sys.exit(0)
+            ctx = getattr(e, "ctx", None)
+            hint = f" (see '{ctx.command_path} --help')" if ctx is not None else ""
+            err.print(f"error: {esc(e.format_message())}{esc(hint)}", markup=True)
+            sys.exit(e.exit_code)
+        except typer.Abort:                                 # end of input at a prompt
+            err.print("interrupted")
+            sys.exit(130)
+        if standalone_mode:
+            sys.exit(rv if isinstance(rv, int) else 0)
+        return rv
+
+
+@contextmanager
+def guard(debug: bool) -> Iterator[None]:
+    """Turn errors into one line on stderr and an exit code (see the module docstring)."""
+    try:
+        yield
+    except HierltError as e:
+        if debug:
+            raise
+        # The message is plain text: "[lo, hi]" or "[/x]" must not be read as markup.
+        err.print(f"[bold red]error:[/] {esc(e)}", markup=True, highlight=False)
+        raise typer.Exit(e.exit_code) from None
+    except OSError as e:
+        # e.g. an --out folder that is a file or not writable: bad input, not a crash.
+        if debug:
+            raise
+        where = f"{e.filename}: " if e.filename else ""
+        err.print(f"[bold red]error:[/] {esc(where + (e.strerror or str(e)))}", markup=True,
+                  highlight=False)
+        raise typer.Exit(2) from None
+    except KeyboardInterrupt:
+        err.print("interrupted")
+        raise typer.Exit(130) from None
+    except Exception as e:
+        if debug:
+            raise
+        first = (str(e).strip().splitlines() or [""])[0]
+        err.print(f"[bold red]error:[/] unexpected {esc(type(e).__name__)}: {esc(first)} "
+                  f"(a bug in hierltl: rerun with --debug for the traceback)", markup=True,
+                  highlight=False)
+        raise typer.Exit(3) from None
+
+
+def sigterm_interrupts(signum: int, frame: FrameType | None) -> None:
+    """A SIGTERM handler: stop like Ctrl-C (exit 130, "interrupted")."""
+    raise KeyboardInterrupt
