@@ -49,7 +49,9 @@ def _cap() -> None:
 
 def test_shell_completion() -> None:
     assert "--install-completion" in ok(invoke("--help")).stdout
-    res = subprocess.run([*hierltl_cmd(), "--show-completion"], capture_output=True, text=True,
+    # run from bash, the shell it detects (under make, the parent shell is sh, which it lacks)
+    res = subprocess.run(["bash", "-c", " ".join([*hierltl_cmd(), "--show-completion; exit $?"])],
+                         capture_output=True, text=True,
                          timeout=60, env={"SHELL": "/bin/bash", "PATH": "/usr/bin:/bin"},
                          preexec_fn=_cap)
     assert res.returncode == 0, res.stderr
