@@ -4,13 +4,14 @@ Every stage saves one file (``plan.h5``, ``route.h5``, ``synth.h5``,
 ``sim.h5``). A payload is a tree of nested mappings whose leaves are numpy
 arrays (datasets) or scalars and strings (attributes). Every group carries
 ``encoding-type`` and ``encoding-version`` attributes, as anndata does; the
-root also records the package version, the schema version, the hash of the
-problem sections the stage depends on, the content hash of the upstream
-artifact, and its own content hash. ``docs/artifacts.md`` documents each file.
+root also records the package version, the schema version, the provenance
+of :class:`Meta` and its own content hash. ``docs/artifacts.md`` documents
+each file.
 
 Writes go to a temporary file in the same folder, then :func:`os.replace`
 moves it into place, so a crash never leaves a half-written file under the
-real name.
+real name. Reads check every group against its declared layout
+(:mod:`hierlt.artifacts.codec`) before they read its data.
 
 Example
 -------
@@ -18,13 +19,16 @@ Example
 >>> d = tempfile.mkdtemp()
 >>> meta = Meta(kind="plan", inputs_sha256="0" * 64)
 >>> p = write(os.path.join(d, "x.h5"), {"cost": 3.0, "prefix": np.array([b"p1"])}, meta)
->>> read(p, "plan").payload["cost"]
+>>> read(p, "plan", validate=False).payload["cost"]
 3.0
+>>> read_meta(p) == meta
+True
 """
 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import hashlib
 import json
 import os
@@ -38,21 +42,30 @@ from typing import Any
 import h5py
 import numpy as np
 
-from .errors import ArtifactError
+from ..errors import ArtifactError
+from . import codec
 
-__all__ = ["SCHEMA_VERSION", "ENCODING_VERSIONS", "VOLATILE", "Meta", "Artifact", "write", "read",
-           "summary", "content_hash"]
+__all__ = ["SCHEMA_VERSION", "ENCODING_VERSIONS", "VOLATILE", "MAX_READ_BYTES", "Meta", "Artifact",
+           "write", "read", "read_head", "read_meta", "load", "is_newer", "summary",
+           "content_hash", "file_content_hash", "verify_content"]
 
 #: Version of the overall artifact schema (root attr ``schema-version``).
 SCHEMA_VERSION = "1.0"
 #: ``encoding-version`` written for each artifact kind; readers accept the same major.
-ENCODING_VERSIONS = {"plan": "1.0", "route": "1.0", "synth": "1.0", "sim": "1.0",
-                     "checkpoint": "1.0"}
-_TYPE_PREFIX = "hierlt."
+ENCODING_VERSIONS = codec.ENCODING_VERSIONS
+#: Default limit on the bytes a read may allocate for datasets (see :func:`read`).
+MAX_READ_BYTES = codec.MAX_READ_BYTES
+#: Attribute names left out of the content hash, wherever they are. They measure how a
+#: result was obtained, not the result: timings, and work counters that depend on caches
+#: (a resumed synthesis recomputes fewer reach pairs than a clean run).
+VOLATILE = frozenset({"seconds", "reach_pairs"})
+_TYPE_PREFIX = codec.TYPE_PREFIX
+_ENCODING_KEYS = ("encoding-type", "encoding-version")
+_CHUNK_BYTES = 8 << 20
 
 
 def _package_version() -> str:
-    from . import __version__
+    from .. import __version__
 
     return __version__
 
@@ -60,6 +73,10 @@ def _package_version() -> str:
 @dataclass(frozen=True)
 class Meta:
     """Provenance of an artifact (the root attributes).
+
+    Every field but ``kind`` is stored as the root attribute of the same name
+    with ``-`` for ``_`` (``inputs_sha256`` -> ``inputs-sha256``), so a new
+    string field with a default extends the format without other changes.
 
     Attributes
     ----------
@@ -78,6 +95,17 @@ class Meta:
     upstream_sha256: str = ""
     problem: str = ""
 
+    @staticmethod
+    def attr_names() -> dict[str, str]:
+        """Field name -> root attribute name, for every field but ``kind``."""
+        return {f.name: f.name.replace("_", "-") for f in dataclasses.fields(Meta)
+                if f.name != "kind"}
+
+
+#: Root attributes that describe the file rather than its content.
+PROVENANCE = frozenset({*_ENCODING_KEYS, "hierlt-version", "schema-version", "content-sha256",
+                        "created", *Meta.attr_names().values()})
+
 
 @dataclass(frozen=True)
 class Artifact:
@@ -89,24 +117,55 @@ class Artifact:
     attrs: dict[str, Any]
 
 
+# ---------------------------------------------------------------------------
+# Content hash: the same byte stream from a payload tree and from a file
+# ---------------------------------------------------------------------------
+
+def _is_str_array(value: np.ndarray) -> bool:
+    return value.dtype.kind == "U" or (value.dtype.kind == "O" and all(
+        isinstance(v, str) for v in value.flat))
+
+
+def _canonical(value: Any) -> bytes:
+    if isinstance(value, np.generic):
+        value = value.item()
+    return json.dumps(value, sort_keys=True, default=str).encode()
+
+
+def _hash_strings(h: Any, values: Any) -> None:
+    for v in values:
+        b = v if isinstance(v, bytes) else str(v).encode()
+        h.update(len(b).to_bytes(8, "little"))
+        h.update(b)
+
+
+def _hash_array(h: Any, value: np.ndarray) -> None:
+    if _is_str_array(value):
+        h.update(f"str{value.shape}".encode())
+        _hash_strings(h, value.flat)
+    else:
+        arr = np.ascontiguousarray(value)
+        h.update(f"{arr.dtype.str}{arr.shape}".encode())
+        h.update(arr.tobytes())
+
+
 def _leaves(tree: Mapping[str, Any], prefix: str = "") -> Iterator[tuple[str, Any]]:
     for key in sorted(tree):
         value = tree[key]
         if isinstance(value, Mapping):
             yield from _leaves(value, f"{prefix}{key}/")
-        else:
+        elif key not in _ENCODING_KEYS and not (prefix == "" and key in PROVENANCE):
             yield f"{prefix}{key}", value
 
 
-#: Leaf names left out of the content hash: timings differ between identical results.
-VOLATILE = frozenset({"seconds"})
-
-
 def content_hash(tree: Mapping[str, Any]) -> str:
-    """sha256 of a payload tree: names, dtypes, shapes and bytes of every leaf.
+    """sha256 of a payload tree: names, dtypes, shapes and values of every leaf.
 
-    Leaves named in :data:`VOLATILE` (timings) are left out, so that rerunning
-    a stage with the same result does not make its downstream stale.
+    Left out: the ``encoding-*`` attributes, the root provenance, and every
+    leaf named in :data:`VOLATILE`, so that rerunning or resuming a stage with
+    the same result does not make its downstream stale. String arrays hash
+    their UTF-8 text, whatever their numpy dtype. :func:`file_content_hash`
+    computes the same value from a file.
     """
     h = hashlib.sha256()
     for name, value in _leaves(tree):
@@ -114,25 +173,112 @@ def content_hash(tree: Mapping[str, Any]) -> str:
             continue
         h.update(name.encode())
         if isinstance(value, np.ndarray):
-            arr = np.ascontiguousarray(value)
-            h.update(f"{arr.dtype.str}{arr.shape}".encode())
-            h.update(arr.tobytes())
+            _hash_array(h, value)
         else:
-            h.update(json.dumps(value, sort_keys=True, default=str).encode())
+            h.update(_canonical(list(value) if isinstance(value, tuple) else value))
     return h.hexdigest()
 
+
+def _file_leaves(group: h5py.Group, prefix: str = "") -> Iterator[tuple[str, Any]]:
+    names: dict[str, Any] = {}
+    for key, value in group.attrs.items():
+        if key.endswith(".json") or key in _ENCODING_KEYS or (prefix == "" and key in PROVENANCE):
+            continue
+        names[key] = json.loads(value) if group.attrs.get(f"{key}.json", False) else value
+    for key, item in group.items():
+        names[key] = item
+    for key in sorted(names):
+        value = names[key]
+        if isinstance(value, h5py.Group):
+            yield from _file_leaves(value, f"{prefix}{key}/")
+        else:
+            yield f"{prefix}{key}", value
+
+
+def _hash_dataset(h: Any, ds: h5py.Dataset) -> None:
+    rows = ds.shape[0] if ds.shape else 1
+    per_row = max(1, ds.dtype.itemsize * (ds.size // rows if rows else 0))
+    step = max(1, _CHUNK_BYTES // per_row)
+    info = h5py.check_string_dtype(ds.dtype)
+    if (info is not None and info.length is None) or ds.dtype.kind == "O":
+        h.update(f"str{ds.shape}".encode())
+        for start in range(0, ds.shape[0] if ds.shape else 0, step):
+            _hash_strings(h, np.ravel(ds[start:start + step]))
+        if not ds.shape:
+            _hash_strings(h, [ds[()]])
+        return
+    h.update(f"{ds.dtype.str}{ds.shape}".encode())
+    if not ds.shape:
+        h.update(np.ascontiguousarray(ds[()]).tobytes())
+    for start in range(0, ds.shape[0] if ds.shape else 0, step):
+        h.update(np.ascontiguousarray(ds[start:start + step]).tobytes())
+
+
+def file_content_hash(path: str | Path) -> str:
+    """:func:`content_hash` recomputed from a file, streaming its datasets in chunks.
+
+    Raises
+    ------
+    ArtifactError
+        The file cannot be read.
+    """
+    path = Path(path)
+    h = hashlib.sha256()
+    budget = codec.Budget(str(path), MAX_READ_BYTES)
+    try:
+        with h5py.File(path, "r") as f:
+            for name, value in _file_leaves(f):
+                if name.rsplit("/", 1)[-1] in VOLATILE:
+                    continue
+                h.update(name.encode())
+                if isinstance(value, h5py.Dataset):
+                    budget.charge(value, name)
+                    _hash_dataset(h, value)
+                else:
+                    h.update(_canonical(value))
+    except ArtifactError:
+        raise
+    except (OSError, KeyError, ValueError, TypeError, RuntimeError) as err:
+        raise ArtifactError(f"{path}: unreadable HDF5 artifact ({err})") from err
+    return h.hexdigest()
+
+
+def verify_content(path: str | Path, kind: str | None = None) -> str:
+    """Check that a file's content matches its stored ``content-sha256``.
+
+    Returns
+    -------
+    str
+        The content hash.
+
+    Raises
+    ------
+    ArtifactError
+        The artifact cannot be read, or its datasets or attributes were changed
+        after it was written (for example edited with h5py).
+    """
+    stored = read_head(path, kind).content_sha256
+    actual = file_content_hash(path)
+    if actual != stored:
+        raise ArtifactError(f"{path}: its content does not match its content-sha256 "
+                            f"(edited after it was written?); delete it or rerun with --force")
+    return stored
+
+
+# ---------------------------------------------------------------------------
+# Writing
+# ---------------------------------------------------------------------------
 
 def _write_tree(group: h5py.Group, tree: Mapping[str, Any], kind: str) -> None:
     group.attrs["encoding-type"] = str(tree.get("encoding-type", f"{_TYPE_PREFIX}{kind}"))
     group.attrs["encoding-version"] = str(tree.get("encoding-version", "1.0"))
     for key, value in tree.items():
-        if key in ("encoding-type", "encoding-version"):
+        if key in _ENCODING_KEYS:
             continue
         if isinstance(value, Mapping):
             _write_tree(group.create_group(key, track_order=True), value, f"{kind}.{key}")
         elif isinstance(value, np.ndarray):
-            if value.dtype.kind == "U" or (value.dtype.kind == "O" and all(
-                    isinstance(v, str) for v in value.flat)):
+            if _is_str_array(value):
                 # str arrays, including empty object arrays, which h5py cannot type by itself
                 value = value.astype(h5py.string_dtype())
             group.create_dataset(key, data=value, compression="gzip" if value.size > 4096
@@ -142,29 +288,6 @@ def _write_tree(group: h5py.Group, tree: Mapping[str, Any], kind: str) -> None:
             group.attrs[f"{key}.json"] = True
         else:
             group.attrs[key] = value
-
-
-def _read_tree(group: h5py.Group) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for key, value in group.attrs.items():
-        if key.endswith(".json"):
-            continue
-        if group.attrs.get(f"{key}.json", False):
-            out[key] = json.loads(value)
-        elif isinstance(value, np.generic):
-            out[key] = value.item()
-        else:
-            out[key] = value
-    for key, item in group.items():
-        if isinstance(item, h5py.Group):
-            out[key] = _read_tree(item)
-        else:
-            data = item[()]
-            if item.dtype.kind == "O":
-                data = np.array([v.decode() if isinstance(v, bytes) else v for v in
-                                 np.ravel(data)], dtype=object).reshape(item.shape)
-            out[key] = data
-    return out
 
 
 def write(path: str | Path, payload: Mapping[str, Any], meta: Meta) -> Path:
@@ -196,9 +319,8 @@ def write(path: str | Path, payload: Mapping[str, Any], meta: Meta) -> Path:
             f.attrs["encoding-version"] = ENCODING_VERSIONS[meta.kind]
             f.attrs["hierlt-version"] = _package_version()
             f.attrs["schema-version"] = SCHEMA_VERSION
-            f.attrs["problem"] = meta.problem
-            f.attrs["inputs-sha256"] = meta.inputs_sha256
-            f.attrs["upstream-sha256"] = meta.upstream_sha256
+            for name, attr in Meta.attr_names().items():
+                f.attrs[attr] = getattr(meta, name)
             f.attrs["content-sha256"] = digest
             f.attrs["created"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
             f.flush()
@@ -222,15 +344,87 @@ def _remove_orphans(path: Path) -> None:
             continue
 
 
-def _major(version: str) -> int:
+# ---------------------------------------------------------------------------
+# Reading
+# ---------------------------------------------------------------------------
+
+def _root(path: Path, f: h5py.File, kind: str | None) -> tuple[str, dict[str, Any]]:
+    """Check the root attributes; return the kind found and the attrs."""
+    attrs = {k: (v.item() if isinstance(v, np.generic) else v) for k, v in f.attrs.items()}
+    etype = str(attrs.get("encoding-type", ""))
+    if not etype.startswith(_TYPE_PREFIX):
+        raise ArtifactError(f"{path}: not a hierlt artifact (encoding-type {etype!r})")
+    found = etype[len(_TYPE_PREFIX):]
+    if kind is not None and found in ENCODING_VERSIONS and found != kind:
+        raise ArtifactError(f"{path}: expected a {kind} artifact, found {found}")
+    version = str(attrs.get("encoding-version", "?"))
+    if found not in ENCODING_VERSIONS or codec.major(version) > codec.major(ENCODING_VERSIONS[found]):
+        raise ArtifactError(f"{path}: written by a newer hierlt ({found} encoding-version "
+                            f"{version}; this hierlt reads up to "
+                            f"{ENCODING_VERSIONS.get(found, '?')})")
+    schema = str(attrs.get("schema-version", SCHEMA_VERSION))
+    if codec.major(schema) > codec.major(SCHEMA_VERSION):
+        raise ArtifactError(f"{path}: written by a newer hierlt (schema-version {schema}; this "
+                            f"hierlt reads up to {SCHEMA_VERSION})")
+    return found, attrs
+
+
+def _open(path: Path) -> h5py.File:
+    if not path.exists():
+        raise ArtifactError(f"{path}: no such artifact")
     try:
-        return int(str(version).split(".")[0])
-    except ValueError:
-        return 10**9
+        return h5py.File(path, "r")
+    except OSError as err:
+        raise ArtifactError(f"{path}: unreadable HDF5 artifact ({err})") from err
 
 
-def read(path: str | Path, kind: str | None = None) -> Artifact:
-    """Read an artifact, checking its kind and version.
+def _artifact(found: str, attrs: dict[str, Any], payload: dict[str, Any]) -> Artifact:
+    meta = Meta(kind=found, **{name: str(attrs.get(attr, "")) for name, attr in
+                               Meta.attr_names().items()})
+    return Artifact(payload=payload, meta=meta,
+                    content_sha256=str(attrs.get("content-sha256", "")), attrs=attrs)
+
+
+def read_head(path: str | Path, kind: str | None = None) -> Artifact:
+    """Read the root attributes only (no dataset): for staleness checks.
+
+    Returns
+    -------
+    Artifact
+        With an empty ``payload``.
+
+    Raises
+    ------
+    ArtifactError
+        As :func:`read`, for what the root attributes show.
+    """
+    path = Path(path)
+    with _open(path) as f:
+        found, attrs = _root(path, f, kind)
+    return _artifact(found, attrs, {})
+
+
+def read_meta(path: str | Path, kind: str | None = None) -> Meta:
+    """The :class:`Meta` of an artifact, from its root attributes only."""
+    return read_head(path, kind).meta
+
+
+def is_newer(path: str | Path) -> bool:
+    """Whether ``path`` is a hierlt artifact written by a newer hierlt.
+
+    A stage that finds such a file must refuse to overwrite it unless forced.
+    False for a missing, unreadable or foreign file (those may be replaced).
+    """
+    try:
+        read_head(path)
+    except ArtifactError as err:
+        return "written by a newer hierlt" in str(err)
+    return False
+
+
+def read(path: str | Path, kind: str | None = None, *, validate: bool = True,
+         max_bytes: int = MAX_READ_BYTES) -> Artifact:
+    """Read an artifact, checking its kind, version and layout.
 
     Parameters
     ----------
@@ -238,43 +432,45 @@ def read(path: str | Path, kind: str | None = None) -> Artifact:
         The HDF5 file.
     kind : str, optional
         Expected kind; ``None`` accepts any hierlt artifact.
+    validate : bool
+        Check every group against the layout of its ``encoding-type``
+        (:mod:`hierlt.artifacts.codec`): attributes, dataset dtypes, shapes
+        and value ranges. ``False`` reads any tree of groups.
+    max_bytes : int
+        Refuse to read datasets that declare more bytes than this in all, or
+        that declare far more than the file stores, before allocating them.
 
     Raises
     ------
     ArtifactError
-        Missing or unreadable file, a file of another kind, or one written by a
-        newer hierlt (unknown major ``encoding-version``).
+        Missing or unreadable file, a file of another kind, one written by a
+        newer hierlt (unknown major ``encoding-version``), or one whose
+        layout is not the declared one (the message names the HDF5 key).
     """
     path = Path(path)
-    if not path.exists():
-        raise ArtifactError(f"{path}: no such artifact")
-    try:
-        with h5py.File(path, "r") as f:
-            attrs = {k: (v.item() if isinstance(v, np.generic) else v) for k, v in f.attrs.items()}
-            etype = str(attrs.get("encoding-type", ""))
-            if not etype.startswith(_TYPE_PREFIX):
-                raise ArtifactError(f"{path}: not a hierlt artifact (encoding-type {etype!r})")
-            found = etype[len(_TYPE_PREFIX):]
-            if kind is not None and found != kind:
-                raise ArtifactError(f"{path}: expected a {kind} artifact, found {found}")
-            version = str(attrs.get("encoding-version", "?"))
-            if found not in ENCODING_VERSIONS or _major(version) > _major(ENCODING_VERSIONS[found]):
-                raise ArtifactError(f"{path}: written by a newer hierlt ({found} encoding-version "
-                                    f"{version}; this hierlt reads up to "
-                                    f"{ENCODING_VERSIONS.get(found, '?')})")
-            payload = _read_tree(f)
-    except ArtifactError:
-        raise
-    except (OSError, KeyError, ValueError) as err:
-        raise ArtifactError(f"{path}: unreadable HDF5 artifact ({err})") from err
-    for key in ("encoding-type", "encoding-version", "hierlt-version", "schema-version",
-                "problem", "inputs-sha256", "upstream-sha256", "content-sha256", "created"):
+    with _open(path) as f:
+        found, attrs = _root(path, f, kind)
+        reader = codec.Reader(str(path), max_bytes=max_bytes, validate=validate)
+        try:
+            payload = reader.tree(f)
+        except ArtifactError:
+            raise
+        except (OSError, KeyError, ValueError, TypeError, RuntimeError) as err:
+            raise ArtifactError(f"{path}: unreadable HDF5 artifact ({err})") from err
+    for key in PROVENANCE:
         payload.pop(key, None)
-    meta = Meta(kind=found, inputs_sha256=str(attrs.get("inputs-sha256", "")),
-                upstream_sha256=str(attrs.get("upstream-sha256", "")),
-                problem=str(attrs.get("problem", "")))
-    return Artifact(payload=payload, meta=meta,
-                    content_sha256=str(attrs.get("content-sha256", "")), attrs=attrs)
+    return _artifact(found, attrs, payload)
+
+
+def load(path: str | Path, kind: str) -> Any:
+    """Read and validate an artifact, then decode it with the registered decoders.
+
+    Every group is decoded by the ``decode`` registered for its
+    ``encoding-type`` (:func:`hierlt.artifacts.codec.register`), from the
+    leaves up; without one, a group stays a payload tree.
+    """
+    art = read(path, kind)
+    return codec.decode_tree(art.payload, f"{_TYPE_PREFIX}{art.meta.kind}")
 
 
 def summary(path: str | Path) -> dict[str, Any]:

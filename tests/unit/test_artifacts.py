@@ -7,6 +7,7 @@ file name holds either nothing or the previous complete artifact.
 
 from __future__ import annotations
 
+import dataclasses
 import signal
 import subprocess
 import sys
@@ -20,12 +21,32 @@ import pytest
 
 import hierlt
 from hierlt import artifacts
-from hierlt.artifacts import ENCODING_VERSIONS, SCHEMA_VERSION, Meta, content_hash, read, summary, write
+from hierlt.artifacts import (
+    ENCODING_VERSIONS,
+    SCHEMA_VERSION,
+    VOLATILE,
+    Meta,
+    codec,
+    content_hash,
+    file_content_hash,
+    is_newer,
+    read_head,
+    read_meta,
+    summary,
+    verify_content,
+    write,
+)
+from hierlt.artifacts import read as read_checked
 from hierlt.errors import ArtifactError
 from hierlt.pipeline import Run
 from hierlt.problem import load_problem
 
 SHA = "ab" * 32
+
+
+def read(path, kind=None):
+    """Read any payload tree (these tests write free-form trees, not the stage layouts)."""
+    return read_checked(path, kind, validate=False)
 
 
 def _payload() -> dict:
@@ -146,6 +167,150 @@ def test_content_hash() -> None:
     assert content_hash(d) != content_hash(a)                                # value
 
 
+def test_file_content_hash_equals_the_payload_hash(written) -> None:
+    """The stored hash can be recomputed from the file alone: every leaf kind round-trips."""
+    path, payload = written
+    assert file_content_hash(path) == content_hash(payload) == read(path).content_sha256
+    assert verify_content(path) == content_hash(payload)
+
+
+def test_string_arrays_hash_their_text() -> None:
+    """Object arrays hash their strings, not their pointers: the same in every process."""
+    a = {"x": np.array(["p1", "p22"], dtype=object)}
+    assert content_hash(a) == content_hash({"x": np.array(["p1", "p22"])})
+    assert content_hash(a) != content_hash({"x": np.array(["p1", "p2"], dtype=object)})
+    assert content_hash(a) != content_hash({"x": np.array(["p1p", "22"], dtype=object)})
+    other = subprocess.run([sys.executable, "-c", "import numpy as np; from hierlt.artifacts "
+                            "import content_hash; print(content_hash({'x': np.array(['p1', 'p22'], "
+                            "dtype=object)}))"], capture_output=True, text=True, check=True)
+    assert other.stdout.strip() == content_hash(a)
+
+
+def test_volatile_leaves_are_not_hashed() -> None:
+    assert {"seconds", "reach_pairs"} <= VOLATILE
+    base = {"seconds": 1.0, "r": {"reach_pairs": 10, "iterations": 3, "seconds": 2.0}}
+    same = {"seconds": 9.0, "r": {"reach_pairs": 99, "iterations": 3, "seconds": 0.5}}
+    assert content_hash(base) == content_hash(same)
+    assert content_hash(base) != content_hash({**base, "r": {**base["r"], "iterations": 4}})
+    # nor the encoding attributes, which a file always has and a payload may not
+    assert content_hash({"r": {"encoding-type": "hierlt.x", "a": 1}}) == content_hash({"r": {"a": 1}})
+
+
+def test_edited_file_fails_verify_content(written) -> None:
+    path, _ = written
+    with h5py.File(path, "a") as f:
+        f["plan/weights"][0, 0] = -1.0
+    with pytest.raises(ArtifactError, match="does not match its content-sha256"):
+        verify_content(path)
+
+
+# ---------------------------------------------------------------------------
+# Metadata-only reads
+# ---------------------------------------------------------------------------
+
+def test_read_meta_reads_no_dataset(written, monkeypatch) -> None:
+    path, _ = written
+
+    def no(*args, **kwargs):
+        raise AssertionError("a dataset was read")
+
+    monkeypatch.setattr(h5py.Dataset, "__getitem__", no)
+    monkeypatch.setattr(codec.Reader, "tree", no)
+    assert read_meta(path) == Meta("plan", SHA, "cd" * 32, "office")
+    head = read_head(path, "plan")
+    assert head.payload == {} and head.content_sha256 == content_hash(_payload())
+    assert head.attrs["hierlt-version"] == hierlt.__version__
+    with pytest.raises(ArtifactError, match="expected a route artifact"):
+        read_meta(path, "route")
+
+
+def test_meta_fields_map_to_root_attributes() -> None:
+    """A new Meta field is one more root attribute, read back by read_meta."""
+    assert Meta.attr_names() == {"inputs_sha256": "inputs-sha256",
+                                 "upstream_sha256": "upstream-sha256", "problem": "problem"}
+
+
+def test_is_newer(written, tmp_path: Path) -> None:
+    path, _ = written
+    assert not is_newer(path)
+    _set_attr(path, "encoding-version", "2.0")
+    assert is_newer(path)
+    assert not is_newer(tmp_path / "none.h5")
+
+
+# ---------------------------------------------------------------------------
+# The codec registry
+# ---------------------------------------------------------------------------
+
+@pytest.fixture()
+def registry(monkeypatch):
+    """A scratch copy of the registry, restored after the test."""
+    monkeypatch.setattr(codec, "_CODECS", {k: dataclasses.replace(c) for k, c in
+                                           codec._CODECS.items()})
+    return codec
+
+
+def test_registered_codec_round_trip(registry, tmp_path: Path) -> None:
+    """A registered encoder and decoder; the reader checks the declared layout first."""
+    registry.define("hierlt.test.point", "1.0", codec.Layout(
+        attrs={"name": codec.Attr("str")}, datasets={"xy": codec.Data("f", ("n",))}))
+    registry.define("hierlt.plan", "1.0", codec.Layout(children="hierlt.test.*"))
+
+    @registry.register("hierlt.test.point", "1.0")
+    class Point:
+        def __init__(self, name: str, xy: np.ndarray) -> None:
+            self.name, self.xy = name, xy
+
+        @staticmethod
+        def encode(p: Point) -> dict:
+            return {"name": p.name, "xy": p.xy}
+
+        @staticmethod
+        def decode(tree) -> Point:
+            return Point(tree["name"], tree["xy"])
+
+    tree = {"a": registry.encode("hierlt.test.point", Point("a", np.array([1.0, 2.0]))),
+            "b": registry.encode("hierlt.test.point", Point("b", np.array([3.0, 4.0])))}
+    assert tree["a"]["encoding-type"] == "hierlt.test.point"
+    path = write(tmp_path / "plan.h5", tree, Meta("plan", SHA))
+    loaded = artifacts.load(path, "plan")
+    assert isinstance(loaded["a"], Point) and loaded["b"].xy.tolist() == [3.0, 4.0]
+    with h5py.File(path, "a") as f:                    # the layout binds n across groups
+        del f["b/xy"]
+        f["b/xy"] = np.zeros(3)
+    with pytest.raises(ArtifactError, match=r"plan.h5:/b/xy: shape \(3,\): axis 0 should be n = 2"):
+        artifacts.load(path, "plan")
+
+
+def test_reader_dispatches_on_the_type_not_the_path(registry, tmp_path: Path) -> None:
+    registry.define("hierlt.test.one", "1.0", codec.Layout(attrs={"one": codec.Attr("int")}))
+    registry.define("hierlt.test.two", "1.0", codec.Layout(attrs={"two": codec.Attr("int")}))
+    registry.define("hierlt.plan", "1.0", codec.Layout(children="hierlt.test.*"))
+    tree = {"x": {"encoding-type": "hierlt.test.two", "two": 2},
+            "y": {"encoding-type": "hierlt.test.one", "one": 1}}
+    path = write(tmp_path / "plan.h5", tree, Meta("plan", SHA))
+    assert read_checked(path, "plan").payload["x"]["two"] == 2
+    _set_attr_at(path, "x", "encoding-type", "hierlt.test.one")     # now x must have `one`
+    with pytest.raises(ArtifactError, match="plan.h5:/x@one: missing attribute"):
+        read_checked(path, "plan")
+    _set_attr_at(path, "x", "encoding-type", "hierlt.test.three")
+    with pytest.raises(ArtifactError, match="plan.h5:/x: unknown encoding-type 'hierlt.test.three'"):
+        read_checked(path, "plan")
+
+
+def test_define_refuses_two_versions(registry) -> None:
+    registry.define("hierlt.test.v", "1.0")
+    with pytest.raises(ValueError, match="registered with version 1.0"):
+        registry.define("hierlt.test.v", "2.0")
+    assert registry.lookup("hierlt.checkpoint.state.steps.0042") is not None
+    assert registry.lookup("hierlt.checkpoint.state.steps.x") is None
+
+
+def _set_attr_at(path: Path, key: str, name: str, value: str) -> None:
+    with h5py.File(path, "a") as f:
+        f[key].attrs[name] = value
+
+
 # ---------------------------------------------------------------------------
 # Reading: kinds, versions, broken files
 # ---------------------------------------------------------------------------
@@ -255,14 +420,14 @@ def test_overwrite_replaces_the_file(written) -> None:
 def test_failed_write_keeps_the_previous_file(written, monkeypatch, error) -> None:
     path, _ = written
     before = read(path).content_sha256
-    real = artifacts._write_tree
+    real = artifacts.store._write_tree
 
     def half(group, tree, kind):
         real(group, {"first": np.zeros(10)}, kind)
         group.file.flush()
         raise error("interrupted midway")
 
-    monkeypatch.setattr(artifacts, "_write_tree", half)
+    monkeypatch.setattr(artifacts.store, "_write_tree", half)
     with pytest.raises(error):
         write(path, {"cost": 99.0}, Meta("plan", SHA))
     assert read(path).content_sha256 == before
@@ -292,7 +457,7 @@ _WRITER = textwrap.dedent("""
 
 def _integrity(path: Path) -> str:
     """Read an artifact, check its data against its recorded content hash, return the hash."""
-    art = read(path, "plan")
+    art = read_checked(path, "plan", validate=False)
     tree = {"version": art.payload["version"],
             **({"data": {k: v for k, v in art.payload["data"].items()
                          if not k.startswith("encoding-")}} if "data" in art.payload else {})}
@@ -384,6 +549,7 @@ def test_fresh_stale_and_force(office_run) -> None:
     plan_attrs = read(run.path("plan")).attrs
     route_attrs = read(run.path("route")).attrs
     assert plan_attrs["inputs-sha256"] == run.problem.stage_hash("plan")
+    assert read_checked(run.path("plan"), "plan").content_sha256 == plan_attrs["content-sha256"]
     assert plan_attrs["upstream-sha256"] == ""
     assert route_attrs["upstream-sha256"] == plan_attrs["content-sha256"]
 
