@@ -311,6 +311,7 @@ class Reader:
         self.budget = Budget(path, max_bytes)
         self.validate = validate
         self.symbols: dict[str, int] = {}
+        self.origin: dict[str, str] = {}     # symbol -> the key that bound it
 
     def fail(self, key: str, message: str) -> ArtifactError:
         return ArtifactError(f"{self.path}:{key}: {message}")
@@ -363,9 +364,19 @@ class Reader:
                              np.ravel(data)], dtype=object).reshape(ds.shape)
         return data
 
+    def _items(self, group: h5py.Group) -> list[tuple[str, h5py.Group | h5py.Dataset]]:
+        """The members of a group; a link that resolves to nothing is an error."""
+        out = []
+        for name in group:
+            item = group.get(name)
+            if not isinstance(item, h5py.Group | h5py.Dataset):
+                raise self.fail(f"{group.name.rstrip('/')}/{name}", "unreadable link")
+            out.append((name, item))
+        return out
+
     def _generic(self, group: h5py.Group) -> dict[str, Any]:
         out = self._attrs(group)
-        for key, item in group.items():
+        for key, item in self._items(group):
             out[key] = self._generic(item) if isinstance(item, h5py.Group) else self._data(item)
         return out
 
@@ -387,7 +398,13 @@ class Reader:
             if actual is None or actual - offset < 0:
                 return None
             scope[name] = actual - offset
+            self.origin[name] = key
         return int(scope[name]) + offset
+
+    def _from(self, dim: int | str) -> str:
+        m = _SYMBOL.match(str(dim))
+        origin = self.origin.get(m[1]) if m else None
+        return f" (as at {origin})" if origin else ""
 
     def _check_data(self, ds: h5py.Dataset, spec: Data, local: dict[str, int | None]) -> Any:
         key = ds.name
@@ -399,7 +416,8 @@ class Reader:
         for axis, (dim, actual) in enumerate(zip(spec.shape, ds.shape, strict=True)):
             want = self._size(dim, local, key, actual)
             if want != actual:
-                raise self.fail(key, f"shape {ds.shape}: axis {axis} should be {dim} = {want}")
+                raise self.fail(key, f"shape {ds.shape}: axis {axis} should be {dim} = {want}"
+                                     f"{self._from(dim)}")
         data = self._data(ds)
         if spec.dtype in ("f", "i") and data.size:
             self._check_range(key, data, spec, local)
@@ -435,7 +453,7 @@ class Reader:
                 want = self._size(spec.length, local, key, len(value))
                 if want != len(value):
                     raise self.fail(key, f"has {len(value)} entries, expected {spec.length} = "
-                                         f"{want}")
+                                         f"{want}{self._from(spec.length)}")
 
     def _group(self, group: h5py.Group, layout: Layout) -> dict[str, Any]:
         scope: dict[str, int | None] = dict.fromkeys(layout.local)
@@ -455,7 +473,7 @@ class Reader:
                     continue
                 raise self.fail(f"{group.name.rstrip('/')}/{name}", "missing group")
             out[name] = self._child(item, pattern)
-        for name, item in group.items():
+        for name, item in self._items(group):
             if name in out:
                 continue
             if isinstance(item, h5py.Dataset):

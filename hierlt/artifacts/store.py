@@ -185,7 +185,10 @@ def _file_leaves(group: h5py.Group, prefix: str = "") -> Iterator[tuple[str, Any
         if key.endswith(".json") or key in _ENCODING_KEYS or (prefix == "" and key in PROVENANCE):
             continue
         names[key] = json.loads(value) if group.attrs.get(f"{key}.json", False) else value
-    for key, item in group.items():
+    for key in group:
+        item = group.get(key)
+        if not isinstance(item, h5py.Group | h5py.Dataset):
+            raise KeyError(f"unreadable link {group.name.rstrip('/')}/{key}")
         names[key] = item
     for key in sorted(names):
         value = names[key]
@@ -224,22 +227,17 @@ def file_content_hash(path: str | Path) -> str:
     """
     path = Path(path)
     h = hashlib.sha256()
-    budget = codec.Budget(str(path), MAX_READ_BYTES)
-    try:
-        with h5py.File(path, "r") as f:
-            for name, value in _file_leaves(f):
-                if name.rsplit("/", 1)[-1] in VOLATILE:
-                    continue
-                h.update(name.encode())
-                if isinstance(value, h5py.Dataset):
-                    budget.charge(value, name)
-                    _hash_dataset(h, value)
-                else:
-                    h.update(_canonical(value))
-    except ArtifactError:
-        raise
-    except (OSError, KeyError, ValueError, TypeError, RuntimeError) as err:
-        raise ArtifactError(f"{path}: unreadable HDF5 artifact ({err})") from err
+    budget = codec.Budget(str(path), None)
+    with _open(path) as f:
+        for name, value in _file_leaves(f):
+            if name.rsplit("/", 1)[-1] in VOLATILE:
+                continue
+            h.update(name.encode())
+            if isinstance(value, h5py.Dataset):
+                budget.charge(value, f"/{name}")
+                _hash_dataset(h, value)
+            else:
+                h.update(_canonical(value))
     return h.hexdigest()
 
 
@@ -369,12 +367,21 @@ def _root(path: Path, f: h5py.File, kind: str | None) -> tuple[str, dict[str, An
     return found, attrs
 
 
-def _open(path: Path) -> h5py.File:
+#: What h5py raises on a corrupt or truncated file.
+_H5_ERRORS = (OSError, KeyError, ValueError, TypeError, RuntimeError)
+
+
+@contextlib.contextmanager
+def _open(path: Path) -> Iterator[h5py.File]:
+    """Open an artifact; any h5py error inside the block becomes an ArtifactError."""
     if not path.exists():
         raise ArtifactError(f"{path}: no such artifact")
     try:
-        return h5py.File(path, "r")
-    except OSError as err:
+        with h5py.File(path, "r") as f:
+            yield f
+    except ArtifactError:
+        raise
+    except _H5_ERRORS as err:
         raise ArtifactError(f"{path}: unreadable HDF5 artifact ({err})") from err
 
 
@@ -450,13 +457,7 @@ def read(path: str | Path, kind: str | None = None, *, validate: bool = True,
     path = Path(path)
     with _open(path) as f:
         found, attrs = _root(path, f, kind)
-        reader = codec.Reader(str(path), max_bytes=max_bytes, validate=validate)
-        try:
-            payload = reader.tree(f)
-        except ArtifactError:
-            raise
-        except (OSError, KeyError, ValueError, TypeError, RuntimeError) as err:
-            raise ArtifactError(f"{path}: unreadable HDF5 artifact ({err})") from err
+        payload = codec.Reader(str(path), max_bytes=max_bytes, validate=validate).tree(f)
     for key in PROVENANCE:
         payload.pop(key, None)
     return _artifact(found, attrs, payload)
