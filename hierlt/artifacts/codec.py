@@ -337,15 +337,16 @@ class Reader:
     # -- leaves ------------------------------------------------------------
     def _attrs(self, group: h5py.Group) -> dict[str, Any]:
         out: dict[str, Any] = {}
+        attrs = {}
         for key in group.attrs:
-            aid = group.attrs.get_id(key)
-            if aid.get_storage_size() > _MAX_ATTR_BYTES:
+            if group.attrs.get_id(key).get_storage_size() > _MAX_ATTR_BYTES:
                 raise self.fail(f"{group.name}@{key}", "attribute larger than "
                                                       f"{_MAX_ATTR_BYTES:,} bytes")
-        for key, value in group.attrs.items():
+            attrs[key] = group.attrs[key]
+        for key, value in attrs.items():
             if key.endswith(".json"):
                 continue
-            if group.attrs.get(f"{key}.json", False):
+            if attrs.get(f"{key}.json", False):
                 try:
                     out[key] = json.loads(value)
                 except (TypeError, ValueError) as err:
@@ -459,21 +460,22 @@ class Reader:
         scope: dict[str, int | None] = dict.fromkeys(layout.local)
         out = self._attrs(group)
         self._check_attrs(group, out, layout, scope)
+        members = dict(self._items(group))
         for name, spec in layout.datasets.items():
-            item = group.get(name)
+            item = members.get(name)
             if not isinstance(item, h5py.Dataset):
                 if item is None and spec.optional:
                     continue
                 raise self.fail(f"{group.name.rstrip('/')}/{name}", "missing dataset")
             out[name] = self._check_data(item, spec, scope)
         for name, pattern in layout.groups.items():
-            item = group.get(name)
+            item = members.get(name)
             if not isinstance(item, h5py.Group):
                 if item is None and name in layout.optional_groups:
                     continue
                 raise self.fail(f"{group.name.rstrip('/')}/{name}", "missing group")
             out[name] = self._child(item, pattern)
-        for name, item in self._items(group):
+        for name, item in members.items():
             if name in out:
                 continue
             if isinstance(item, h5py.Dataset):

@@ -181,10 +181,11 @@ def content_hash(tree: Mapping[str, Any]) -> str:
 
 def _file_leaves(group: h5py.Group, prefix: str = "") -> Iterator[tuple[str, Any]]:
     names: dict[str, Any] = {}
-    for key, value in group.attrs.items():
+    attrs = dict(group.attrs.items())
+    for key, value in attrs.items():
         if key.endswith(".json") or key in _ENCODING_KEYS or (prefix == "" and key in PROVENANCE):
             continue
-        names[key] = json.loads(value) if group.attrs.get(f"{key}.json", False) else value
+        names[key] = json.loads(value) if attrs.get(f"{key}.json", False) else value
     for key in group:
         item = group.get(key)
         if not isinstance(item, h5py.Group | h5py.Dataset):
@@ -198,23 +199,29 @@ def _file_leaves(group: h5py.Group, prefix: str = "") -> Iterator[tuple[str, Any
             yield f"{prefix}{key}", value
 
 
-def _hash_dataset(h: Any, ds: h5py.Dataset) -> None:
-    rows = ds.shape[0] if ds.shape else 1
-    per_row = max(1, ds.dtype.itemsize * (ds.size // rows if rows else 0))
-    step = max(1, _CHUNK_BYTES // per_row)
-    info = h5py.check_string_dtype(ds.dtype)
-    if (info is not None and info.length is None) or ds.dtype.kind == "O":
-        h.update(f"str{ds.shape}".encode())
-        for start in range(0, ds.shape[0] if ds.shape else 0, step):
-            _hash_strings(h, np.ravel(ds[start:start + step]))
-        if not ds.shape:
-            _hash_strings(h, [ds[()]])
+def _blocks(ds: h5py.Dataset) -> Iterator[Any]:
+    """A dataset's values in row blocks of about ``_CHUNK_BYTES`` (one read if small)."""
+    shape = ds.shape
+    nbytes = ds.size * ds.dtype.itemsize
+    if not shape or nbytes <= _CHUNK_BYTES:
+        yield ds[()]
         return
-    h.update(f"{ds.dtype.str}{ds.shape}".encode())
-    if not ds.shape:
-        h.update(np.ascontiguousarray(ds[()]).tobytes())
-    for start in range(0, ds.shape[0] if ds.shape else 0, step):
-        h.update(np.ascontiguousarray(ds[start:start + step]).tobytes())
+    step = max(1, _CHUNK_BYTES * shape[0] // nbytes)
+    for start in range(0, shape[0], step):
+        yield ds[start:start + step]
+
+
+def _hash_dataset(h: Any, ds: h5py.Dataset) -> None:
+    dt = ds.dtype
+    info = h5py.check_string_dtype(dt)
+    if (info is not None and info.length is None) or dt.kind == "O":
+        h.update(f"str{ds.shape}".encode())
+        for block in _blocks(ds):
+            _hash_strings(h, np.ravel(block))
+        return
+    h.update(f"{dt.str}{ds.shape}".encode())
+    for block in _blocks(ds):
+        h.update(np.ascontiguousarray(block).reshape(-1).view(np.uint8))
 
 
 def file_content_hash(path: str | Path) -> str:
@@ -258,8 +265,7 @@ def verify_content(path: str | Path, kind: str | None = None) -> str:
     stored = read_head(path, kind).content_sha256
     actual = file_content_hash(path)
     if actual != stored:
-        raise ArtifactError(f"{path}: its content does not match its content-sha256 "
-                            f"(edited after it was written?); delete it or rerun with --force")
+        raise ArtifactError(_EDITED.format(path=path))
     return stored
 
 
@@ -367,6 +373,8 @@ def _root(path: Path, f: h5py.File, kind: str | None) -> tuple[str, dict[str, An
     return found, attrs
 
 
+_EDITED = ("{path}: its content does not match its content-sha256 (edited after it was "
+           "written?); delete it or rerun with --force")
 #: What h5py raises on a corrupt or truncated file.
 _H5_ERRORS = (OSError, KeyError, ValueError, TypeError, RuntimeError)
 
@@ -430,7 +438,7 @@ def is_newer(path: str | Path) -> bool:
 
 
 def read(path: str | Path, kind: str | None = None, *, validate: bool = True,
-         max_bytes: int = MAX_READ_BYTES) -> Artifact:
+         verify: bool = False, max_bytes: int = MAX_READ_BYTES) -> Artifact:
     """Read an artifact, checking its kind, version and layout.
 
     Parameters
@@ -443,6 +451,9 @@ def read(path: str | Path, kind: str | None = None, *, validate: bool = True,
         Check every group against the layout of its ``encoding-type``
         (:mod:`hierlt.artifacts.codec`): attributes, dataset dtypes, shapes
         and value ranges. ``False`` reads any tree of groups.
+    verify : bool
+        Also check the data read against the stored ``content-sha256`` (the
+        cost of one hash, since the data is in memory; see :func:`verify_content`).
     max_bytes : int
         Refuse to read datasets that declare more bytes than this in all, or
         that declare far more than the file stores, before allocating them.
@@ -460,7 +471,10 @@ def read(path: str | Path, kind: str | None = None, *, validate: bool = True,
         payload = codec.Reader(str(path), max_bytes=max_bytes, validate=validate).tree(f)
     for key in PROVENANCE:
         payload.pop(key, None)
-    return _artifact(found, attrs, payload)
+    art = _artifact(found, attrs, payload)
+    if verify and content_hash(payload) != art.content_sha256:
+        raise ArtifactError(_EDITED.format(path=path))
+    return art
 
 
 def load(path: str | Path, kind: str) -> Any:

@@ -97,7 +97,7 @@ def _fails(path: Path, kind: str, *says: str) -> str:
 @pytest.mark.parametrize("name", ["plan.h5", "route.h5", "synth.h5", "sim.h5"])
 def test_intact_files_pass(made: Path, name: str) -> None:
     kind = name.removesuffix(".h5")
-    art = read(made / name, kind)
+    art = read(made / name, kind, verify=True)
     assert verify_content(made / name, kind) == art.content_sha256
     assert read_meta(made / name) == art.meta
     assert not is_newer(made / name)
@@ -311,6 +311,8 @@ def test_edited_content_is_detected(copy, capped, case: str) -> None:
     path = _edit(copy("synth.h5"), EDITS[case])
     with pytest.raises(ArtifactError, match="does not match its content-sha256"):
         verify_content(path, "synth")
+    with pytest.raises(ArtifactError, match="does not match its content-sha256"):
+        read(path, "synth", verify=True)
 
 
 def test_volatile_attributes_are_not_content(copy) -> None:
