@@ -440,7 +440,8 @@ def test_newer_plan_file(office_path: Path, office_out: Path, tmp_path: Path) ->
     res = ok(invoke("route", office_path, "--out", out))
     assert res.stderr.splitlines()[0].startswith(f"plan.h5 is stale: {out / 'plan.h5'}: written "
                                                  f"by a newer hierlt")
-    assert "route.h5 is stale: upstream plan.h5 changed; rerunning route" in res.stderr
+    # the rerun plan has the same content hash (timings are volatile), so route.h5 stays fresh
+    assert f"using {out / 'route.h5'}" in res.stderr
     with h5py.File(out / "plan.h5", "r") as f:
         assert f.attrs["encoding-version"] == "1.0"
 
