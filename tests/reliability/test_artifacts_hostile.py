@@ -157,6 +157,8 @@ SYNTH_CASES = {
     "attr-bad-json": (_attr("inputs", "names", "[not json"), "/inputs@names", "not JSON"),
     "names-too-short": (_attr("state", "names", '["x"]'), "/state/lower",
                         "should be n = 1 (as at /state@names)"),
+    "cell-wrong-length": (_attr(STEP, "cell", "[1, 2, 3]"), f"/{STEP}@cell",
+                          "has 3 entries, expected w = 2"),
     "unknown-type": (_attr(f"routes/{ROUTE}", "encoding-type", "hierlt.synth.hologram"),
                      f"/routes/{ROUTE}", "unknown encoding-type"),
     "misplaced-type": (_attr(f"routes/{ROUTE}", "encoding-type", "hierlt.synth.step"),
