@@ -1,0 +1,529 @@
+"""Versioned, self-describing HDF5 artifacts, written atomically.
+
+Every stage saves one file (``plan.h5``, ``route.h5``, ``synth.h5``,
+``sim.h5``). A payload is a tree of nested mappings whose leaves are numpy
+arrays (datasets) or scalars and strings (attributes). Every group carries
+``encoding-type`` and ``encoding-version`` attributes, as anndata does; the
+root also records the package version, the schema version, the provenance
+of :class:`Meta` and its own content hash. ``docs/artifacts.md`` documents
+each file.
+
+Writes go to a temporary file in the same folder, then :func:`os.replace`
+moves it into place, so a crash never leaves a half-written file under the
+real name. Reads check every group against its declared layout
+(:mod:`hierlt.artifacts.codec`) before they read its data.
+
+Example
+-------
+>>> import numpy as np, tempfile, os
+>>> d = tempfile.mkdtemp()
+>>> meta = Meta(kind="plan", inputs_sha256="0" * 64)
+>>> p = write(os.path.join(d, "x.h5"), {"cost": 3.0, "prefix": np.array([b"p1"])}, meta)
+>>> read(p, "plan", validate=False).payload["cost"]
+3.0
+>>> read_meta(p) == meta
+True
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import hashlib
+import json
+import os
+import secrets
+import time
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+from ..errors import ArtifactError
+from . import codec
+
+__all__ = ["SCHEMA_VERSION", "ENCODING_VERSIONS", "VOLATILE", "MAX_READ_BYTES", "Meta", "Artifact",
+           "write", "read", "read_head", "read_meta", "load", "is_newer", "summary",
+           "content_hash", "file_content_hash", "verify_content"]
+
+#: Version of the overall artifact schema (root attr ``schema-version``).
+SCHEMA_VERSION = "1.0"
+#: ``encoding-version`` written for each artifact kind; readers accept the same major.
+ENCODING_VERSIONS = codec.ENCODING_VERSIONS
+#: Default limit on the bytes a read may allocate for datasets (see :func:`read`).
+MAX_READ_BYTES = codec.MAX_READ_BYTES
+#: Attribute names left out of the content hash, wherever they are. They measure how a
+#: result was obtained, not the result: timings, and work counters that depend on caches
+#: (a resumed synthesis recomputes fewer reach pairs than a clean run).
+VOLATILE = frozenset({"seconds", "reach_pairs"})
+_TYPE_PREFIX = codec.TYPE_PREFIX
+_ENCODING_KEYS = ("encoding-type", "encoding-version")
+_CHUNK_BYTES = 8 << 20
+
+
+def _package_version() -> str:
+    from .. import __version__
+
+    return __version__
+
+
+@dataclass(frozen=True)
+class Meta:
+    """Provenance of an artifact (the root attributes).
+
+    Every field but ``kind`` is stored as the root attribute of the same name
+    with ``-`` for ``_`` (``inputs_sha256`` -> ``inputs-sha256``), so a new
+    string field with a default extends the format without other changes.
+
+    Attributes
+    ----------
+    kind : str
+        ``plan``, ``route``, ``synth``, ``sim`` or ``checkpoint``.
+    inputs_sha256 : str
+        Hash of the problem sections this stage depends on.
+    upstream_sha256 : str
+        ``content-sha256`` of the upstream artifact ('' for the first stage).
+    problem : str
+        Problem name, for humans.
+    route_sha256 : str
+        Checkpoints only: hash of the route's cells ('' otherwise).
+    """
+
+    kind: str
+    inputs_sha256: str
+    upstream_sha256: str = ""
+    problem: str = ""
+    route_sha256: str = ""
+
+    @staticmethod
+    def attr_names() -> dict[str, str]:
+        """Field name -> root attribute name, for every field but ``kind``."""
+        return {f.name: f.name.replace("_", "-") for f in dataclasses.fields(Meta)
+                if f.name != "kind"}
+
+
+#: Root attributes that describe the file rather than its content.
+PROVENANCE = frozenset({*_ENCODING_KEYS, "hierlt-version", "schema-version", "content-sha256",
+                        "created", *Meta.attr_names().values()})
+
+
+@dataclass(frozen=True)
+class Artifact:
+    """An artifact read back: its payload tree, its provenance and its root attrs."""
+
+    payload: dict[str, Any]
+    meta: Meta
+    content_sha256: str
+    attrs: dict[str, Any]
+
+
+# ---------------------------------------------------------------------------
+# Content hash: the same byte stream from a payload tree and from a file
+# ---------------------------------------------------------------------------
+
+def _is_str_array(value: np.ndarray) -> bool:
+    return value.dtype.kind == "U" or (value.dtype.kind == "O" and all(
+        isinstance(v, str) for v in value.flat))
+
+
+def _canonical(value: Any) -> bytes:
+    if isinstance(value, np.generic):
+        value = value.item()
+    return json.dumps(value, sort_keys=True, default=str).encode()
+
+
+def _hash_strings(h: Any, values: Any) -> None:
+    for v in values:
+        b = v if isinstance(v, bytes) else str(v).encode()
+        h.update(len(b).to_bytes(8, "little"))
+        h.update(b)
+
+
+def _hash_array(h: Any, value: np.ndarray) -> None:
+    if _is_str_array(value):
+        h.update(f"str{value.shape}".encode())
+        _hash_strings(h, value.flat)
+    else:
+        arr = np.ascontiguousarray(value)
+        h.update(f"{arr.dtype.str}{arr.shape}".encode())
+        h.update(arr.tobytes())
+
+
+def _leaves(tree: Mapping[str, Any], prefix: str = "") -> Iterator[tuple[str, Any]]:
+    for key in sorted(tree):
+        value = tree[key]
+        if isinstance(value, Mapping):
+            yield from _leaves(value, f"{prefix}{key}/")
+        elif key not in _ENCODING_KEYS and not (prefix == "" and key in PROVENANCE):
+            yield f"{prefix}{key}", value
+
+
+def content_hash(tree: Mapping[str, Any]) -> str:
+    """sha256 of a payload tree: names, dtypes, shapes and values of every leaf.
+
+    Left out: the ``encoding-*`` attributes, the root provenance, and every
+    leaf named in :data:`VOLATILE`, so that rerunning or resuming a stage with
+    the same result does not make its downstream stale. String arrays hash
+    their UTF-8 text, whatever their numpy dtype. :func:`file_content_hash`
+    computes the same value from a file.
+    """
+    h = hashlib.sha256()
+    for name, value in _leaves(tree):
+        if name.rsplit("/", 1)[-1] in VOLATILE:
+            continue
+        h.update(name.encode())
+        if isinstance(value, np.ndarray):
+            _hash_array(h, value)
+        else:
+            h.update(_canonical(list(value) if isinstance(value, tuple) else value))
+    return h.hexdigest()
+
+
+def _file_leaves(group: h5py.Group, prefix: str = "") -> Iterator[tuple[str, Any]]:
+    names: dict[str, Any] = {}
+    attrs = dict(group.attrs.items())
+    for key, value in attrs.items():
+        if key.endswith(".json") or key in _ENCODING_KEYS or (prefix == "" and key in PROVENANCE):
+            continue
+        names[key] = json.loads(value) if attrs.get(f"{key}.json", False) else value
+    for key in group:
+        item = group.get(key)
+        if not isinstance(item, h5py.Group | h5py.Dataset):
+            raise KeyError(f"unreadable link {group.name.rstrip('/')}/{key}")
+        names[key] = item
+    for key in sorted(names):
+        value = names[key]
+        if isinstance(value, h5py.Group):
+            yield from _file_leaves(value, f"{prefix}{key}/")
+        else:
+            yield f"{prefix}{key}", value
+
+
+def _blocks(ds: h5py.Dataset) -> Iterator[Any]:
+    """A dataset's values in row blocks of about ``_CHUNK_BYTES`` (one read if small)."""
+    shape = ds.shape
+    nbytes = ds.size * ds.dtype.itemsize
+    if not shape or nbytes <= _CHUNK_BYTES:
+        yield ds[()]
+        return
+    step = max(1, _CHUNK_BYTES * shape[0] // nbytes)
+    for start in range(0, shape[0], step):
+        yield ds[start:start + step]
+
+
+def _hash_dataset(h: Any, ds: h5py.Dataset) -> None:
+    dt = ds.dtype
+    info = h5py.check_string_dtype(dt)
+    if (info is not None and info.length is None) or dt.kind == "O":
+        h.update(f"str{ds.shape}".encode())
+        for block in _blocks(ds):
+            _hash_strings(h, np.ravel(block))
+        return
+    h.update(f"{dt.str}{ds.shape}".encode())
+    for block in _blocks(ds):
+        h.update(np.ascontiguousarray(block).reshape(-1).view(np.uint8))
+
+
+def file_content_hash(path: str | Path) -> str:
+    """:func:`content_hash` recomputed from a file, streaming its datasets in chunks.
+
+    Raises
+    ------
+    ArtifactError
+        The file cannot be read.
+    """
+    path = Path(path)
+    h = hashlib.sha256()
+    budget = codec.Budget(str(path), None)
+    with _open(path) as f:
+        for name, value in _file_leaves(f):
+            if name.rsplit("/", 1)[-1] in VOLATILE:
+                continue
+            h.update(name.encode())
+            if isinstance(value, h5py.Dataset):
+                budget.charge(value, f"/{name}")
+                _hash_dataset(h, value)
+            else:
+                h.update(_canonical(value))
+    return h.hexdigest()
+
+
+def verify_content(path: str | Path, kind: str | None = None) -> str:
+    """Check that a file's content matches its stored ``content-sha256``.
+
+    Returns
+    -------
+    str
+        The content hash.
+
+    Raises
+    ------
+    ArtifactError
+        The artifact cannot be read, or its datasets or attributes were changed
+        after it was written (for example edited with h5py).
+    """
+    stored = read_head(path, kind).content_sha256
+    actual = file_content_hash(path)
+    if actual != stored:
+        raise ArtifactError(_EDITED.format(path=path))
+    return stored
+
+
+# ---------------------------------------------------------------------------
+# Writing
+# ---------------------------------------------------------------------------
+
+def _write_tree(group: h5py.Group, tree: Mapping[str, Any], kind: str) -> None:
+    group.attrs["encoding-type"] = str(tree.get("encoding-type", f"{_TYPE_PREFIX}{kind}"))
+    group.attrs["encoding-version"] = str(tree.get("encoding-version", "1.0"))
+    for key, value in tree.items():
+        if key in _ENCODING_KEYS:
+            continue
+        if isinstance(value, Mapping):
+            _write_tree(group.create_group(key, track_order=True), value, f"{kind}.{key}")
+        elif isinstance(value, np.ndarray):
+            if _is_str_array(value):
+                # str arrays, including empty object arrays, which h5py cannot type by itself
+                value = value.astype(h5py.string_dtype())
+            group.create_dataset(key, data=value, compression="gzip" if value.size > 4096
+                                 else None)
+        elif isinstance(value, list | tuple):
+            group.attrs[key] = json.dumps(value)
+            group.attrs[f"{key}.json"] = True
+        else:
+            group.attrs[key] = value
+
+
+def write(path: str | Path, payload: Mapping[str, Any], meta: Meta) -> Path:
+    """Write an artifact atomically.
+
+    Parameters
+    ----------
+    path : str or Path
+        Final file name. Its folder is created if needed.
+    payload : mapping
+        Tree of mappings; leaves are arrays (datasets) or scalars/strings/lists (attrs).
+    meta : Meta
+        Provenance written to the root attributes.
+
+    Returns
+    -------
+    Path
+        ``path``.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    _remove_orphans(path)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}-{secrets.token_hex(4)}")
+    digest = content_hash(payload)
+    try:
+        with h5py.File(tmp, "w", track_order=True) as f:
+            _write_tree(f, payload, meta.kind)
+            f.attrs["encoding-type"] = f"{_TYPE_PREFIX}{meta.kind}"
+            f.attrs["encoding-version"] = ENCODING_VERSIONS[meta.kind]
+            f.attrs["hierlt-version"] = _package_version()
+            f.attrs["schema-version"] = SCHEMA_VERSION
+            for name, attr in Meta.attr_names().items():
+                f.attrs[attr] = getattr(meta, name)
+            f.attrs["content-sha256"] = digest
+            f.attrs["created"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+            f.flush()
+            os.fsync(f.id.get_vfd_handle())
+        os.replace(tmp, path)
+    finally:
+        with contextlib.suppress(FileNotFoundError):
+            tmp.unlink()
+    return path
+
+
+def _remove_orphans(path: Path) -> None:
+    """Delete temporary files of ``path`` left by writers that died (kill -9)."""
+    for tmp in path.parent.glob(f".{path.name}.tmp-*"):
+        try:
+            pid = int(tmp.name.rsplit(".tmp-", 1)[1].split("-")[0])
+            os.kill(pid, 0)  # raises if no such process
+        except ProcessLookupError:
+            tmp.unlink(missing_ok=True)
+        except (ValueError, PermissionError, OSError):
+            continue
+
+
+# ---------------------------------------------------------------------------
+# Reading
+# ---------------------------------------------------------------------------
+
+def _root(path: Path, f: h5py.File, kind: str | None) -> tuple[str, dict[str, Any]]:
+    """Check the root attributes; return the kind found and the attrs."""
+    attrs = {k: (v.item() if isinstance(v, np.generic) else v) for k, v in f.attrs.items()}
+    etype = str(attrs.get("encoding-type", ""))
+    if not etype.startswith(_TYPE_PREFIX):
+        raise ArtifactError(f"{path}: not a hierlt artifact (encoding-type {etype!r})")
+    found = etype[len(_TYPE_PREFIX):]
+    if kind is not None and found in ENCODING_VERSIONS and found != kind:
+        raise ArtifactError(f"{path}: expected a {kind} artifact, found {found}")
+    version = str(attrs.get("encoding-version", "?"))
+    if found not in ENCODING_VERSIONS or codec.major(version) > codec.major(ENCODING_VERSIONS[found]):
+        raise ArtifactError(f"{path}: written by a newer hierlt ({found} encoding-version "
+                            f"{version}; this hierlt reads up to "
+                            f"{ENCODING_VERSIONS.get(found, '?')})")
+    schema = str(attrs.get("schema-version", SCHEMA_VERSION))
+    if codec.major(schema) > codec.major(SCHEMA_VERSION):
+        raise ArtifactError(f"{path}: written by a newer hierlt (schema-version {schema}; this "
+                            f"hierlt reads up to {SCHEMA_VERSION})")
+    return found, attrs
+
+
+_EDITED = ("{path}: its content does not match its content-sha256 (edited after it was "
+           "written?); delete it or rerun with --force")
+#: What h5py raises on a corrupt or truncated file.
+_H5_ERRORS = (OSError, KeyError, ValueError, TypeError, RuntimeError)
+
+
+@contextlib.contextmanager
+def _open(path: Path) -> Iterator[h5py.File]:
+    """Open an artifact; any h5py error inside the block becomes an ArtifactError."""
+    if not path.exists():
+        raise ArtifactError(f"{path}: no such artifact")
+    try:
+        with h5py.File(path, "r") as f:
+            yield f
+    except ArtifactError:
+        raise
+    except _H5_ERRORS as err:
+        raise ArtifactError(f"{path}: unreadable HDF5 artifact ({err})") from err
+
+
+def _artifact(found: str, attrs: dict[str, Any], payload: dict[str, Any]) -> Artifact:
+    meta = Meta(kind=found, **{name: str(attrs.get(attr, "")) for name, attr in
+                               Meta.attr_names().items()})
+    return Artifact(payload=payload, meta=meta,
+                    content_sha256=str(attrs.get("content-sha256", "")), attrs=attrs)
+
+
+def read_head(path: str | Path, kind: str | None = None) -> Artifact:
+    """Read the root attributes only (no dataset): for staleness checks.
+
+    Returns
+    -------
+    Artifact
+        With an empty ``payload``.
+
+    Raises
+    ------
+    ArtifactError
+        As :func:`read`, for what the root attributes show.
+    """
+    path = Path(path)
+    with _open(path) as f:
+        found, attrs = _root(path, f, kind)
+    return _artifact(found, attrs, {})
+
+
+def read_meta(path: str | Path, kind: str | None = None) -> Meta:
+    """The :class:`Meta` of an artifact, from its root attributes only."""
+    return read_head(path, kind).meta
+
+
+def is_newer(path: str | Path) -> bool:
+    """Whether ``path`` is a hierlt artifact written by a newer hierlt.
+
+    A stage that finds such a file must refuse to overwrite it unless forced.
+    False for a missing, unreadable or foreign file (those may be replaced).
+    """
+    try:
+        read_head(path)
+    except ArtifactError as err:
+        return "written by a newer hierlt" in str(err)
+    return False
+
+
+def read(path: str | Path, kind: str | None = None, *, validate: bool = True,
+         verify: bool = False, max_bytes: int = MAX_READ_BYTES) -> Artifact:
+    """Read an artifact, checking its kind, version and layout.
+
+    Parameters
+    ----------
+    path : str or Path
+        The HDF5 file.
+    kind : str, optional
+        Expected kind; ``None`` accepts any hierlt artifact.
+    validate : bool
+        Check every group against the layout of its ``encoding-type``
+        (:mod:`hierlt.artifacts.codec`): attributes, dataset dtypes, shapes
+        and value ranges. ``False`` reads any tree of groups.
+    verify : bool
+        Also check the data read against the stored ``content-sha256`` (the
+        cost of one hash, since the data is in memory; see :func:`verify_content`).
+    max_bytes : int
+        Refuse to read datasets that declare more bytes than this in all, or
+        that declare far more than the file stores, before allocating them.
+
+    Raises
+    ------
+    ArtifactError
+        Missing or unreadable file, a file of another kind, one written by a
+        newer hierlt (unknown major ``encoding-version``), or one whose
+        layout is not the declared one (the message names the HDF5 key).
+    """
+    path = Path(path)
+    with _open(path) as f:
+        found, attrs = _root(path, f, kind)
+        payload = codec.Reader(str(path), max_bytes=max_bytes, validate=validate).tree(f)
+    for key in PROVENANCE:
+        payload.pop(key, None)
+    art = _artifact(found, attrs, payload)
+    if verify and content_hash(payload) != art.content_sha256:
+        raise ArtifactError(_EDITED.format(path=path))
+    return art
+
+
+def load(path: str | Path, kind: str) -> Any:
+    """Read and validate an artifact, then decode it with the registered decoders.
+
+    Every group is decoded by the ``decode`` registered for its
+    ``encoding-type`` (:func:`hierlt.artifacts.codec.register`), from the
+    leaves up; without one, a group stays a payload tree.
+    """
+    art = read(path, kind)
+    return codec.decode_tree(art.payload, f"{_TYPE_PREFIX}{art.meta.kind}")
+
+
+def summary(path: str | Path) -> dict[str, Any]:
+    """A JSON-ready summary of any HDF5 file: root attrs and every group and dataset.
+
+    Returns
+    -------
+    dict
+        ``{"file", "attrs", "groups": {path: attrs}, "datasets": {path: {shape, dtype}}}``.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise ArtifactError(f"{path}: no such file")
+
+    def clean(v: Any) -> Any:
+        if isinstance(v, np.generic):
+            return v.item()
+        if isinstance(v, bytes):
+            return v.decode(errors="replace")
+        if isinstance(v, np.ndarray):
+            return v.tolist()
+        return v
+
+    out: dict[str, Any] = {"file": str(path), "attrs": {}, "groups": {}, "datasets": {}}
+    try:
+        with h5py.File(path, "r") as f:
+            out["attrs"] = {k: clean(v) for k, v in f.attrs.items()}
+
+            def visit(name: str, obj: Any) -> None:
+                if isinstance(obj, h5py.Group):
+                    out["groups"][name] = {k: clean(v) for k, v in obj.attrs.items()}
+                else:
+                    out["datasets"][name] = {"shape": list(obj.shape), "dtype": str(obj.dtype)}
+
+            f.visititems(visit)
+    except OSError as err:
+        raise ArtifactError(f"{path}: not a readable HDF5 file ({err})") from err
+    return out
