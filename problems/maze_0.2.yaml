@@ -61,6 +61,6 @@ synthesis:
   valid_set: projection
   reorient: {input: {v: 0}, disturbance: {d1: 0, d2: 0}}
   max_iterations: 1500              # about 3 per route step here; the default 500 is too small
-  route_alternatives: 1           # the route only: plan revision off (its k-shortest
+  routes_per_pair: 1              # the route only: plan revision off (its k-shortest
                                   # paths take minutes on a route this long)
 simulation: {seed: 0, cycles: 1, runs: 20}

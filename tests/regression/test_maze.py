@@ -119,7 +119,7 @@ def test_plan_and_route(name, length):
     assert name != "maze_0.1" or len(long) >= 500  # the target of issue 12
     steps = len(long) - 1
     assert p.synthesis.max_iterations >= 4 * steps  # about 3 per step were needed
-    assert p.synthesis.route_alternatives == 1
+    assert p.synthesis.routes_per_pair == 1
     assert revision_routes(p, rs) == {}  # no k-shortest paths on a long route
 
 
