@@ -41,13 +41,15 @@ import numpy as np
 import sympy as sp
 from numpy.typing import NDArray
 
-from hierlt.errors import DomainError, ProblemFileError
+from hierlt.errors import DomainError, InputError, ProblemFileError
 
 __all__ = [
+    "FUNCTION_NAMES",
     "IntervalFunction",
     "SUPPORTED_FUNCTIONS",
     "compile_interval",
     "compile_interval_many",
+    "constant_interval",
 ]
 
 Array = NDArray[np.float64]
@@ -281,9 +283,13 @@ _FUNCS: dict[type, Callable] = {
 #: Names of the functions the interval compiler accepts (besides ``sqrt`` and powers).
 SUPPORTED_FUNCTIONS: tuple[str, ...] = tuple(f.__name__ for f in _FUNCS) + ("sqrt",)
 
+#: The sympy function class of each name in :data:`SUPPORTED_FUNCTIONS` but ``sqrt``, to its
+#: name (also the name of its scalar primitive in :mod:`hierlt.reach._interval_nb`).
+FUNCTION_NAMES: dict[type, str] = {f: f.__name__ for f in _FUNCS}
 
-def _constant(expr: sp.Expr) -> tuple[float, float]:
-    """Degenerate interval of a number, widened by 1 ulp unless exact."""
+
+def constant_interval(expr: sp.Expr) -> tuple[float, float]:
+    """Degenerate interval ``(lo, hi)`` of a sympy number, widened by 1 ulp unless exact."""
     if expr.is_Rational:
         exact = Fraction(int(expr.p), int(expr.q))
         x = float(exact)  # correctly rounded
@@ -315,7 +321,7 @@ class _Tape:
         self.nsym = len(symbols)
         for k, s in enumerate(symbols):
             if s in self.slots:
-                raise ValueError(f"symbol {s} given twice")
+                raise InputError(f"symbol {s} given twice")
             self.slots[s] = k
         self.size = self.nsym
 
@@ -341,7 +347,7 @@ class _Tape:
         if isinstance(e, sp.Symbol):
             raise ProblemFileError(f"unknown symbol {e.name!r} in interval expression")
         if e.is_number:
-            return self.const(*_constant(e))
+            return self.const(*constant_interval(e))
         if isinstance(e, sp.Add):
             args = [self.node(a) for a in e.args]
             k = args[0]
@@ -354,7 +360,7 @@ class _Tape:
             for f in factors[1:]:
                 k = self._new(lambda x, y, dom, w: _mul(x, y), (k, self.node(f)), what)
             if coeff != 1:
-                clo, chi = _constant(coeff)
+                clo, chi = constant_interval(coeff)
                 if clo == chi:
                     k = self._new(lambda x, dom, w, c=clo: _scale(c, x), (k,), what)
                 else:
@@ -380,7 +386,7 @@ class _Tape:
         if ex == sp.Rational(1, 2):
             return self._new(_sqrt, (self.node(base),), what)
         if ex.is_number and ex.is_real:
-            r1, r2 = _constant(ex)
+            r1, r2 = constant_interval(ex)
             b = self.node(base)
             if r1 == r2 and float(r1).is_integer():
                 kk = int(r1)
@@ -428,7 +434,7 @@ class IntervalFunction:
         """Bounds of every expression; ``lower``/``upper`` hold one entry per symbol."""
         k = len(self.symbols)
         if len(lower) != k or len(upper) != k:
-            raise ValueError(f"expected bounds for {k} symbols, got {len(lower)} and {len(upper)}")
+            raise InputError(f"expected bounds for {k} symbols, got {len(lower)} and {len(upper)}")
         with np.errstate(invalid="ignore"):
             vals = self._tape.run(list(zip(lower, upper)), self._dom)
         return [vals[o] for o in self._outputs]
@@ -436,7 +442,7 @@ class IntervalFunction:
     def __call__(self, *bounds: Bound):
         k = len(self.symbols)
         if len(bounds) != 2 * k:
-            raise TypeError(f"expected {2 * k} bound arrays (lows then highs), got {len(bounds)}")
+            raise InputError(f"expected {2 * k} bound arrays (lows then highs), got {len(bounds)}")
         out = self.eval(bounds[:k], bounds[k:])
         return out[0] if self._single else out
 

@@ -1,59 +1,25 @@
-"""Interval over-approximation of reachable sets (Theorem 1 of the paper).
+"""The reference engine: Theorem 1 in vectorized numpy.
 
-For a batch of boxes ``[lower, upper]`` and constant inputs ``u``,
-:meth:`ReachSystem.reach` returns boxes that provably contain every state
-reached at time ``tau`` from any initial state in the box, under any
-(measurable, time-varying) disturbance with values in ``D = [d_lower, d_upper]``.
-
-The method, per (sub)step ``[0, h]`` and fully vectorized over the batch:
-
-1. **A priori enclosure** (Remark 4). Interval Picard iteration
-   ``B' = X0 + [0, h] F(B, u, D)`` with ``F`` the interval extension of ``f``,
-   started from ``X0 + [0, h] F(X0)`` inflated; once ``B' ⊂ B`` all
-   trajectories stay in ``B`` (hence in ``B'``) on ``[0, h]``. Boxes for which
-   this fails within a few iterations are handled on two half steps.
-2. **Jacobian bounds** ``[a, b]`` of ``df/dz`` and ``df/dd`` over ``B x D``
-   by interval evaluation of the symbolic entries (structural zeros are
-   exactly 0). With ``global_bounds`` they are taken over the whole state
-   space (hull of ``B`` and ``[z_lower, z_upper]``) instead.
-3. **Decomposition function** ``g`` by cases C1-C4 and the duplicated system
-   ``h`` of equation (system duplicated), integrated as one ``2n``-dimensional
-   ODE for all boxes at once from ``(lower, upper)``.
-4. **Validity**: Kamke's condition is only proven on the region of the
-   Jacobian bounds, so both halves of the duplicated trajectory must stay in
-   it (checked at every stage point, in the states the used Jacobian entries
-   depend on). Otherwise the region is widened to the hull of the trajectory
-   plus a margin and the step is redone (a few times, then the step is
-   halved).
-5. **Integration error**: fixed-step Dormand-Prince 5, error estimated by
-   step doubling and padded outward, see :class:`ReachConfig`.
-
-Deviation from the paper: for a *diagonal* entry ``df_i/dz_i`` Kamke's
-condition puts no sign requirement, so the own variable ``z_i`` is always used
-with ``alpha = 0`` (never looser than cases C1-C4, still sound). Inputs are
-constant and identical in both halves (``u = u*``) so their terms vanish.
-
-Boxes for which no enclosure can be proven (a stiff system beyond
-``max_splits`` halvings, a Jacobian that is unbounded on the box, such as
-``sqrt`` at 0) get the sound answer ``[-inf, inf]``. A box on which ``f``
-itself has no finite interval bound (``log`` of a box reaching 0) raises
-:class:`~hierlt.errors.DomainError`.
+This is the engine as it was before the compiled kernel
+(:mod:`hierlt.reach.engine`) replaced it. It is kept only as the reference the
+tests compare the compiled engine against; :class:`ReferenceReachSystem` has
+the interface of :class:`hierlt.reach.ReachSystem`, and the method and its
+constants are described there; here each step is vectorized over the batch.
 """
 
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
 from hierlt.dynamics.intervals import IntervalFunction, compile_interval_many
 from hierlt.dynamics.model import Dynamics
-from hierlt.errors import DomainError
+from hierlt.errors import DomainError, InputError
+from hierlt.reach.config import ReachConfig, check_batch
 
-__all__ = [
-    "flow","ReachConfig", "ReachSystem"]
+__all__ = ["ReferenceReachSystem"]
 
 log = logging.getLogger(__name__)
 
@@ -79,76 +45,6 @@ _DP_A = (
     (9017 / 3168, -355 / 33, 46732 / 5247, 49 / 176, -5103 / 18656),
 )
 _DP_B = (35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84)
-
-
-@dataclass(frozen=True)
-class ReachConfig:
-    """Settings of the reachability analysis.
-
-    Parameters
-    ----------
-    tau : float
-        Sampling period: the time horizon of :meth:`ReachSystem.reach`.
-    substeps : int
-        ``[0, tau]`` is cut into this many pieces, each with a fresh a priori
-        enclosure and fresh Jacobian bounds from the current box (beyond the
-        paper, which uses 1). Measured on the office unicycle
-        (``bench/bench_reach.py``): 2 pieces give boxes 4 % narrower on average
-        than 1 piece (6.5 % for a whole cell, 2 % for the finest boxes the
-        refinement makes) for about twice the cost, 4 pieces 5.5 % for ~4x,
-        8 pieces 6 % for ~7x. The default 1 keeps the paper's method (and
-        twice its throughput); raise it where tightness matters more than time.
-    global_bounds : bool
-        Bound the Jacobians over the whole state space ``[z_lower, z_upper]``
-        (hull with the local enclosure, so that it stays sound when a box
-        leaves the state space) instead of the local enclosure (Remark 4).
-        Needs a bounded state space in the states the Jacobian depends on.
-        On the unicycle this gives boxes 40 % wider than local bounds.
-    steps : int
-        Dormand-Prince 5 steps per (sub)step of the coarse solution; the
-        result is the solution with ``2 steps``. The default 1 suffices on the
-        office unicycle (``tau = 4``, one sub-step): the 2-step solution is
-        within 6e-7 box widths of the exact one and every box meets the
-        default ``rtol`` at once (``|delta| <= 2.5e-5`` widths).
-    rtol, atol : float
-        Integration error control. The difference ``delta`` between the
-        solutions with ``m`` and ``2m`` steps must satisfy
-        ``|delta| <= rtol * width + atol`` in every coordinate of both halves
-        (``width`` of the resulting box), otherwise ``m`` is doubled for that
-        box (up to ``max_steps``). The result is padded outward by
-        ``|delta| + atol + 64 eps |y|``: for a method of order 5 the error of
-        the finer solution is about ``|delta| / 31``, so the padding is ~31
-        times the asymptotic error estimate (measured ratio 32-39 on the
-        unicycle). ``rtol = 1e-4`` keeps the padding below 1e-4 box widths.
-    max_steps : int
-        Largest number of steps per (sub)step; a box that does not meet the
-        tolerance then is handled on two half steps.
-    max_splits : int
-        Largest number of recursive halvings of a (sub)step (when the Picard
-        iteration does not contract or the validity check keeps failing);
-        beyond it the box gets ``[-inf, inf]``.
-    chunk : int
-        Boxes processed at a time (keeps the working set in cache).
-    """
-
-    tau: float
-    substeps: int = 1
-    global_bounds: bool = False
-    steps: int = 1
-    rtol: float = 1e-4
-    atol: float = 1e-9
-    max_steps: int = 64
-    max_splits: int = 8
-    chunk: int = 8192
-
-    def __post_init__(self) -> None:
-        if not (np.isfinite(self.tau) and self.tau > 0):
-            raise ValueError(f"tau must be positive and finite, got {self.tau}")
-        for name in ("substeps", "steps", "max_steps", "chunk"):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if self.max_splits < 0 or self.rtol < 0 or self.atol <= 0:
-            raise ValueError("need max_splits >= 0, rtol >= 0 and atol > 0")
 
 
 class _Context:
@@ -207,7 +103,7 @@ def _bcast(x, m: int) -> Array:
     return np.broadcast_to(np.asarray(x, dtype=float), (m,))
 
 
-class ReachSystem:
+class ReferenceReachSystem:
     """Reachable-set over-approximation of ``dz/dt = f(z, u, d)`` over one period.
 
     Parameters
@@ -224,8 +120,8 @@ class ReachSystem:
     >>> import numpy as np
     >>> from hierlt.dynamics import Dynamics
     >>> dyn = Dynamics.from_expressions(["x"], ["u"], ["d"], {"x": "-x + u + d"})
-    >>> rs = ReachSystem(dyn, np.array([-0.1]), np.array([0.1]), np.array([-5.0]),
-    ...                  np.array([5.0]), ReachConfig(tau=1.0))
+    >>> rs = ReferenceReachSystem(dyn, np.array([-0.1]), np.array([0.1]), np.array([-5.0]),
+    ...                           np.array([5.0]), ReachConfig(tau=1.0))
     >>> lo, hi = rs.reach(np.array([[0.0]]), np.array([[1.0]]), np.array([[0.5]]))
     >>> bool(lo[0, 0] < 0.5 * (1 - np.exp(-1)) - 0.1 * (1 - np.exp(-1)) + 1e-6)
     True
@@ -246,9 +142,9 @@ class ReachSystem:
         self.d_lower, self.d_upper = self._vec(d_lower, q, "d_lower"), self._vec(d_upper, q, "d_upper")
         self.z_lower, self.z_upper = self._vec(z_lower, n, "z_lower"), self._vec(z_upper, n, "z_upper")
         if np.any(self.d_lower > self.d_upper) or not np.all(np.isfinite(self.d_lower + self.d_upper)):
-            raise ValueError("need finite d_lower <= d_upper")
+            raise InputError("need finite d_lower <= d_upper")
         if np.any(self.z_lower > self.z_upper):
-            raise ValueError("need z_lower <= z_upper")
+            raise InputError("need z_lower <= z_upper")
         syms = dynamics.symbols
         zs = dynamics.state_symbols
         self._F = compile_interval_many(dynamics.exprs, syms, strict=False)
@@ -274,7 +170,7 @@ class ReachSystem:
     def _vec(x, m: int, name: str) -> Array:
         a = np.asarray(x, dtype=float).reshape(-1)
         if a.shape != (m,):
-            raise ValueError(f"{name} must have shape ({m},), got {np.shape(x)}")
+            raise InputError(f"{name} must have shape ({m},), got {np.shape(x)}")
         return a
 
     # ------------------------------------------------------------------ API
@@ -296,19 +192,10 @@ class ReachSystem:
         lo, hi, _, _ = self.reach_with_tube(lower, upper, inputs)
         return lo, hi
 
-    def tube(self, lower: Array, upper: Array, inputs: Array) -> tuple[Array, Array]:
-        """Boxes containing every trajectory on the whole period ``[0, tau]``.
-
-        The hull over the sub-steps of the a priori enclosures; same
-        parameters and shapes as :meth:`reach`.
-        """
-        _, _, tlo, thi = self.reach_with_tube(lower, upper, inputs)
-        return tlo, thi
-
     def reach_with_tube(
         self, lower: Array, upper: Array, inputs: Array
     ) -> tuple[Array, Array, Array, Array]:
-        """:meth:`reach` and :meth:`tube` in one pass: ``(lower, upper, tube_lower, tube_upper)``."""
+        """:meth:`reach` and the tube (hull of the a priori enclosures) in one pass."""
         lower, upper, inputs = self._check(lower, upper, inputs)
         N, n = lower.shape
         out = [np.empty((N, n)) for _ in range(4)]
@@ -356,21 +243,7 @@ class ReachSystem:
         return a, b
 
     def _check(self, lower, upper, inputs) -> tuple[Array, Array, Array]:
-        lower = np.asarray(lower, dtype=float)
-        upper = np.asarray(upper, dtype=float)
-        inputs = np.asarray(inputs, dtype=float)
-        if inputs.ndim == 2 and inputs.shape[1] == 0 and lower.ndim == 2:
-            inputs = inputs.reshape(lower.shape[0], 0)
-        for name, arr, m in (("lower", lower, self.n), ("upper", upper, self.n), ("inputs", inputs, self.p)):
-            if arr.ndim != 2 or arr.shape[1] != m:
-                raise ValueError(f"{name} must have shape (N, {m}), got {arr.shape}")
-        if not lower.shape[0] == upper.shape[0] == inputs.shape[0]:
-            raise ValueError(f"batch sizes differ: {lower.shape[0]}, {upper.shape[0]}, {inputs.shape[0]}")
-        if np.any(lower > upper):
-            raise ValueError("need lower <= upper in every box")
-        if not np.all(np.isfinite(inputs)):
-            raise ValueError("inputs must be finite")
-        return lower, upper, inputs
+        return check_batch(lower, upper, inputs, self.n, self.p)
 
     # ---------------------------------------------------------- one (sub)step
     def _advance(self, lo: Array, hi: Array, u: Array, h: float, depth: int):
@@ -700,34 +573,3 @@ class ReachSystem:
             idx, coarse, ctx = idx[rest], fine[:, rest], ctx.take(rest)
             y0, k0 = y0[:, rest], k0[:, rest]
             m *= 2
-
-
-def flow(dynamics: Dynamics, z: Array, u: Array, d: Array, t: float, steps: int = 8) -> Array:
-    """Nominal successors ``Phi(t, z, u, d)`` of points under constant inputs (RK4).
-
-    Not an enclosure: a fast approximation, used only to rule inputs out
-    (a reach box always contains the true successor of every point of its box).
-
-    Parameters
-    ----------
-    dynamics : Dynamics
-    z : ndarray, shape (N, n)
-    u : ndarray, shape (N, p)
-    d : ndarray, shape (N, q)
-    t : float
-    steps : int
-        RK4 steps over ``[0, t]``.
-
-    Returns
-    -------
-    ndarray, shape (N, n)
-    """
-    h = t / steps
-    z = np.array(z, dtype=float)
-    for _ in range(steps):
-        k1 = dynamics.f(z, u, d)
-        k2 = dynamics.f(z + 0.5 * h * k1, u, d)
-        k3 = dynamics.f(z + 0.5 * h * k2, u, d)
-        k4 = dynamics.f(z + h * k3, u, d)
-        z += (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-    return z
