@@ -1,8 +1,9 @@
 """Scalar interval primitives for the compiled reach kernel (numba).
 
-The same operations, with the same outward rounding, as the vectorized
-:mod:`hierlt.dynamics.intervals`: one ``np.nextafter`` step per correctly
-rounded operation, a widening of ``16 eps`` relative plus the smallest normal
+The same operations as the vectorized :mod:`hierlt.dynamics.intervals`, with
+its outward rounding: each correctly rounded operation moves 1 or 2 ulp
+outward (:func:`down`, :func:`up`, instead of one ``np.nextafter`` step, which
+costs a library call), a widening of ``16 eps`` relative plus the smallest normal
 for libm results, exact ranges of ``sin``/``cos``. Each function takes and
 returns interval bounds as floats ``(lo, hi)``. An interval that leaves a
 function's domain gives NaN bounds (the numpy version with ``strict=False``);
@@ -25,7 +26,9 @@ __all__ = [
 _OPTS = {"cache": True, "error_model": "numpy"}
 INF = np.inf
 NAN = np.nan
-REL = 16 * np.finfo(float).eps
+EPS = float(np.finfo(float).eps)
+SUBNORMAL = 5e-324  # the smallest positive float, 2^-1074
+REL = 16 * EPS
 TINY = float(np.finfo(float).tiny)
 TWO_PI = 2.0 * math.pi
 TWO_PI_INV = 1.0 / (2.0 * math.pi)
@@ -49,12 +52,21 @@ def mx(a, b):
 
 @njit(**_OPTS)
 def down(x):
-    return np.nextafter(x, -INF)
+    """A float below ``x`` by 1 or 2 ulp (``x`` itself if infinite or NaN).
+
+    ``|x| eps + 2^-1074`` is at least one ulp of ``x`` (normal or subnormal),
+    so the rounded difference is at most ``nextafter(x, -inf)``; cheaper than
+    a call of ``np.nextafter``.
+    """
+    y = x - (abs(x) * EPS + SUBNORMAL)
+    return y if y == y else x
 
 
 @njit(**_OPTS)
 def up(x):
-    return np.nextafter(x, INF)
+    """A float above ``x`` by 1 or 2 ulp (``x`` itself if infinite or NaN)."""
+    y = x + (abs(x) * EPS + SUBNORMAL)
+    return y if y == y else x
 
 
 @njit(**_OPTS)
