@@ -33,16 +33,14 @@ DP_A = np.array([
     [9017 / 3168, -355 / 33, 46732 / 5247, 49 / 176, -5103 / 18656],
 ])
 DP_B = np.array([35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84])
-# fifth- minus fourth-order weights (the seventh stage is the field at the new point)
-DP_E = np.array([71 / 57600, 0.0, -71 / 16695, 71 / 1920, -17253 / 339200, 22 / 525, -1 / 40])
 
 # Rows of the per-task workspace W (width >= 2n, the used Jacobian entries, p): no array views
 # are made in the hot loops.
 BLO, BHI, TLO, THI, CLO, CHI, NLO, NHI, FLO, FHI, ELO, EHI, JLO, JHI, JLE, JHE = range(16)
-JA, JB, OWN, ALPHA, DSL, DSH, CC, Y0, K0, FINE, DELTA, TMP = range(16, 28)
-K1 = 28  # the six stages of a step: rows K1 + s, s = 0..5
-HLO, HHI, YLO, YHI, U = range(34, 39)
-ROWS = 39
+JA, JB, OWN, ALPHA, DSL, DSH, CC, Y0, K0, COARSE, FINE, DELTA, TMP = range(16, 29)
+K1 = 29  # the six stages of a step: rows K1 + s, s = 0..5
+HLO, HHI, YLO, YHI, U = range(35, 40)
+ROWS = 40
 
 # ------------------------------------------------- generated (placeholders)
 N = 1  # states
@@ -173,59 +171,60 @@ def track(W, r):
 
 
 @njit(**OPTS)
-def dp_step(W, dt, ry, hull, dl, dh):
-    """One Dormand-Prince 5(4) step of size dt on row ry (its field in row K1), in place. The
-    field at the new point goes to row K1 (first same as last); returns nothing, adds the
-    embedded error estimate ``|y5 - y4|`` to row DELTA."""
-    for s in range(1, 6):
-        for i in range(2 * N):
-            acc = W[K1, i] * (dt * DP_A[s, 0])
-            for r in range(1, s):
-                acc += W[K1 + r, i] * (dt * DP_A[s, r])
-            W[TMP, i] = acc + W[ry, i]
-        if hull:
-            track(W, TMP)
-        field(W, TMP, K1 + s, dl, dh)
+def rk(W, h, m, hull, ry, dl, dh):
+    """``m`` Dormand-Prince 5 steps of size ``h/m`` from row Y0 (its field in row K0) into row
+    ry; with ``hull``, the hull of both halves over the stage points into rows HLO, HHI."""
+    dt = h / m
     for i in range(2 * N):
-        acc = W[K1, i] * (dt * DP_B[0])
-        for r in range(2, 6):
-            acc += W[K1 + r, i] * (dt * DP_B[r])
-        W[ry, i] = W[ry, i] + acc
+        W[ry, i] = W[Y0, i]
     if hull:
-        track(W, ry)
-    field(W, ry, TMP, dl, dh)
-    for i in range(2 * N):
-        err = W[K1, i] * DP_E[0]
-        for r in range(2, 6):
-            err += W[K1 + r, i] * DP_E[r]
-        err += W[TMP, i] * DP_E[6]
-        W[DELTA, i] += abs(dt * err)
-        W[K1, i] = W[TMP, i]
+        for q in range(JAC_IDX.shape[0]):
+            j = JAC_IDX[q]
+            W[HLO, q] = iv.mn(W[ry, j], W[ry, N + j])
+            W[HHI, q] = iv.mx(W[ry, j], W[ry, N + j])
+    for step in range(m):
+        if step:
+            field(W, ry, K1, dl, dh)
+        else:
+            for i in range(2 * N):
+                W[K1, i] = W[K0, i]
+        for s in range(1, 6):
+            for i in range(2 * N):
+                acc = W[K1, i] * (dt * DP_A[s, 0])
+                for r in range(1, s):
+                    acc += W[K1 + r, i] * (dt * DP_A[s, r])
+                W[TMP, i] = acc + W[ry, i]
+            if hull:
+                track(W, TMP)
+            field(W, TMP, K1 + s, dl, dh)
+        for i in range(2 * N):
+            acc = W[K1, i] * (dt * DP_B[0])
+            for r in range(2, 6):
+                acc += W[K1 + r, i] * (dt * DP_B[r])
+            W[ry, i] = W[ry, i] + acc
+        if hull:
+            track(W, ry)
 
 
 @njit(**OPTS)
 def integrate(W, h, steps, rtol, atol, max_steps, dl, dh):
-    """``m`` Dormand-Prince 5(4) steps from row Y0 into row FINE, the summed embedded error
-    estimates into DELTA and the hull of both halves over the stage points into HLO, HHI;
-    ``m`` doubles (from ``steps`` up to ``max_steps``) until the tolerance is met. Returns
-    whether it is."""
+    """Step doubling from row Y0: the finer solution into FINE, ``|fine - coarse|`` into DELTA,
+    the stage hull of the finer one into HLO, HHI. Returns whether the tolerance is met."""
     field(W, Y0, K0, dl, dh)
     m = steps
+    rk(W, h, m, False, COARSE, dl, dh)
     while True:
-        for i in range(2 * N):
-            W[FINE, i], W[K1, i], W[DELTA, i] = W[Y0, i], W[K0, i], 0.0
-        for q in range(JAC_IDX.shape[0]):
-            j = JAC_IDX[q]
-            W[HLO, q] = iv.mn(W[Y0, j], W[Y0, N + j])
-            W[HHI, q] = iv.mx(W[Y0, j], W[Y0, N + j])
-        for _ in range(m):
-            dp_step(W, h / m, FINE, True, dl, dh)
+        rk(W, h, 2 * m, True, FINE, dl, dh)
         ok = True
         for i in range(N):
             wd = abs(W[FINE, N + i] - W[FINE, i]) * rtol + atol
+            W[DELTA, i] = abs(W[FINE, i] - W[COARSE, i])
+            W[DELTA, N + i] = abs(W[FINE, N + i] - W[COARSE, N + i])
             ok = ok and W[DELTA, i] <= wd and W[DELTA, N + i] <= wd
-        if ok or 2 * m > max_steps:
+        if ok or 4 * m > max_steps:
             return ok
+        for i in range(2 * N):
+            W[COARSE, i] = W[FINE, i]
         m *= 2
 
 

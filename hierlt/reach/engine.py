@@ -121,6 +121,9 @@ class ReachSystem:
         self._cfg = np.array([c.steps, c.rtol, c.atol, c.max_steps, float(c.global_bounds), c.max_splits])
         self._kernel = None
 
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "_kernel": None}  # a module does not pickle; reloaded on use
+
     def compile(self) -> None:
         """Load (and if needed compile) the kernel now rather than on the first :meth:`reach`."""
         if self._kernel is None:

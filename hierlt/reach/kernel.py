@@ -135,7 +135,8 @@ class _Emitter:
                 return self._new(f"iv.ipow({b[0]}, {b[1]}, {int(r1)})")
             if r1 * r2 > 0:
                 return self._new(f"iv.rpow({b[0]}, {b[1]}, {r1!r}, {r2!r})")
-        lg = self._new("iv.log({0}, {1})".format(*self.node(base)))
+        b = self.node(base)
+        lg = self._new(f"iv.log({b[0]}, {b[1]})")
         x = self.node(ex)
         prod = self._mul(x, lg)
         return self._new(f"iv.exp({prod[0]}, {prod[1]})")
@@ -155,15 +156,18 @@ def _interval_function(name: str, dyn: Dynamics, exprs: Sequence[sp.Expr], outs:
         slots[s] = (f"d{k}l", f"d{k}h")
     em = _Emitter(slots, points)
     results = [em.node(e) for e in exprs]
-    used = {tok for line in em.lines for tok in line.replace(",", " ").replace("(", " ").replace(")", " ").split()}
-    used |= {x for r in results for x in r}
+    text = " ".join(em.lines).replace(",", " ").replace("(", " ").replace(")", " ")
+    used = set(text.split()) | {x for r in results for x in r}
     body = []
-    for sym, (lo, hi) in slots.items():
+    for lo, hi in slots.values():
         if lo not in used and hi not in used:
             continue
         src = {"x": ("W[rlo, ", "W[rhi, "), "u": ("W[U, ", ""), "d": ("dl[", "dh[")}[lo[0]]
         idx = lo[1:-1] if lo[0] != "u" else lo[1:]
-        body.append(f"    {lo} = {src[0]}{idx}]" if lo == hi else f"    {lo}, {hi} = {src[0]}{idx}], {src[1]}{idx}]")
+        if lo == hi:
+            body.append(f"    {lo} = {src[0]}{idx}]")
+        else:
+            body.append(f"    {lo}, {hi} = {src[0]}{idx}], {src[1]}{idx}]")
     body += em.lines
     body += [f"    W[{outs[0]}, {i}], W[{outs[1]}, {i}] = {lo}, {hi}" for i, (lo, hi) in enumerate(results)]
     return "\n".join(head + body + ["    return"]) + "\n"

@@ -11,8 +11,9 @@ from scipy.integrate import quad_vec, solve_ivp
 from scipy.linalg import expm
 
 from hierlt.dynamics import Dynamics
-from hierlt.errors import DomainError
-from hierlt.reach import ReachConfig, ReachSystem, _cases
+from hierlt.errors import DomainError, InputError
+from hierlt.reach import ReachConfig, ReachSystem
+from hierlt.reach.reference import ReferenceReachSystem, _cases
 
 TAU = 4.0
 D_LO, D_HI = np.array([-0.05, -0.05, -0.03]), np.array([0.05, 0.05, 0.03])
@@ -116,7 +117,7 @@ def tolerance(cfg: ReachConfig, width):
 def test_orientation_enclosure_is_the_papers(unicycle):
     lo, hi, u = office_boxes(8, 0)
     rs = system(unicycle, ReachConfig(tau=TAU, substeps=1))
-    tlo, thi = rs.tube(lo, hi, u)
+    _, _, tlo, thi = rs.reach_with_tube(lo, hi, u)
     plo, phi = paper_orientation(lo, hi, u)
     assert np.all(tlo[:, 2] <= plo) and np.all(thi[:, 2] >= phi)  # outward rounding only
     np.testing.assert_allclose(tlo[:, 2], plo, rtol=0, atol=1e-13)
@@ -295,10 +296,10 @@ def test_reach_with_tube_is_reach_and_tube(unicycle):
     lo, hi, u = office_boxes(2, 4)
     rs = system(unicycle, ReachConfig(tau=TAU))
     a, b, c, d = rs.reach_with_tube(lo, hi, u)
-    r, t = rs.reach(lo, hi, u), rs.tube(lo, hi, u)
-    for x, y in zip((a, b, c, d), (*r, *t), strict=True):
+    for x, y in zip((a, b), rs.reach(lo, hi, u), strict=True):
         np.testing.assert_array_equal(x, y)
-    assert np.all(c <= lo) and np.all(d >= hi)
+    assert np.all(c <= lo) and np.all(d >= hi)  # the tube holds the initial box
+    assert np.all(c <= a) and np.all(d >= b)  # and the final one
 
 
 def test_chunking_does_not_change_results(unicycle):
@@ -324,9 +325,9 @@ def test_bad_shapes_raise(unicycle):
         rs.reach(np.zeros((2, 2)), np.zeros((2, 2)), np.zeros((2, 2)))
     with pytest.raises(ValueError, match="batch"):
         rs.reach(np.zeros((2, 3)), np.zeros((2, 3)), np.zeros((1, 2)))
-    with pytest.raises(ValueError, match="lower <= upper"):
+    with pytest.raises(InputError, match="lower <= upper"):
         rs.reach(np.ones((1, 3)), np.zeros((1, 3)), np.zeros((1, 2)))
-    with pytest.raises(ValueError, match="shape"):
+    with pytest.raises(InputError, match="shape"):
         ReachSystem(unicycle, D_LO[:2], D_HI, Z_LO, Z_HI, ReachConfig(tau=TAU))
 
 
@@ -334,7 +335,7 @@ def test_bad_shapes_raise(unicycle):
     "kwargs", [{"tau": 0.0}, {"tau": -1.0}, {"tau": 1.0, "substeps": 0}, {"tau": 1.0, "atol": 0.0}]
 )
 def test_config_validation(kwargs):
-    with pytest.raises(ValueError):
+    with pytest.raises(InputError):
         ReachConfig(**kwargs)
 
 
@@ -371,7 +372,8 @@ def test_validity_check_widens_the_jacobian_region(monkeypatch):
         ["th", "om"], ["u"], ["d"], {"th": "om", "om": "-sin(th) - 0.2*om + u + 0.5*d + 0.3*d**2"}
     )
     cfg = ReachConfig(tau=1.0, substeps=1)
-    rs = system(dyn, cfg, np.array([-1.0]), np.array([1.0]), np.array([-4.0, -4.0]), np.array([4.0, 4.0]))
+    args = (dyn, np.array([-1.0]), np.array([1.0]), np.array([-4.0, -4.0]), np.array([4.0, 4.0]), cfg)
+    rs = ReferenceReachSystem(*args)  # its steps can be spied on
     sizes = []
     context = rs._context
 
@@ -383,6 +385,10 @@ def test_validity_check_widens_the_jacobian_region(monkeypatch):
     lo, hi, u = np.array([[1.88, 2.47]]), np.array([[2.03, 2.49]]), np.array([[0.42]])
     rlo, rhi = rs.reach(lo, hi, u)
     assert sizes == [1, 1]  # one widening round, no halving
+    clo, chi = ReachSystem(*args).reach(lo, hi, u)
+    np.testing.assert_allclose(clo, rlo, atol=1e-6)
+    np.testing.assert_allclose(chi, rhi, atol=1e-6)
+    rlo, rhi = np.maximum(rlo, clo), np.minimum(rhi, chi)  # both engines: the narrower bounds
     for z0 in itertools.product(*zip(lo[0], hi[0], strict=True)):
         for d in (-1.0, 1.0, -0.5 / 0.6):
             z = _flow(
