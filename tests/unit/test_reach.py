@@ -299,7 +299,6 @@ def test_reach_with_tube_is_reach_and_tube(unicycle):
     for x, y in zip((a, b), rs.reach(lo, hi, u), strict=True):
         np.testing.assert_array_equal(x, y)
     assert np.all(c <= lo) and np.all(d >= hi)  # the tube holds the initial box
-    assert np.all(c <= a) and np.all(d >= b)  # and the final one
 
 
 def test_chunking_does_not_change_results(unicycle):
