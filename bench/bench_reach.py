@@ -1,22 +1,16 @@
 """Benchmark of the reachability engine on the office unicycle.
 
-Prints four tables:
+Prints three tables:
 
-0. the compile time of the reach kernel, cold (an empty kernel cache) and warm
-   (loaded from the cache), each in a fresh process;
-1. throughput (box-input pairs per second, median of repeats) of the compiled
-   engine (``ReachSystem``, on one numba thread), of the numpy reference
-   engine and of the paper's closed-form bounds (``paper_reach``), with the
-   ratios of the compiled engine to both, for N = 1e3, 1e4, 1e5 random boxes
-   of the refinement sizes cell/2^k x (pi/2)/2^k, k = 0..6, with the 25
-   inputs of the office problem;
+1. throughput (box-input pairs per second, median of repeats) for N = 1e3,
+   1e4, 1e5 random boxes of the refinement sizes cell/2^k x (pi/2)/2^k,
+   k = 0..6, with the 25 inputs of the office problem;
 2. peak memory at the largest N (tracemalloc: numpy buffers included);
 3. tightness and cost of sub-stepping: mean width ratio against the paper's
    analytic method (Section VI-A, closed form) for k = 1, 2, 4, 8 sub-steps and
    the global Jacobian bounds, and the cost relative to k = 1.
 
-Run: ``taskset -c 0 python bench/bench_reach.py [--repeats 5] [--sizes 1000 10000 100000]``
-(one core; the ratios are of CPU times measured in the same run).
+Run: ``python bench/bench_reach.py [--repeats 5] [--sizes 1000 10000 100000]``.
 """
 
 from __future__ import annotations
@@ -24,19 +18,13 @@ from __future__ import annotations
 import argparse
 import os
 import resource
-import subprocess
-import sys
-import tempfile
 import time
 import tracemalloc
-from collections.abc import Callable
 
-import numba
 import numpy as np
 
 from hierlt.dynamics import Dynamics
 from hierlt.reach import ReachConfig, ReachSystem
-from hierlt.reach.reference import ReferenceReachSystem
 
 __all__ = ["office_boxes", "paper_reach", "main"]
 
@@ -100,39 +88,15 @@ def paper_reach(lo, hi, u, global_bounds=False):
     return out_lo, out_hi
 
 
-def timed(fn: Callable, lo, hi, u, repeats: int) -> tuple[float, float]:
-    """Median wall-clock and CPU seconds of ``fn(lo, hi, u)`` (CPU time is robust to other load)."""
+def timed(rs: ReachSystem, lo, hi, u, repeats: int) -> tuple[float, float]:
+    """Median wall-clock and CPU seconds of ``rs.reach`` (CPU time is robust to other load)."""
     wall, cpu = [], []
     for _ in range(repeats):
         t, c = time.perf_counter(), time.process_time()
-        fn(lo, hi, u)
+        rs.reach(lo, hi, u)
         wall.append(time.perf_counter() - t)
         cpu.append(time.process_time() - c)
     return float(np.median(wall)), float(np.median(cpu))
-
-
-_COMPILE = """
-import time, numpy as np
-t = time.perf_counter()
-from bench_reach import unicycle, D_LO, D_HI, Z_LO, Z_HI, TAU
-from hierlt.reach import ReachConfig, ReachSystem
-rs = ReachSystem(unicycle(), D_LO, D_HI, Z_LO, Z_HI, ReachConfig(tau=TAU))
-t1 = time.perf_counter()
-rs.compile()
-print(t1 - t, time.perf_counter() - t1)
-"""
-
-
-def compile_times() -> tuple[float, float]:
-    """Seconds to load (and compile) the office kernel in a fresh process, cold then warm."""
-    out = []
-    with tempfile.TemporaryDirectory() as cache:
-        env = {**os.environ, "HIERLTL_CACHE_DIR": cache, "NUMBA_CACHE_DIR": cache}
-        for _ in range(2):
-            res = subprocess.run([sys.executable, "-c", _COMPILE], env=env, capture_output=True, text=True,
-                                 cwd=os.path.dirname(os.path.abspath(__file__)), check=True)
-            out.append(float(res.stdout.split()[1]))
-    return out[0], out[1]
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -152,30 +116,16 @@ def main(argv: list[str] | None = None) -> None:
     print(f"default config: substeps={default.substeps}, steps={default.steps}, "
           f"rtol={default.rtol:g}, atol={default.atol:g}, chunk={default.chunk}\n")
 
-    cold, warm = compile_times()
-    print(f"## Compile time of the reach kernel\n\ncold cache {cold:.1f} s, warm cache {warm:.2f} s "
-          "(fresh processes)\n")
-
-    numba.set_num_threads(1)
-    print("## Throughput, one thread (median of", args.repeats, "runs)\n")
-    print("| N | substeps | compiled pairs/s (CPU) | reference pairs/s (CPU) "
-          "| paper closed form pairs/s (CPU) | compiled / reference | compiled / paper |")
-    print("|---:|---:|---:|---:|---:|---:|---:|")
+    print("## Throughput (median of", args.repeats, "runs)\n")
+    print("| N | substeps | wall s | pairs/s (wall) | pairs/s (CPU) |")
+    print("|---:|---:|---:|---:|---:|")
     for k in sorted({1, 2, default.substeps}):
         rs = make(substeps=k)
-        ref = ReferenceReachSystem(dyn, D_LO, D_HI, Z_LO, Z_HI, ReachConfig(tau=TAU, substeps=k))
-        rs.reach(*office_boxes(1000, 99))  # compile and warm up
+        rs.reach(*office_boxes(1000, 99))  # warm up
         for N in args.sizes:
             lo, hi, u = office_boxes(N, 1)
-            _, c = timed(rs.reach, lo, hi, u, args.repeats)
-            _, cr = timed(ref.reach, lo, hi, u, args.repeats)
-            _, cp = timed(paper_reach, lo, hi, u, args.repeats) if k == 1 else (0.0, float("nan"))
-            print(f"| {N} | {k} | {N / c:,.0f} | {N / cr:,.0f} | {N / cp:,.0f} "
-                  f"| {cr / c:.2f} | {cp / c:.2f} |")
-    numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
-    lo, hi, u = office_boxes(max(args.sizes), 1)
-    t, c = timed(make().reach, lo, hi, u, args.repeats)
-    print(f"\nall {numba.get_num_threads()} threads, N = {len(lo)}: {len(lo) / t:,.0f} pairs/s (wall)\n")
+            t, c = timed(rs, lo, hi, u, args.repeats)
+            print(f"| {N} | {k} | {t:.3f} | {N / t:,.0f} | {N / c:,.0f} |")
 
     N = max(args.sizes)
     lo, hi, u = office_boxes(N, 2)
@@ -206,7 +156,7 @@ def main(argv: list[str] | None = None) -> None:
             print(f"| {name} | {r[0]:.4f} | {r[1]:.4f} | {r[2]:.4f} | - |")
             continue
         rs = make(substeps=k, global_bounds=glob)
-        _, t = timed(rs.reach, lo, hi, u, args.repeats)
+        _, t = timed(rs, lo, hi, u, args.repeats)
         rlo, rhi = rs.reach(lo, hi, u)
         r = ((rhi - rlo) / pw).mean(axis=0)
         base = t if base is None else base

@@ -1,12 +1,11 @@
-"""Reachable sets of the dynamics: the compiled Theorem 1 engine and the nominal point flow.
+"""Reachable sets of the dynamics: the Theorem 1 engine.
 
-:class:`ReachSystem` is the engine (:mod:`hierlt.reach.engine`);
-:mod:`hierlt.reach.reference` keeps the numpy implementation the tests compare
-it against.
+:class:`ReachSystem` (:mod:`hierlt.reach.engine`) over-approximates the
+reachable set of a batch of boxes over one sampling period. The nominal point
+flow (not an enclosure) is :meth:`hierlt.dynamics.Dynamics.flow`.
 """
 
 from hierlt.reach.config import ReachConfig
 from hierlt.reach.engine import ReachSystem
-from hierlt.reach.flow import flow
 
-__all__ = ["flow", "ReachConfig", "ReachSystem"]
+__all__ = ["ReachConfig", "ReachSystem"]

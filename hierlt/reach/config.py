@@ -1,4 +1,4 @@
-"""Settings of the reachability analysis, shared by the engine and its reference."""
+"""Settings of the reachability analysis (:class:`ReachConfig`) and the batch checks."""
 
 from __future__ import annotations
 
@@ -58,8 +58,8 @@ class ReachConfig:
         iteration does not contract or the validity check keeps failing);
         beyond it the box gets ``[-inf, inf]``.
     chunk : int
-        Boxes processed at a time by the reference engine (keeps its working
-        set in cache); the compiled engine works box by box.
+        Boxes processed at a time (keeps the working
+        set in cache).
     """
 
     tau: float

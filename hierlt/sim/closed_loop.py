@@ -124,12 +124,8 @@ class _Loop:
         return z
 
     def rk4(self, z: np.ndarray, u: np.ndarray, d: np.ndarray, h: Any) -> np.ndarray:
-        f = self.dyn.f
-        k1 = f(z, u, d)
-        k2 = f(z + 0.5 * h * k1, u, d)
-        k3 = f(z + 0.5 * h * k2, u, d)
-        k4 = f(z + h * k3, u, d)
-        return z + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+        """One RK4 step per row (the model's compiled kernel)."""
+        return self.dyn.rk4_step(z, u, d, h)
 
     def wrapdiff(self, a: np.ndarray) -> np.ndarray:
         """Differences with periodic components folded into [-P/2, P/2)."""

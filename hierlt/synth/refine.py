@@ -254,8 +254,6 @@ class _Refiner:
 
     def _centre_successors(self, step: StepPartition, rows: np.ndarray) -> np.ndarray:
         """Nominal successors of the centres of pending rows under every input, (M, K, n)."""
-        from ..reach import flow
-
         assert self.l3.dynamics is not None
         ids = step.cache.ids[rows]
         M, K = len(self.l3.inputs), len(ids)
@@ -263,7 +261,7 @@ class _Refiner:
         u = np.repeat(self.l3.inputs, K, axis=0)
         d = np.broadcast_to(self.l3.d_mid, (M * K, len(self.l3.d_mid)))
         self.point_pairs += M * K
-        return flow(self.l3.dynamics, z, u, d, self.l3.problem.tau).reshape(M, K, -1)
+        return self.l3.dynamics.flow(z, u, d, self.l3.problem.tau).reshape(M, K, -1)
 
     def point_ok(self, k: int, pts: np.ndarray) -> np.ndarray:
         """Necessary condition for validity: the point (with a margin for its own

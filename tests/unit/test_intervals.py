@@ -231,37 +231,3 @@ def test_infinite_and_nan_bounds_stay_sound():
     assert lo[0] == -np.inf and hi[0] == np.inf
     assert np.isnan(lo[1])
 
-
-# ------------------------------------------- the compiled kernel's primitives
-_DOMAINS = {"log": (0.01, 5.0), "sqrt": (0.0, 5.0), "asin": (-1.0, 1.0), "acos": (-1.0, 1.0),
-            "acosh": (1.0, 5.0), "atanh": (-0.99, 0.99), "tan": (-1.4, 1.4)}
-
-
-@pytest.mark.parametrize("name", sorted(SUPPORTED_FUNCTIONS))
-def test_scalar_primitives_match_the_vectorized_ones(name):
-    """hierlt.reach._interval_nb gives the same enclosures (to a few ulp) as this module."""
-    from hierlt.reach import _interval_nb as iv
-
-    x = sp.Symbol("x")
-    ref = compile_interval(getattr(sp, name)(x), [x], strict=False)
-    rng = np.random.default_rng(1)
-    a, b = _DOMAINS.get(name, (-4.0, 4.0))
-    lo = rng.uniform(a, b, 200)
-    hi = np.minimum(lo + 10 ** rng.uniform(-6, 0.5, 200), b)
-    rlo, rhi = ref(lo, hi)
-    got = np.array([getattr(iv, name)(p, q) for p, q in zip(lo, hi, strict=True)])
-    scale = 1e-14 * (1 + np.abs(rlo) + np.abs(rhi))
-    np.testing.assert_array_less(np.abs(got[:, 0] - rlo), scale)
-    np.testing.assert_array_less(np.abs(got[:, 1] - rhi), scale)
-    outside = getattr(iv, name)(a - 1.0, a - 0.5) if name in _DOMAINS and name != "tan" else None
-    if outside is not None:
-        assert np.isnan(outside[0]) and np.isnan(outside[1])
-
-
-def test_scalar_rounding_is_outward_by_one_or_two_ulp():
-    from hierlt.reach import _interval_nb as iv
-
-    for x in (1.0, 1.9999999, -3.5, 1e-300, 5e-324, 0.0, -0.0, 1e300):
-        assert np.nextafter(x, np.inf) <= iv.up(x) <= np.nextafter(np.nextafter(x, np.inf), np.inf)
-        assert np.nextafter(np.nextafter(x, -np.inf), -np.inf) <= iv.down(x) <= np.nextafter(x, -np.inf)
-    assert iv.up(np.inf) == np.inf and iv.down(-np.inf) == -np.inf and np.isnan(iv.up(np.nan))

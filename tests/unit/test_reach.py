@@ -13,7 +13,7 @@ from scipy.linalg import expm
 from hierlt.dynamics import Dynamics
 from hierlt.errors import DomainError, InputError
 from hierlt.reach import ReachConfig, ReachSystem
-from hierlt.reach.reference import ReferenceReachSystem, _cases
+from hierlt.reach.engine import _cases
 
 TAU = 4.0
 D_LO, D_HI = np.array([-0.05, -0.05, -0.03]), np.array([0.05, 0.05, 0.03])
@@ -372,7 +372,7 @@ def test_validity_check_widens_the_jacobian_region(monkeypatch):
     )
     cfg = ReachConfig(tau=1.0, substeps=1)
     args = (dyn, np.array([-1.0]), np.array([1.0]), np.array([-4.0, -4.0]), np.array([4.0, 4.0]), cfg)
-    rs = ReferenceReachSystem(*args)  # its steps can be spied on
+    rs = ReachSystem(*args)  # its steps can be spied on
     sizes = []
     context = rs._context
 
