@@ -227,7 +227,8 @@ def test_read_meta_reads_no_dataset(written, monkeypatch) -> None:
 def test_meta_fields_map_to_root_attributes() -> None:
     """A new Meta field is one more root attribute, read back by read_meta."""
     assert Meta.attr_names() == {"inputs_sha256": "inputs-sha256",
-                                 "upstream_sha256": "upstream-sha256", "problem": "problem"}
+                                 "upstream_sha256": "upstream-sha256", "problem": "problem",
+                                 "route_sha256": "route-sha256"}
 
 
 def test_is_newer(written, tmp_path: Path) -> None:
