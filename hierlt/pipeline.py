@@ -45,6 +45,7 @@ __all__ = [
     "synthesize",
     "simulate",
     "revision_routes",
+    "RevisionRoutes",
     "Run",
     "STAGES",
     "plan_payload",
@@ -180,46 +181,67 @@ def route(problem: Problem, planned: PlanResult | Plan) -> RouteSet:
     return RouteSet(out, costs, time.perf_counter() - t0)
 
 
-def revision_routes(problem: Problem, routes: RouteSet) -> dict[str, list[np.ndarray]]:
-    """Alternative routes per pair for plan revision, admissible for the formula.
+@dataclass(frozen=True)
+class RevisionRoutes:
+    """The alternative routes of each pair for plan revision, computed lazily.
 
-    An alternative changes the observed word only by the number of ∅ letters
-    between the two regions. It is admissible when it has the same length,
-    or when the formula has no ``X`` (X-free LTL is stutter-invariant) and the
-    shortest route already has an intermediate cell, so the alternative only
-    repeats a ∅ letter. Up to ``synthesis.routes_per_pair - 1`` per pair.
+    ``RevisionRoutes(problem, routes)(name)`` yields up to
+    ``synthesis.routes_per_pair - 1`` alternatives to the route ``name``, admissible
+    for the formula: an alternative changes the observed word only by the number
+    of ∅ letters between the two regions, so it has the same length, or, when
+    the formula has no ``X`` (X-free LTL is stutter-invariant) and the route
+    already has an intermediate cell, it may be longer (it only repeats a ∅
+    letter). It is picklable, and only called in the worker when a route fails
+    (:func:`hierlt.routing.iter_alternatives` finds each in O(its length)).
     """
-    from itertools import islice
 
-    from .ltl import parse
-    from .routing import iter_alternatives
+    problem: Problem
+    routes: Mapping[str, np.ndarray]
 
-    k = problem.synthesis.routes_per_pair
-    if k <= 1:
-        return {}
-    has_next = any(f.op == "X" for f in parse(problem.spec.formula).subformulas())
-    grid = _grid(problem)
-    cells = problem.workspace.region_cells
-    out: dict[str, list[np.ndarray]] = {}
-    for name, primary in routes.routes.items():
+    def __call__(self, name: str) -> Iterator[np.ndarray]:
+        from itertools import islice
+
+        from .ltl import parse
+        from .routing import iter_alternatives
+
+        k = self.problem.synthesis.routes_per_pair
+        if k <= 1:
+            return
+        primary = self.routes[name]
+        has_next = any(f.op == "X" for f in parse(self.problem.spec.formula).subformulas())
+        cells = self.problem.workspace.region_cells
         a, b = name.split("->")
         avoid = frozenset(c for n, c in cells.items() if n not in (a, b))
         longer = not has_next and len(primary) >= 3
-        found = iter_alternatives(grid, cells[a], cells[b], avoid=avoid, longer=longer)
+        found = iter_alternatives(_grid(self.problem), cells[a], cells[b], avoid=avoid,
+                                  longer=longer)
         same = (r for r in found if longer or len(r) == len(primary))
-        out[name] = [np.array(r, dtype=np.int64) for r in islice(same, k - 1)]
-    return out
+        for r in islice(same, k - 1):
+            yield np.array(r, dtype=np.int64)
+
+
+def revision_routes(problem: Problem, routes: RouteSet) -> dict[str, list[np.ndarray]]:
+    """All the alternative routes of :class:`RevisionRoutes`, per pair (an empty
+    mapping when ``synthesis.routes_per_pair`` is 1). The synthesis does not use
+    this: it computes a pair's alternatives only when its route fails."""
+    if problem.synthesis.routes_per_pair <= 1:
+        return {}
+    lazy = RevisionRoutes(problem, routes.routes)
+    return {name: list(lazy(name)) for name in routes.routes}
 
 
 def synthesize(problem: Problem, routes: RouteSet, **kwargs: Any) -> SynthesisResult:
     """Layer 3: abstraction refinement on every route, then the certificate.
 
-    A route that fails within its budget is retried on the alternatives of
-    :func:`revision_routes` (plan revision). Keyword arguments go to
-    :func:`hierlt.synth.synthesize_routes` (``jobs``, ``time_limit``,
-    ``progress``, ``executor``, ``checkpoint_dir``, ``resume``).
+    A route that fails is retried on its alternatives (:class:`RevisionRoutes`,
+    computed only then; plan revision), except those that cannot do better: after
+    a budget ran out (``max_iterations``, ``time_limit``, ``max_memory``,
+    ``max_symbols``), an alternative of the same length is not tried. Keyword
+    arguments go to :func:`hierlt.synth.synthesize_routes` (``jobs``,
+    ``time_limit``, ``max_memory``, ``progress``, ``executor``, ``checkpoint_dir``,
+    ``resume``).
     """
-    kwargs.setdefault("alternatives", revision_routes(problem, routes))
+    kwargs.setdefault("alternatives", RevisionRoutes(problem, routes.routes))
     return synthesize_routes(problem, routes.routes, **kwargs)
 
 
@@ -437,15 +459,18 @@ class Run:
         return self.out / ".synth-checkpoints"
 
     def synthesize(self, *, force: bool | None = None, jobs: int | None = None,
-                   time_limit: float | None = None, resume: bool = False,
-                   checkpoint_every: float = 30.0,
-                   progress: Callable[[str, Progress], None] | None = None) -> SynthesisResult:
+                   time_limit: float | None = None, max_memory: int | None = None,
+                   resume: bool = False, checkpoint_every: float = 30.0,
+                   progress: Callable[[str, Progress], None] | None = None,
+                   executor: Any = None) -> SynthesisResult:
         """Layer 3 on every route, loaded from ``synth.h5`` when fresh.
 
         Every route is checkpointed as soon as it is done, and a running route
         every ``checkpoint_every`` seconds; ``resume`` continues from them. A
         synthesis that failed on some route is still saved (the partial
         partitions are kept) and returned; the caller decides the exit code.
+        ``jobs``, ``time_limit``, ``max_memory`` and ``executor`` are those of
+        :func:`hierlt.synth.synthesize_routes`.
         """
         with self._stage():
             import shutil
@@ -454,6 +479,7 @@ class Run:
 
             def compute() -> SynthesisResult:
                 return synthesize(self.problem, routes, jobs=jobs, time_limit=time_limit,
+                                  max_memory=max_memory, executor=executor,
                                   progress=progress, checkpoint_dir=self.checkpoint_dir,
                                   resume=resume, checkpoint_every=checkpoint_every,
                                   notify=self.notify)
@@ -465,19 +491,20 @@ class Run:
 
     def simulate(self, *, force: bool | None = None, runs: int | None = None,
                  seed: int | None = None, cycles: int | None = None, initial: Any = None,
-                 progress: Callable[[int, int], None] | None = None) -> Any:
+                 progress: Callable[[int, int], None] | None = None,
+                 max_memory: int | None = None) -> Any:
         """The closed loop, loaded from ``sim.h5`` when fresh for these options.
 
         ``runs``, ``seed`` and ``cycles`` override the problem's ``simulation``
         section (and are part of the staleness hash); an ``initial`` state
-        always reruns.
+        always reruns. ``max_memory`` is the budget of a synthesis this reruns.
         """
         with self._stage():
             from .sim import SimulationResult
 
             planned = self.plan(force=False)
             routes = self.route(force=False)
-            synth = self.synthesize(force=False)
+            synth = self.synthesize(force=False, max_memory=max_memory)
             changes = {k: v for k, v in (("runs", runs), ("seed", seed), ("cycles", cycles))
                        if v is not None}
             problem = self.problem.with_changes("simulation", **changes) if changes else self.problem

@@ -181,6 +181,8 @@ class SynthesisConfig:
 
     ``routes_per_pair`` counts every route tried for one pair of regions: the
     primary route and ``routes_per_pair - 1`` alternatives (plan revision).
+    ``max_iterations`` is the refinement budget of a route; None (the default)
+    scales it with the route: ``max_iterations_per_step`` times its steps.
     """
 
     initial_split: tuple[tuple[str, int], ...] = ()
@@ -190,7 +192,8 @@ class SynthesisConfig:
         default=(), metadata={"key": "reorient.input"})
     reorient_disturbance: tuple[tuple[str, float], ...] = field(
         default=(), metadata={"key": "reorient.disturbance"})
-    max_iterations: int = 500
+    max_iterations: int | None = None
+    max_iterations_per_step: int = 4
     control: Literal["first", "robust"] = "first"
     substeps: int | None = None
     global_bounds: bool = False

@@ -12,12 +12,13 @@ that ``synth.h5`` and the checkpoints share.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import hashlib
 import os
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from concurrent.futures import Executor, ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from .. import artifacts
-from ..errors import ArtifactError
+from ..errors import ArtifactError, HierltError
 from ..problem import Problem
 from .certificate import Certificate, certify
 from .partition import StepController
@@ -38,6 +39,9 @@ __all__ = [
     "route_name",
     "route_tree",
     "route_from_tree",
+    "die_with_parent",
+    "BUDGET_STATUSES",
+    "GRACE",
 ]
 
 
@@ -161,6 +165,13 @@ class _Checkpoints:
 
 _WORKER_L3: dict[str, Layer3] = {}
 
+#: Statuses of a budget: an alternative route of the same length (and the same
+#: budget) cannot do better, so plan revision does not try it.
+BUDGET_STATUSES = ("max_iterations", "time_limit", "max_memory", "max_symbols")
+
+#: Seconds a worker may overrun the deadline before the parent kills it.
+GRACE = 3.0
+
 
 def _layer3(problem: Problem) -> Layer3:
     key = problem.stage_hash("synth")
@@ -170,47 +181,70 @@ def _layer3(problem: Problem) -> Layer3:
     return _WORKER_L3[key]
 
 
+def _worth_trying(failed: RouteResult, cells: np.ndarray) -> bool:
+    """Plan revision after ``failed``: may the alternative ``cells`` do better?
+
+    After a geometric failure (``max_depth``) every alternative may. After a
+    budget ran out (``max_iterations``, ``max_symbols``), one of the same length
+    is not tried (the same budget on as many steps); a shorter or longer one is. ``time_limit`` and ``max_memory``
+    end the pair: the deadline and the memory are the same for every route.
+    """
+    if failed.status not in BUDGET_STATUSES:
+        return True
+    return failed.status not in ("time_limit", "max_memory") and \
+        len(cells) != len(failed.route)
+
+
+def _candidates(route: np.ndarray, alternatives: Any, name: str) -> Iterator[np.ndarray]:
+    """The route, then its alternatives (a sequence, or a callable ``name -> iterable``
+    evaluated only when the route fails)."""
+    yield np.asarray(route, dtype=np.int64)
+    alts = alternatives(name) if callable(alternatives) else alternatives
+    for cells in alts:
+        yield np.asarray(cells, dtype=np.int64)
+
+
 def _solve(problem: Problem, route: np.ndarray, deadline: float | None, queue: Any = None,
            name: str = "", folder: Path | None = None, resume: bool = False,
            every: float = 30.0, local: Callable[[str, Progress], None] | None = None,
-           alternatives: Sequence[np.ndarray] = (),
+           alternatives: Any = (), max_memory: int | None = None,
            ) -> tuple[RouteResult, Certificate | None, bool]:
     """Solve (or resume) one route and certify it; returns (result, certificate, resumed).
 
-    When the route fails within its budget, the ``alternatives`` are tried in
-    order (plan revision); the result records which one succeeded.
+    When the route fails, its alternatives are tried in order (plan revision)
+    while :func:`_worth_trying`; the result records which one succeeded.
     """
     store = _Checkpoints(folder, problem) if folder is not None else None
-    state = None
-    if store is not None and resume:
-        for cells in (route, *alternatives):
-            state = state or store.load_partial(name, np.asarray(cells))
+    cands: Iterable[np.ndarray] = _candidates(route, alternatives, name)
+    state, start = None, 0
+    if store is not None and resume:  # find the route of the checkpoint (the alternatives too)
+        cands = list(cands)
+        for start, cells in enumerate(cands):  # noqa: B007
+            state = store.load_partial(name, cells)
+            if state is not None:
+                break
+        else:
+            start = 0
     resumed = False
-
-    def progress(p: Progress) -> None:
-        if queue is not None:
-            queue.put((name, p))
-        if local is not None:
-            local(name, p)
-
-    candidates = [np.asarray(route, dtype=np.int64), *map(np.asarray, alternatives)]
+    sink = _Sink(queue, name, local)
     first = res = None
-    for alt, cells in enumerate(candidates):
-        if state is not None and not np.array_equal(state.route, cells):
-            continue  # the checkpoint is of a later alternative
-        res = refine_route(_layer3(problem), cells, deadline=deadline, progress=progress,
-                           resume=state,
+    tried = 0
+    for alt, cells in enumerate(cands):
+        if alt < start or (res is not None and not _worth_trying(res, cells)):
+            continue
+        res = refine_route(_layer3(problem), cells, deadline=deadline, max_memory=max_memory,
+                           progress=sink, resume=state,
                            checkpoint=(lambda st: store.save_partial(name, st)) if store else None,
                            checkpoint_every=every)
-        resumed, state = state is not None, None
+        resumed, state, tried = resumed or state is not None, None, tried + 1
         res = dataclasses.replace(res, alternative=alt)
         first = first or res
-        if res.success or res.status == "time_limit":
+        if res.success or res.status in ("time_limit", "max_memory"):
             break
     assert res is not None and first is not None
     if not res.success:
-        res = dataclasses.replace(first, message=first.message if len(candidates) == 1 else
-                                  f"{first.message}; {len(candidates) - 1} alternative routes "
+        res = dataclasses.replace(first, message=first.message if tried == 1 else
+                                  f"{first.message}; {tried - 1} alternative routes "
                                   f"failed too")
     cert = certify(problem, res.route, res.steps) if res.success else None
     if store is not None:
@@ -218,33 +252,173 @@ def _solve(problem: Problem, route: np.ndarray, deadline: float | None, queue: A
     return res, cert, resumed
 
 
+class _Sink:
+    """The progress callback of a route in a worker: to the parent's queue (a
+    multiprocessing Manager queue, which pickles to any worker that can reach
+    the parent) and/or a local callable. A queue that fails is dropped: progress
+    never fails a route."""
+
+    def __init__(self, queue: Any, name: str, local: Callable[[str, Progress], None] | None
+                 ) -> None:
+        self.queue, self.name, self.local = queue, name, local
+
+    def __call__(self, p: Progress) -> None:
+        if self.queue is not None:
+            try:
+                self.queue.put((self.name, p))
+            except Exception:  # noqa: BLE001  # the parent's queue is unreachable from here
+                self.queue = None
+        if self.local is not None:
+            self.local(self.name, p)
+
+
+def die_with_parent(parent: int) -> None:
+    """Initializer of worker processes: die as soon as the process ``parent`` does.
+
+    ``PR_SET_PDEATHSIG`` (Linux) has the kernel send SIGKILL when the parent
+    dies, and a watchdog thread exits when ``os.getppid()`` changes (other
+    systems, and a parent that died before the call). SIGINT is ignored: the
+    parent stops its workers itself, so a Ctrl-C gives one clean message.
+    """
+    import signal
+    import threading
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # pragma: no cover  # not Linux
+        pass
+    if os.getppid() != parent:
+        os._exit(1)
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(0.25)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="hierlt-parent-watchdog", daemon=True).start()
+
+
+def _starting_worker() -> bool:
+    """True while this process is a spawned child re-importing the main module."""
+    import multiprocessing as mp
+
+    return bool(getattr(mp.current_process(), "_inheriting", False))
+
+
+_UNGUARDED = ("a worker process died before it could run: a script that calls hierlt with "
+              "jobs > 1 must do so under `if __name__ == \"__main__\":` (the spawn start "
+              "method re-imports the script in every worker), or pass jobs=1")
+
+
+@contextlib.contextmanager
+def _sigterm_interrupts() -> Iterator[None]:
+    """SIGTERM raises KeyboardInterrupt, like SIGINT, while the pool runs (main thread,
+    default handler only: an application's own handler is left alone)."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread() or \
+            signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL:
+        yield
+        return
+
+    def interrupt(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+def _kill_workers(pool: Any) -> None:
+    """Kill the worker processes of a local pool now (no checkpoint is written after)."""
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    for proc in procs:
+        proc.kill()
+    for proc in procs:
+        proc.join(1.0)
+
+
+def _manager(parent: int) -> Any:
+    """A started multiprocessing Manager (for the progress queue) that dies with us."""
+    import multiprocessing as mp
+    from multiprocessing.managers import SyncManager
+
+    manager = SyncManager(ctx=mp.get_context("spawn"))
+    manager.start(die_with_parent, (parent,))
+    return manager
+
+
 def _in_pool(todo: Mapping[str, Callable[[Any], tuple[Any, ...]]], jobs: int,
              executor: Executor | None, progress: Callable[[str, Progress], None] | None,
-             finish: Callable[[str, Any], None]) -> None:
+             finish: Callable[[str, Any], None], deadline: float | None,
+             overrun: Callable[[str], Any]) -> None:
     """Run :func:`_solve` on every route of ``todo`` (name to its arguments, given the
-    progress queue) in ``executor`` or a new spawn pool; ``finish(name, out)`` each result."""
+    progress queue) in ``executor`` or a new spawn pool; ``finish(name, out)`` each result.
+
+    Past ``deadline + GRACE`` the routes still running get ``overrun(name)`` and the
+    pool's workers are killed. An interrupt (SIGINT, or SIGTERM) kills them at once.
+    """
     import multiprocessing as mp
     from concurrent.futures import FIRST_COMPLETED, wait
+    from concurrent.futures.process import BrokenProcessPool
 
     own = executor is None
-    manager = mp.Manager() if own and progress is not None else None
+    manager = _manager(os.getpid()) if progress is not None else None
     queue = manager.Queue() if manager is not None else None
     pool = executor or ProcessPoolExecutor(max_workers=min(jobs, len(todo)),
-                                           mp_context=mp.get_context("spawn"))
+                                           mp_context=mp.get_context("spawn"),
+                                           initializer=die_with_parent, initargs=(os.getpid(),))
+    clean = False
+
+    def drain() -> None:
+        while queue is not None and not queue.empty():
+            progress(*queue.get())  # type: ignore[misc]
+
     try:
-        futures = {pool.submit(_solve, *args(queue)): name for name, args in todo.items()}
-        pending = set(futures)
-        while pending:
-            finished, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
-            while queue is not None and not queue.empty():
-                progress(*queue.get())  # type: ignore[misc]
-            for fut in finished:
-                finish(futures[fut], fut.result())
+        with _sigterm_interrupts():
+            futures = {pool.submit(_solve, *args(queue)): name for name, args in todo.items()}
+            pending = set(futures)
+            while pending:
+                finished, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+                drain()
+                for fut in finished:
+                    try:
+                        finish(futures[fut], fut.result())
+                    except BrokenProcessPool:
+                        raise HierltError(_UNGUARDED) from None
+                if pending and deadline is not None and time.monotonic() > deadline + GRACE:
+                    for fut in pending:
+                        fut.cancel()
+                        finish(futures[fut], overrun(futures[fut]))
+                    if own:
+                        _kill_workers(pool)
+                    pending = set()
+            clean = True
     finally:
         if own:
-            pool.shutdown(wait=True, cancel_futures=True)
+            if not clean:
+                _kill_workers(pool)
+            pool.shutdown(wait=clean, cancel_futures=True)
         if manager is not None:
             manager.shutdown()
+
+
+def _overrun(problem: Problem, name: str, route: np.ndarray, store: _Checkpoints | None
+             ) -> tuple[RouteResult, None, bool]:
+    """The result of a route whose worker was stopped past the deadline: its last
+    partial checkpoint (or its initial partition), with status ``time_limit``."""
+    state = store.load_partial(name, route) if store is not None else None
+    res = refine_route(_layer3(problem), route, deadline=0.0, resume=state)
+    return dataclasses.replace(res, status="time_limit",
+                               message=f"ran out of time (its worker overran the deadline by "
+                                       f"{GRACE:g} s and was stopped)"), None, state is not None
 
 
 def _load_finished(routes: Mapping[str, np.ndarray], store: _Checkpoints | None,
@@ -272,13 +446,15 @@ def synthesize_routes(
     *,
     jobs: int | None = None,
     time_limit: float | None = None,
+    max_memory: int | None = None,
     progress: Callable[[str, Progress], None] | None = None,
     executor: Executor | None = None,
     checkpoint_dir: str | Path | None = None,
     resume: bool = False,
     checkpoint_every: float = 30.0,
     notify: Callable[[str], None] | None = None,
-    alternatives: Mapping[str, Sequence[np.ndarray]] | None = None,
+    alternatives: Mapping[str, Iterable[np.ndarray]] | Callable[[str], Iterable[np.ndarray]]
+    | None = None,
 ) -> SynthesisResult:
     """Run Algorithm 1 on every route, then certify each controller.
 
@@ -291,9 +467,18 @@ def synthesize_routes(
         Worker processes (default: the number of cores; 1 runs in-process).
         The results do not depend on it.
     time_limit : float, optional
-        Seconds for the whole synthesis.
+        Seconds for the whole synthesis. It holds within a few seconds: the
+        refinement checks it between chunks of work, and the parent stops a
+        worker that overruns it by :data:`GRACE` seconds. The routes still
+        running end with status ``time_limit``, their partial partitions kept.
+    max_memory : int, optional
+        Bytes for the whole synthesis (default :func:`hierlt.limits.default_max_memory`),
+        shared evenly by the worker processes (each gets ``max_memory / workers`` of
+        resident memory; with an ``executor``, each task gets all of it). A route
+        that would exceed its share ends with status ``max_memory``.
     progress : callable, optional
-        ``progress(name, Progress)`` after every refinement iteration.
+        ``progress(name, Progress)`` after every refinement iteration, also from
+        worker processes and executors (through a multiprocessing Manager queue).
     executor : Executor, optional
         Use this executor (for example ``dask.distributed.Client(...).get_executor()``) instead
         of a local process pool.
@@ -304,22 +489,38 @@ def synthesize_routes(
         Continue from the checkpoints in ``checkpoint_dir``.
     notify : callable, optional
         ``notify(message)`` for resumed routes.
-    alternatives : mapping of str to list of ndarray, optional
-        Routes to try, in order, when a route fails (plan revision).
+    alternatives : mapping of str to iterable of ndarray, or callable, optional
+        Routes to try, in order, when a route fails (plan revision): per route
+        name, or ``alternatives(name)`` (picklable), called only when the route
+        fails. An alternative that cannot do better is skipped (see
+        :func:`_worth_trying`).
 
     Returns
     -------
     SynthesisResult
+
+    Raises
+    ------
+    HierltError
+        When a worker process dies (for example a script without the
+        ``if __name__ == "__main__":`` guard under the spawn start method).
     """
+    from ..limits import default_max_memory
+
     t0 = time.perf_counter()
     deadline = None if time_limit is None else time.monotonic() + time_limit
     jobs = jobs or os.cpu_count() or 1
     folder = Path(checkpoint_dir) if checkpoint_dir is not None else None
     store = _Checkpoints(folder, problem) if folder is not None else None
-    alts = alternatives or {}
+    alts = alternatives if alternatives is not None else {}
     results: dict[str, RouteResult] = {}
     certificates: dict[str, Certificate] = {}
     todo = _load_finished(routes, store if resume else None, results, certificates, notify)
+    local = executor is None and (jobs == 1 or len(todo) <= 1)
+    if not local and executor is None and _starting_worker():
+        raise HierltError(_UNGUARDED)
+    budget = default_max_memory() if max_memory is None else int(max_memory)
+    share = budget if local or executor is not None else budget // min(jobs, len(todo))
 
     def finish(name: str, out: tuple[RouteResult, Certificate | None, bool]) -> None:
         results[name] = out[0]
@@ -331,15 +532,17 @@ def synthesize_routes(
             notify(f"{name}: solved on alternative route {out[0].alternative} (plan revision)")
 
     def args(name: str, route: np.ndarray, queue: Any, local: Any = None) -> tuple[Any, ...]:
+        route_alts = alts if callable(alts) else alts.get(name, ())
         return (problem, route, deadline, queue, name, folder, resume, checkpoint_every, local,
-                alts.get(name, ()))
+                route_alts, share)
 
-    if executor is None and (jobs == 1 or len(todo) <= 1):
+    if local:
         for name, route in todo.items():
             finish(name, _solve(*args(name, route, None, progress)))
     elif todo:
         _in_pool({name: functools.partial(args, name, route) for name, route in todo.items()},
-                 jobs, executor, progress, finish)
+                 jobs, executor, progress, finish, deadline,
+                 lambda name: _overrun(problem, name, todo[name], store))
     ordered = {name: results[name] for name in routes}
     return SynthesisResult(ordered, {n: certificates[n] for n in routes if n in certificates},
                            time.perf_counter() - t0)

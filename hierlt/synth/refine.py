@@ -32,6 +32,7 @@ answer:
 from __future__ import annotations
 
 import logging
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -50,7 +51,11 @@ __all__ = [
     "Progress",
     "RefinerState",
     "refine_route",
+    "iteration_budget",
     "make_reach",
+    "rss_bytes",
+    "symbol_bytes",
+    "pending_bytes",
 ]
 
 log = logging.getLogger(__name__)
@@ -133,7 +138,8 @@ class RouteResult:
         Controllers of steps 0 .. r-1.
     success : bool
     status : str
-        ``solved``, ``max_iterations``, ``time_limit``, ``max_symbols`` or ``max_depth``.
+        ``solved``, ``max_iterations``, ``time_limit``, ``max_memory``, ``max_symbols`` or
+        ``max_depth``.
     message : str
     iterations : int
     reach_pairs : int
@@ -212,12 +218,52 @@ class RefinerState:
 
 _STATE_KEYS = ("level", "index", "depth", "valid", "control", "refinements", "touched", "version")
 
+#: Boxes per reach call and points per flow call: the deadline and the memory
+#: budget are checked between two such chunks.
+_CHUNK = 16384
+_PAGE = os.sysconf("SC_PAGE_SIZE") if hasattr(os, "sysconf") else 4096
+
+
+def rss_bytes() -> int:
+    """Resident memory of this process (``/proc/self/statm``; 0 where unavailable)."""
+    try:
+        with open("/proc/self/statm", "rb") as f:
+            return int(f.read().split()[1]) * _PAGE
+    except (OSError, IndexError, ValueError):
+        return 0
+
+
+def symbol_bytes(n: int) -> int:
+    """Bytes of one symbol of an n-dimensional partition (level, index, lower, upper: n
+    each; depth, valid, control)."""
+    return 32 * n + 17
+
+
+def pending_bytes(n: int, M: int) -> int:
+    """Bytes of the reach cache of one pending symbol with M inputs (lo, hi, pt: M x n
+    floats; have, ok: M flags; ids, seen, live, pthave)."""
+    return 24 * M * n + 2 * M + 18
+
+
+class _Stop(Exception):
+    """A budget ran out inside an iteration: ``args`` are the status and the message."""
+
+
+def _nbytes(step: StepPartition) -> int:
+    """Bytes of a step's partition arrays and reach cache."""
+    c = step.cache
+    return sum(a.nbytes for a in (step.level, step.index, step.lower, step.upper, step.depth,
+                                  step.valid, step.control, c.ids, c.lo, c.hi, c.have, c.ok,
+                                  c.seen, c.live, c.pt, c.pthave))
+
 
 class _Refiner:
     """State of Algorithm 1 on one route."""
 
-    def __init__(self, l3: Layer3, route: np.ndarray) -> None:
+    def __init__(self, l3: Layer3, route: np.ndarray, deadline: float | None = None,
+                 max_memory: int | None = None) -> None:
         self.l3 = l3
+        self.deadline, self.max_memory = deadline, max_memory
         self.route = np.asarray(route, dtype=np.int64)
         M = len(l3.inputs)
         self.steps = []
@@ -238,8 +284,35 @@ class _Refiner:
             self._coverage[k] = Coverage(step, self.l3.grid_dims, self.l3.periodic, lo, hi)
         return self._coverage[k]
 
+    def check(self, extra: int = 0) -> None:
+        """Raise :class:`_Stop` past the deadline, or when the resident memory plus
+        ``extra`` bytes about to be allocated exceeds ``max_memory``."""
+        if self.deadline is not None and time.monotonic() > self.deadline:
+            raise _Stop("time_limit", "ran out of time")
+        if self.max_memory is not None:
+            need = rss_bytes() + extra
+            if need > self.max_memory:
+                from ..limits import format_size
+
+                raise _Stop("max_memory", f"would need about {format_size(need)}, over the "
+                            f"memory budget of {format_size(self.max_memory)}")
+
+    def split_bytes(self, j: int) -> int:
+        """Bytes that splitting step ``j`` allocates: its children (partition and reach
+        cache) and a copy of the step's arrays during the concatenation."""
+        s, cfg = self.steps[j], self.l3.config
+        n, M = self.l3.n, len(self.l3.inputs)
+        split = int((s.cache.live & (s.depth[s.cache.ids] < cfg.max_depth)).sum())
+        children = split * (2 ** n if cfg.split == "all" else 2)
+        return children * (symbol_bytes(n) + pending_bytes(n, M)) + _nbytes(s)
+
     def _compute(self, step: StepPartition, rows: np.ndarray, m: np.ndarray) -> None:
         """Fill the reach cache of pending rows ``rows`` for inputs ``m`` (one each)."""
+        for a in range(0, len(rows), _CHUNK):
+            self.check()
+            self._compute_chunk(step, rows[a:a + _CHUNK], m[a:a + _CHUNK])
+
+    def _compute_chunk(self, step: StepPartition, rows: np.ndarray, m: np.ndarray) -> None:
         ids = step.cache.ids[rows]
         u = self.l3.inputs[m]
         lo, hi = step.lower[ids], step.upper[ids]
@@ -257,13 +330,20 @@ class _Refiner:
         from ..reach import flow
 
         assert self.l3.dynamics is not None
-        ids = step.cache.ids[rows]
-        M, K = len(self.l3.inputs), len(ids)
-        z = np.tile((step.lower[ids] + step.upper[ids]) / 2, (M, 1))
-        u = np.repeat(self.l3.inputs, K, axis=0)
-        d = np.broadcast_to(self.l3.d_mid, (M * K, len(self.l3.d_mid)))
-        self.point_pairs += M * K
-        return flow(self.l3.dynamics, z, u, d, self.l3.problem.tau).reshape(M, K, -1)
+        M = len(self.l3.inputs)
+        per = max(1, _CHUNK // M)
+        out = np.empty((M, len(rows), self.l3.n))
+        for a in range(0, len(rows), per):
+            self.check()
+            ids = step.cache.ids[rows[a:a + per]]
+            K = len(ids)
+            z = np.tile((step.lower[ids] + step.upper[ids]) / 2, (M, 1))
+            u = np.repeat(self.l3.inputs, K, axis=0)
+            d = np.broadcast_to(self.l3.d_mid, (M * K, len(self.l3.d_mid)))
+            self.point_pairs += M * K
+            out[:, a:a + K] = flow(self.l3.dynamics, z, u, d,
+                                   self.l3.problem.tau).reshape(M, K, -1)
+        return out
 
     def point_ok(self, k: int, pts: np.ndarray) -> np.ndarray:
         """Necessary condition for validity: the point (with a margin for its own
@@ -426,6 +506,7 @@ class _Refiner:
     def refine(self, j: int, k: int) -> None:
         """Split the invalid symbols of step ``j``, then update the valid sets of steps
         ``j`` down to ``k`` (the step the outer loop is at) as long as they grow."""
+        self.check(self.split_bytes(j))
         step = self.steps[j]
         step.split(self.l3.config.max_depth, self.l3.config.split)
         step.refinements += 1
@@ -438,12 +519,21 @@ class _Refiner:
                 break  # nothing upstream can change
 
 
+def iteration_budget(config: Any, steps: int) -> int:
+    """The refinement budget of a route of ``steps`` steps: ``synthesis.max_iterations``,
+    or by default ``synthesis.max_iterations_per_step * steps`` (at least that per step)."""
+    if config.max_iterations is not None:
+        return int(config.max_iterations)
+    return int(config.max_iterations_per_step) * max(int(steps), 1)
+
+
 def refine_route(
     l3: Layer3,
     route: np.ndarray,
     *,
     max_iterations: int | None = None,
     deadline: float | None = None,
+    max_memory: int | None = None,
     progress: Callable[[Progress], None] | None = None,
     resume: RefinerState | None = None,
     checkpoint: Callable[[RefinerState], None] | None = None,
@@ -458,9 +548,16 @@ def refine_route(
     route : ndarray of int, shape (r+1, w)
         Cells sigma_0 .. sigma_r (a stay is two equal cells).
     max_iterations : int, optional
-        Refinement budget (default ``synthesis.max_iterations``).
+        Refinement budget (default :func:`iteration_budget`).
     deadline : float, optional
-        ``time.monotonic()`` value after which the run stops with status ``time_limit``.
+        ``time.monotonic()`` value after which the run stops with status ``time_limit``;
+        checked between chunks of reach computations too, so it holds within a
+        fraction of a second.
+    max_memory : int, optional
+        Bytes of resident memory this process may use: the run stops with status
+        ``max_memory`` when a split would allocate past it (estimated from the bytes
+        per symbol, :func:`symbol_bytes` and :func:`pending_bytes`), or when the
+        resident memory (``/proc/self/statm``) exceeds it between two chunks.
     progress : callable, optional
         Called with a :class:`Progress` after every iteration.
     resume : RefinerState, optional
@@ -475,8 +572,9 @@ def refine_route(
     RouteResult
         ``success`` is True when ``V(sigma_0) = P_a(sigma_0)``.
     """
-    budget = l3.config.max_iterations if max_iterations is None else max_iterations
-    R = _Refiner(l3, route)
+    budget = iteration_budget(l3.config, len(route) - 1) if max_iterations is None \
+        else max_iterations
+    R = _Refiner(l3, route, deadline, max_memory)
     r = len(R.steps)
     iterations, first = 0, r - 1
     if resume is not None:
@@ -494,30 +592,33 @@ def refine_route(
                               sum(int(s.valid.sum()) for s in R.steps), R.reach_pairs,
                               time.perf_counter() - t0))
 
-    for k in range(first, -1, -1):
-        if resume is None or k < first:
-            R.clock += 1
-            R.steps[k].touched = R.clock
-            R.valid_set(k)
-            report(k)
-        while not R.done(k):
-            if checkpoint is not None and time.perf_counter() - last_save > checkpoint_every:
-                checkpoint(R.snapshot(k, iterations, time.perf_counter() - t0))
-                last_save = time.perf_counter()
-            stop = R.out_of_budget(iterations, budget, deadline)
-            if stop is not None:
-                status, message = stop
+    try:
+        for k in range(first, -1, -1):
+            if resume is None or k < first:
+                R.clock += 1
+                R.steps[k].touched = R.clock
+                R.valid_set(k)
+                report(k)
+            while not R.done(k):
+                if checkpoint is not None and time.perf_counter() - last_save > checkpoint_every:
+                    checkpoint(R.snapshot(k, iterations, time.perf_counter() - t0))
+                    last_save = time.perf_counter()
+                stop = R.out_of_budget(iterations, budget, deadline)
+                if stop is not None:
+                    status, message = stop
+                    break
+                j = R.pick(k)
+                if j is None:
+                    status, message = "max_depth", (f"every invalid symbol of steps "
+                                                    f"{k}..{r - 1} is at synthesis.max_depth")
+                    break
+                R.refine(j, k)
+                iterations += 1
+                report(k)
+            if status != "solved":
                 break
-            j = R.pick(k)
-            if j is None:
-                status, message = "max_depth", (f"every invalid symbol of steps {k}..{r - 1} "
-                                                f"is at synthesis.max_depth")
-                break
-            R.refine(j, k)
-            iterations += 1
-            report(k)
-        if status != "solved":
-            break
+    except _Stop as halt:  # a budget ran out inside an iteration; the partition is consistent
+        status, message = halt.args
     empty = tuple(k for k, s in enumerate(R.steps) if not s.valid.any())
     return RouteResult(R.route, [StepController.of(s) for s in R.steps], status == "solved",
                        status, message, iterations, R.reach_pairs, time.perf_counter() - t0, empty)
