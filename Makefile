@@ -16,6 +16,8 @@ $(STAMP): pyproject.toml
 	  $(BIN)/python -m pip install -q -e '.[spot]' \
 	  || echo "note: the 'spot' extra did not install (its wheel needs glibc >= 2.34); hierltl uses its builtin LTL backend"; \
 	fi
+	$(BIN)/python -m pip install -q -e '.[dask]' \
+	  || echo "note: the 'dask' extra did not install; hierltl synthesize --scheduler needs it"
 	@touch $(STAMP)
 
 test: install

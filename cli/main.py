@@ -9,11 +9,13 @@ shows the traceback.
 
 from __future__ import annotations
 
+import contextlib
 import inspect
 import io
 import signal
 import sys
-from collections.abc import Callable
+import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any
@@ -330,14 +332,26 @@ def _cells(route: Any, steps: Any, shown: int = 5) -> str:
             f"the route's empty_steps in synth.h5)")
 
 
+#: What to try when a route ends with this status.
+_HINTS = {
+    "time_limit": "a larger --time-limit (--resume continues from the checkpoints), or fewer "
+                  "symbols: a coarser synthesis.initial_split or synthesis.max_depth",
+    "max_memory": "a larger --max-memory (or HIERLTL_MAX_MEMORY), fewer --jobs (each worker "
+                  "gets an equal share), or fewer symbols: synthesis.split: longest, a smaller "
+                  "synthesis.max_depth, a smaller disturbance or another tau",
+    "max_symbols": "a larger synthesis.max_symbols, or synthesis.split: longest",
+}
+
+
 def _raise_if_failed(res: Any) -> None:
     bad = [(n, r) for n, r in res.routes.items() if not r.success]
     if bad:
         n, r = bad[0]
-        raise SynthesisFailed(f"no controller for route {n}: {r.message}; cells where V stayed "
-                              f"empty: {_cells(r.route, r.empty_steps)}. Try a larger "
-                              f"synthesis.max_iterations or --time-limit, a finer "
-                              f"synthesis.initial_split, or another tau")
+        hint = _HINTS.get(r.status, "a larger synthesis.max_iterations or --time-limit, a "
+                                    "finer synthesis.initial_split, or another tau")
+        raise SynthesisFailed(f"no controller for route {n} ({r.status}): {r.message}; cells "
+                              f"where V stayed empty: {_cells(r.route, r.empty_steps)}. "
+                              f"Try {hint}")
     for n, c in res.certificates.items():
         if not c.ok:
             raise VerificationFailed(f"certificate failed for route {n}: {c.message}")
@@ -355,6 +369,10 @@ def synthesize(
     checkpoint_every: Annotated[float, typer.Option(callback=positive_finite,
                                                     help="Seconds between checkpoints of a "
                                                     "running route.")] = 30.0,
+    scheduler: Annotated[str | None, typer.Option(
+        "--scheduler", envvar="HIERLTL_SCHEDULER", show_envvar=True, metavar="ADDRESS",
+        help="Run the routes on a dask.distributed scheduler, e.g. tcp://host:8786 "
+             "(needs the 'dask' extra: pip install 'hierltl[dask]').")] = None,
     as_json: JsonOpt = False, quiet: QuietOpt = False, progress: ProgressOpt = False,
     debug: DebugOpt = False,
 ) -> None:
@@ -363,18 +381,41 @@ def synthesize(
     Every route is checkpointed as soon as it is done; --resume picks up an
     interrupted run (even one killed with kill -9) where it stopped.
     """
-    with guard(debug):
+    t0 = time.perf_counter()
+    with guard(debug), _executor(scheduler) as executor:
         run, notes = _run(problem, out_dir, force, not (quiet or as_json))
         res = _synthesize_with(run, quiet or as_json, progress, force=force or resume, jobs=jobs,
                                time_limit=time_limit, resume=resume,
-                               checkpoint_every=checkpoint_every)
+                               checkpoint_every=checkpoint_every,
+                               **({"executor": executor} if executor is not None else {}))
         if as_json:
             emit(_synth_json(res, run.path("synth")))
         elif not quiet:
             print_table(_synth_table(res))
-            out.print(f"[dim]{res.seconds:.1f} s in all; {notes.verb(run.path('synth'))} "
-                      f"{run.path('synth')}[/]")
+            out.print(f"[dim]{time.perf_counter() - t0:.1f} s in all; "
+                      f"{notes.verb(run.path('synth'))} {run.path('synth')}[/]")
         _raise_if_failed(res)
+
+
+@contextlib.contextmanager
+def _executor(scheduler: str | None) -> Iterator[Any]:
+    """A ``dask.distributed`` executor on the scheduler at ``scheduler`` (None: none)."""
+    if scheduler is None:
+        yield None
+        return
+    try:
+        from distributed import Client
+    except ImportError:
+        raise InputError("--scheduler needs dask.distributed: pip install "
+                         "'hierltl[dask]'") from None
+    try:
+        client = Client(scheduler, timeout=10)
+    except (OSError, TimeoutError, ValueError) as e:
+        raise InputError(f"--scheduler {scheduler}: cannot connect ({e})") from None
+    try:
+        yield client.get_executor()
+    finally:
+        client.close()
 
 
 @app.command()
