@@ -138,8 +138,9 @@ class StepPartition:
     @classmethod
     def initial(cls, cell: Sequence[int], lo: np.ndarray, hi: np.ndarray,
                 init: np.ndarray, n_inputs: int) -> StepPartition:
-        index = np.array(list(itertools.product(*[range(k) for k in init])), dtype=np.int64)
-        N, n = index.shape
+        n = len(init)  # every index, the last dimension varying fastest
+        index = np.indices(tuple(int(k) for k in init), dtype=np.int64).reshape(n, -1).T.copy()
+        N = len(index)
         level = np.zeros((N, n), dtype=np.int64)
         blo, bhi = _boxes(lo, hi, init, level, index)
         return cls(tuple(int(c) for c in cell), lo, hi, init.copy(), level, index, blo, bhi,

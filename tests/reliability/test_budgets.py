@@ -1,0 +1,216 @@
+"""Synthesis budgets that hold: the time limit inside an iteration and in workers,
+the memory budget (peak RSS), and an iteration budget that scales with the route.
+
+Each test asserts the wall time or the peak memory it promises. The problems are
+written by the tests: ``SLOW`` has a first iteration of more than 10 s (300,000
+symbols per step, 14 inputs), ``HOPELESS`` a disturbance too large to ever solve.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+SLOW = """\
+name: slow
+state:
+  x: {range: [0, 4]}
+  z: {range: [0, 1]}
+input:
+  u: [-1.3, -1.2, -1.1, -1.0, -0.9, -0.8, -0.7, 0.7, 0.8, 0.9, 1.0, 1.1, 1.2, 1.3]
+disturbance:
+  d: [-0.2, 0.2]
+dynamics:
+  x: u + d
+  z: 0
+tau: 1.0
+workspace:
+  dims: [x]
+  cells: [4]
+  regions: {p1: [0], p2: [3]}
+spec:
+  formula: "G F p1 & G F p2"
+  start: p1
+synthesis:
+  valid_set: full
+  routes_per_pair: 1
+  initial_split: {z: SPLIT}
+"""
+
+HOPELESS = """\
+name: hopeless
+state:
+  x: {range: [0, 6]}
+  y: {range: [0, 4]}
+input:
+  u1: [-1, -0.5, 0, 0.5, 1]
+  u2: [-1, -0.5, 0, 0.5, 1]
+disturbance:
+  d1: [-5, 5]
+  d2: [-5, 5]
+dynamics:
+  x: u1 + 0.1*sin(y) + d1
+  y: u2 + d2
+tau: 1.2
+workspace:
+  dims: [x, y]
+  cells: [6, 4]
+  regions: {p1: [0, 0], p2: [5, 3]}
+spec:
+  formula: "G F p2 & G F p1"
+  start: p1
+synthesis:
+  valid_set: full
+  max_iterations: 1000000
+  max_depth: 30
+  routes_per_pair: 1
+"""
+
+#: 1D corridor whose steps need 2 refinements each (quarters of a cell).
+CORRIDOR = """\
+name: corridor
+state:
+  x: {range: [0, CELLS]}
+input:
+  u: [-1.3, -1.2, -1.1, -1.0, -0.9, -0.8, -0.7, 0.7, 0.8, 0.9, 1.0, 1.1, 1.2, 1.3]
+disturbance:
+  d: [-0.2, 0.2]
+dynamics:
+  x: u + d
+tau: 1.0
+workspace:
+  dims: [x]
+  cells: [CELLS]
+  regions: {p1: [0], p2: [LAST]}
+spec:
+  formula: "G F p1 & G F p2"
+  start: p1
+synthesis:
+  valid_set: full
+  routes_per_pair: 1
+"""
+
+CLI = [sys.executable, "-c", "from hierltl_cli.main import main; main()"]
+
+
+def _problem(tmp_path: Path, text: str, name: str = "problem.yaml") -> Path:
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def _plan_and_routes(path: Path):
+    from hierlt.pipeline import plan, route
+    from hierlt.problem import load_problem
+
+    problem = load_problem(path)
+    return problem, route(problem, plan(problem))
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_time_limit_holds_inside_an_iteration(tmp_path: Path, jobs: int) -> None:
+    """Its first iteration alone takes > 10 s (the valid set of 200,000 symbols with 7
+    candidate inputs takes 6 s, then it splits them into 800,000); a 2 s limit stops
+    it inside that batch, in-process and in worker processes (those may take a few
+    seconds to start on a loaded machine, and the parent stops a worker that
+    overruns the limit by GRACE seconds)."""
+    import hierlt
+    from hierlt.synth.parallel import GRACE
+
+    problem, routes = _plan_and_routes(_problem(tmp_path, SLOW.replace("SPLIT", "200000")))
+    assert len(routes.routes) == 2
+    t0 = time.monotonic()
+    res = hierlt.synthesize(problem, routes, jobs=jobs, time_limit=2.0)
+    wall = time.monotonic() - t0
+    assert wall < 2.0 + (3.0 if jobs == 1 else GRACE + 3.0), wall
+    for r in res.routes.values():
+        assert r.status == "time_limit" and not r.success
+        assert r.iterations == 0                    # stopped inside the first iteration
+        assert r.symbols == 3 * 200000              # the partial partition is kept
+        assert r.reach_pairs < 3 * 200000 * 7       # ... and inside its first batch
+
+
+def _run_capped(args: list[str], cwd: Path, cap: int) -> tuple[int, str, str, int]:
+    """Run a command under RLIMIT_AS = cap; (exit code, stdout, stderr, peak RSS bytes)."""
+    def limit() -> None:
+        resource.setrlimit(resource.RLIMIT_AS, (cap, cap))
+
+    out, err = cwd / "stdout", cwd / "stderr"
+    with out.open("wb") as fo, err.open("wb") as fe:
+        proc = subprocess.Popen(args, cwd=cwd, stdout=fo, stderr=fe, preexec_fn=limit)
+        _, status, usage = os.wait4(proc.pid, 0)
+        proc.returncode = os.waitstatus_to_exitcode(status)
+    return proc.returncode, out.read_text(), err.read_text(), usage.ru_maxrss * 1024
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(180)
+def test_max_memory_stops_a_hopeless_route_under_its_budget(tmp_path: Path) -> None:
+    """A 2D toy that can never be solved grows until the memory budget: 300M ends it
+    with status max_memory (exit 1), its peak RSS under 1.5 x the budget. A hard
+    RLIMIT_AS of 3 GiB makes a regression fail here rather than take the machine."""
+    path = _problem(tmp_path, HOPELESS)
+    code, out, err, peak = _run_capped(
+        [*CLI, "--max-memory", "300M", "synthesize", str(path), "--jobs", "1", "--json",
+         "-o", str(tmp_path / "run")], tmp_path, 3 * 2**30)
+    assert code == 1, err
+    routes = json.loads(out)["routes"]
+    assert {r["status"] for r in routes.values()} == {"max_memory"}, routes
+    assert all(r["symbols"] > 1000 for r in routes.values())  # the partial partition is kept
+    assert "max_memory" in err and "--max-memory" in err
+    assert peak < 1.5 * 300 * 2**20, peak
+
+
+def test_max_memory_from_the_library_is_checked_before_a_split(tmp_path: Path) -> None:
+    """The split that would pass the budget is not made: the partition stays small."""
+    from hierlt.synth import Layer3, refine_route
+    from hierlt.synth.refine import rss_bytes
+
+    problem, routes = _plan_and_routes(_problem(tmp_path, HOPELESS))
+    l3 = Layer3(problem)
+    route = next(iter(routes.routes.values()))
+    res = refine_route(l3, route, max_memory=rss_bytes() + 20 * 2**20)
+    assert res.status == "max_memory" and "memory budget" in res.message
+    assert res.symbols * 1300 < 40 * 2**20
+
+
+def _corridor(tmp_path: Path, cells: int):
+    from hierlt.problem import load_problem
+
+    text = CORRIDOR.replace("CELLS", str(cells)).replace("LAST", str(cells - 1))
+    return load_problem(_problem(tmp_path, text))
+
+
+def test_iteration_budget_scales_with_the_route(tmp_path: Path) -> None:
+    """30 steps needing 2 iterations each: the default (4 per step) solves them, a fixed
+    budget of 40 does not."""
+    from hierlt.synth import Layer3, iteration_budget, refine_route
+
+    problem = _corridor(tmp_path, 31)
+    assert problem.synthesis.max_iterations is None
+    assert iteration_budget(problem.synthesis, 30) == 4 * 30
+    l3 = Layer3(problem)
+    route = np.arange(31)[:, None]
+    res = refine_route(l3, route)
+    assert res.success and res.iterations == 60
+    assert refine_route(l3, route, max_iterations=40).status == "max_iterations"
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_a_300_cell_corridor_solves_with_the_default_budget(tmp_path: Path) -> None:
+    """Issue 14: a 300-step route needing 600 iterations (the old default was 500)."""
+    from hierlt.synth import Layer3, refine_route
+
+    problem = _corridor(tmp_path, 301)
+    res = refine_route(Layer3(problem), np.arange(301)[:, None])
+    assert res.success and res.iterations > 500
