@@ -16,7 +16,16 @@ from .certificate import Certificate, certify
 from .coverage import TOUCH, Coverage, SummedArea, tube_admissible
 from .parallel import SynthesisResult, route_from_tree, route_name, route_tree, synthesize_routes
 from .partition import PendingCache, StepController, StepPartition, step_box
-from .refine import Layer3, Progress, RefinerState, RouteResult, make_reach, refine_route
+from .refine import (
+    Layer3,
+    Progress,
+    RefinerState,
+    RouteResult,
+    iteration_budget,
+    make_reach,
+    refine_route,
+    rss_bytes,
+)
 
 __all__ = [
     "Layer3",
@@ -27,6 +36,8 @@ __all__ = [
     "Progress",
     "RefinerState",
     "refine_route",
+    "iteration_budget",
+    "rss_bytes",
     "Coverage",
     "SummedArea",
     "TOUCH",
