@@ -186,8 +186,9 @@ def _worth_trying(failed: RouteResult, cells: np.ndarray) -> bool:
 
     After a geometric failure (``max_depth``) every alternative may. After a
     budget ran out (``max_iterations``, ``max_symbols``), one of the same length
-    is not tried (the same budget on as many steps); a shorter or longer one is. ``time_limit`` and ``max_memory``
-    end the pair: the deadline and the memory are the same for every route.
+    is not tried (the same budget on as many steps); a shorter or longer one is.
+    ``time_limit`` and ``max_memory`` end the pair: the deadline and the memory
+    are the same for every route.
     """
     if failed.status not in BUDGET_STATUSES:
         return True
