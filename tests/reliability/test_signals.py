@@ -1,7 +1,7 @@
 """Workers die with their parent: ``hierltl synthesize --jobs 2`` on a problem with two
 long routes is killed (kill -9), terminated (SIGTERM) or interrupted (SIGINT)
-mid-run (``HOPELESS``, under a 1G memory budget); every process it started is gone within a few seconds, and no checkpoint
-is written after the signal.
+mid-run (``HOPELESS``, under a 1G memory budget); every process it started is gone
+within a few seconds, and no checkpoint is written after the signal.
 
 The descendants are read from ``/proc`` while the run is alive (after kill -9 they
 are re-parented, so they must be known before).
@@ -17,7 +17,6 @@ import time
 from pathlib import Path
 
 import pytest
-
 from test_budgets import HOPELESS  # the same directory (rootdir-relative imports)
 
 CLI = [sys.executable, "-c", "from hierltl_cli.main import main; main()"]
@@ -62,8 +61,8 @@ def test_workers_die_with_their_parent(tmp_path: Path, sig: int) -> None:
     path = tmp_path / "hopeless.yaml"  # two routes that never end before the memory budget
     path.write_text(HOPELESS)
     out = tmp_path / "run"
-    proc = subprocess.Popen([*CLI, "--max-memory", "1G", "synthesize", str(path), "--jobs", "2", "-q", "-o", str(out),
-                             "--checkpoint-every", "0.5", "--progress"],
+    proc = subprocess.Popen([*CLI, "--max-memory", "1G", "synthesize", str(path), "--jobs", "2",
+                             "-q", "-o", str(out), "--checkpoint-every", "0.5", "--progress"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
         kids: set[int] = set()
