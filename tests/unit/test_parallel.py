@@ -1,0 +1,127 @@
+"""All routes in parallel (hierlt.synth.parallel): plan revision that skips what cannot
+do better and computes alternatives lazily, a clear error for a script without the
+``__main__`` guard, and progress through a dask.distributed executor."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hierlt.synth.parallel import _worth_trying
+from hierlt.synth.refine import RouteResult
+
+CORRIDOR = """\
+name: corridor
+state:
+  x: {range: [0, 5]}
+input:
+  u: [-1.3, -1.2, -1.1, -1.0, -0.9, -0.8, -0.7, 0.7, 0.8, 0.9, 1.0, 1.1, 1.2, 1.3]
+disturbance:
+  d: [-0.2, 0.2]
+dynamics:
+  x: u + d
+tau: 1.0
+workspace:
+  dims: [x]
+  cells: [5]
+  regions: {p1: [0], p2: [4]}
+spec:
+  formula: "G F p1 & G F p2"
+  start: p1
+synthesis:
+  valid_set: full
+"""
+
+
+@pytest.fixture
+def corridor(tmp_path: Path):
+    from hierlt.pipeline import plan, route
+    from hierlt.problem import load_problem
+
+    path = tmp_path / "corridor.yaml"
+    path.write_text(CORRIDOR)
+    problem = load_problem(path)
+    return path, problem, route(problem, plan(problem))
+
+
+def _failed(status: str, cells: int) -> RouteResult:
+    return RouteResult(np.zeros((cells, 1), dtype=np.int64), [], False, status, "", 0, 0, 0.0)
+
+
+@pytest.mark.parametrize("status, length, tried", [
+    ("max_depth", 5, True),          # a geometric failure: any alternative may do better
+    ("max_iterations", 5, False),    # the same budget on as many steps
+    ("max_symbols", 5, False),
+    ("max_iterations", 4, True),     # a shorter route
+    ("max_iterations", 7, True),     # a longer one (its per-step budget is larger)
+    ("time_limit", 4, False),        # the deadline and the memory are shared
+    ("max_memory", 7, False),
+])
+def test_plan_revision_skips_alternatives_that_cannot_do_better(status, length, tried):
+    assert _worth_trying(_failed(status, 5), np.zeros((length, 1))) is tried
+
+
+def test_alternatives_are_computed_only_when_a_route_fails(corridor):
+    from hierlt.synth import synthesize_routes
+
+    _, problem, routes = corridor
+    asked: list[str] = []
+
+    def alternatives(name: str):
+        asked.append(name)
+        return iter(())
+
+    res = synthesize_routes(problem, routes.routes, jobs=1, alternatives=alternatives)
+    assert res.success and asked == []
+    tight = problem.with_changes("synthesis", max_iterations=1)
+    res = synthesize_routes(tight, routes.routes, jobs=1, alternatives=alternatives)
+    assert not res.success and sorted(asked) == sorted(routes.routes)
+
+
+UNGUARDED = """\
+import hierlt
+from hierlt.pipeline import plan, route
+
+problem = hierlt.load_problem(PATH)
+routes = route(problem, plan(problem))
+hierlt.synthesize(problem, routes, jobs=2)
+print("done")
+"""
+
+
+@pytest.mark.slow  # 20 s: every worker re-imports hierlt
+@pytest.mark.timeout(120)
+def test_a_script_without_the_main_guard_gets_a_clear_error(corridor, tmp_path: Path):
+    """Issue 10: under the spawn start method every worker re-imports the script, which
+    calls synthesize again: a HierltError that names the guard, not BrokenProcessPool."""
+    path, _, _ = corridor
+    script = tmp_path / "unguarded.py"
+    script.write_text(UNGUARDED.replace("PATH", repr(str(path))))
+    proc = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
+                          timeout=110, cwd=tmp_path)
+    assert proc.returncode != 0 and "done" not in proc.stdout
+    last = proc.stderr.strip().splitlines()[-1]
+    assert last.startswith("hierlt.errors.HierltError") and 'if __name__ == "__main__":' in last
+    assert "BrokenProcessPool" not in last
+
+
+@pytest.mark.timeout(180)
+def test_progress_and_results_through_a_dask_local_cluster(corridor):
+    """The routes run on a real distributed.LocalCluster; progress reaches the caller
+    through the Manager queue."""
+    distributed = pytest.importorskip("distributed")
+    from hierlt.synth import synthesize_routes
+
+    _, problem, routes = corridor
+    seen: list[str] = []
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster, \
+            distributed.Client(cluster) as client:
+        res = synthesize_routes(problem, routes.routes, executor=client.get_executor(),
+                                progress=lambda name, p: seen.append(name))
+    assert res.success and set(res.certificates) == set(routes.routes)
+    assert set(seen) == set(routes.routes)
