@@ -173,14 +173,16 @@ def test_max_memory_stops_a_hopeless_route_under_its_budget(tmp_path: Path) -> N
 def test_max_memory_from_the_library_is_checked_before_a_split(tmp_path: Path) -> None:
     """The split that would pass the budget is not made: the partition stays small."""
     from hierlt.synth import Layer3, refine_route
-    from hierlt.synth.refine import rss_bytes
+    from hierlt.synth.refine import pending_bytes, rss_bytes, symbol_bytes
 
     problem, routes = _plan_and_routes(_problem(tmp_path, HOPELESS))
     l3 = Layer3(problem)
     route = next(iter(routes.routes.values()))
-    res = refine_route(l3, route, max_memory=rss_bytes() + 20 * 2**20)
+    extra = 20 * 2**20
+    res = refine_route(l3, route, max_memory=rss_bytes() + extra)
     assert res.status == "max_memory" and "memory budget" in res.message
-    assert res.symbols * 1300 < 40 * 2**20
+    per = symbol_bytes(2) + pending_bytes(2, 25)   # every symbol of a hopeless route is pending
+    assert res.symbols * per <= extra, res.symbols * per / extra
 
 
 def _corridor(tmp_path: Path, cells: int):
