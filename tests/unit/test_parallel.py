@@ -125,3 +125,22 @@ def test_progress_and_results_through_a_dask_local_cluster(corridor):
                                 progress=lambda name, p: seen.append(name))
     assert res.success and set(res.certificates) == set(routes.routes)
     assert set(seen) == set(routes.routes)
+
+
+@pytest.mark.slow  # 20 to 30 s: a cluster and a CLI process
+@pytest.mark.timeout(240)
+def test_cli_scheduler_runs_on_a_dask_cluster(corridor, tmp_path: Path):
+    """``hierltl synthesize --scheduler ADDRESS`` on a real LocalCluster."""
+    import json
+
+    distributed = pytest.importorskip("distributed")
+    path, _, routes = corridor
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster:
+        proc = subprocess.run(
+            [sys.executable, "-c", "from hierltl_cli.main import main; main()", "synthesize",
+             str(path), "--scheduler", cluster.scheduler_address, "--json", "-o",
+             str(tmp_path / "run")], capture_output=True, text=True, timeout=200)
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert out["success"] and set(out["routes"]) == set(routes.routes)
