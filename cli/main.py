@@ -298,13 +298,14 @@ def _progress_display(quiet: bool, force: bool) -> tuple[Any, Callable[..., None
 
 def _synth_table(res: Any) -> Table:
     t = Table(title="Layer 3: abstraction refinement", box=None)
-    for col in ("route", "status", "iterations", "symbols", "valid", "reach pairs", "seconds",
-                "certificate"):
+    for col in ("route", "status", "iterations", "symbols", "valid", "reach pairs", "margin",
+                "seconds", "certificate"):
         t.add_column(col, justify="right" if col not in ("route", "status") else "left")
     for name, r in res.routes.items():
         cert = res.certificates.get(name)
         t.add_row(name, r.status, str(r.iterations), f"{r.symbols:,}", f"{r.valid_symbols:,}",
-                  f"{r.reach_pairs:,}", f"{r.seconds:.1f}",
+                  f"{r.reach_pairs:,}", f"{r.margin:.4g}" if r.margin == r.margin else "-",
+                  f"{r.seconds:.1f}",
                   "ok" if cert and cert.ok else ("FAILED" if cert else "-"))
     return t
 
@@ -316,6 +317,7 @@ def _synth_json(res: Any, path: Path) -> dict[str, Any]:
                               "valid_symbols": r.valid_symbols, "reach_pairs": r.reach_pairs,
                               "seconds": r.seconds, "cells": r.route.tolist(),
                               "empty_steps": list(r.empty_steps),
+                              "margin": r.margin if r.margin == r.margin else None,
                               "certificate": (res.certificates[name].ok
                                               if name in res.certificates else None)}
                        for name, r in res.routes.items()}}

@@ -109,7 +109,7 @@ _SYMBOLS = {"level": Data("i", ("N", "n"), min=0, max=62), "index": Data("i", ("
             "depth": Data("i", ("N",), min=0), "valid": Data("b", ("N",)),
             "control": Data("i", ("N",), min=-1, max="M-1")}
 define("hierlt.synth.step", "1.0", Layout(
-    attrs={"cell": Attr("list", length="w")},
+    attrs={"cell": Attr("list", length="w"), "margin": Attr("float", optional=True)},
     datasets={"lower": Data("f", ("N", "n"), finite=True),
               "upper": Data("f", ("N", "n"), finite=True), **_SYMBOLS},
     local=("N",), checks=(_lower_le_upper, _controls_valid)))

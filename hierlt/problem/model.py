@@ -198,6 +198,10 @@ class SynthesisConfig:
     intersample: bool = False
     max_depth: int = 10
     max_symbols: int = 2_000_000
+    #: Per workspace dimension: how far inside the valid places a reach box must lie.
+    margin: tuple[tuple[str, float], ...] = ()
+    #: Per state variable: bound of the error of the measured state.
+    measurement_error: tuple[tuple[str, float], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -207,6 +211,8 @@ class SimulationConfig:
     seed: int = field(default=0, metadata={"minimum": 0})
     cycles: int = 2
     runs: int = 100
+    #: Per state variable: the measured state is drawn uniformly within this of the true one.
+    measurement_noise: tuple[tuple[str, float], ...] = ()
 
 
 #: Option section name -> its dataclass (every field has a default).

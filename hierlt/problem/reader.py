@@ -185,11 +185,28 @@ def _synthesis(r: Reader, raw: Any, names: Mapping[str, Sequence[str]],
                                          f"by workspace.cells")
         return tuple((k, integer(r, (*path, k), v)) for k, v in value.items())
 
+    def margin(path: tuple[Any, ...], value: Any) -> tuple[tuple[str, float], ...]:
+        if not isinstance(value, dict):  # one number for every workspace dimension
+            value = {d: value for d in dims}
+        return _bounds(r, path, value, dims)
+
     return read_options(r, "synthesis", raw, {
         "initial_split": initial_split,
         "reorient_input": lambda p, v: _values(r, p, v, names["input"]),
         "reorient_disturbance": lambda p, v: _values(r, p, v, names["disturbance"]),
+        "margin": margin,
+        "measurement_error": lambda p, v: _bounds(r, p, v, names["state"]),
     })
+
+
+def _bounds(r: Reader, path: tuple[Any, ...], raw: Any,
+            names: Sequence[str]) -> tuple[tuple[str, float], ...]:
+    """A mapping of some of ``names`` to numbers >= 0."""
+    out = _values(r, path, raw, names)
+    for k, v in out:
+        if v < 0:
+            raise r.fail((*path, k), f"expected a value >= 0, got {v:g}")
+    return out
 
 
 # ---------------------------------------------------------------------------
@@ -334,7 +351,8 @@ def parse_problem(text: str, *, file: str | None = None,
     spec = _spec(r, raw["spec"], workspace.region_names)
     routing = read_options(r, "routing", raw.get("routing"), {})
     synthesis = _synthesis(r, raw.get("synthesis"), names, workspace.dims)
-    simulation = read_options(r, "simulation", raw.get("simulation"), {})
+    simulation = read_options(r, "simulation", raw.get("simulation"), {
+        "measurement_noise": lambda p, v: _bounds(r, p, v, names["state"])})
     split = dict(synthesis.initial_split)
     estimate, part = memory_estimate(
         workspace.cells, len(workspace.obstacles), [len(v) for _, v in inputs], len(state),

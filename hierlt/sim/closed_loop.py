@@ -64,8 +64,9 @@ class _Loop:
         The mission, one leg per route driven.
     substeps : int
         RK4 substeps per sampling period.
-    max_reorient : float
-        Longest re-orientation before it counts as failed.
+    max_reorient : float or None
+        Longest re-orientation before it counts as failed (None: the bound of
+        :func:`hierlt.synth.rotation.rotation_bound` plus one integration step).
     prefix_steps, loop_steps, cycles : int
         The lasso of the observed word: samples of the prefix part and of one
         suffix cycle, and the number of cycles.
@@ -73,7 +74,8 @@ class _Loop:
         The plan's word (prefix letters, one cycle of loop letters).
     """
 
-    def __init__(self, problem: Problem, legs: list[_Leg], substeps: int, max_reorient: float,
+    def __init__(self, problem: Problem, legs: list[_Leg], substeps: int,
+                 max_reorient: float | None,
                  *, prefix_steps: int, loop_steps: int, cycles: int, planned: _Word) -> None:
         from ..dynamics import Dynamics
 
@@ -102,6 +104,14 @@ class _Loop:
         for name, value in cfg.reorient_input:
             cand &= np.isclose(self.inputs[:, names.index(name)], value)
         self.rot_inputs = np.flatnonzero(cand)
+        from ..synth.refine import pads
+        from ..synth.rotation import rotation_bound
+
+        self.rotation = rotation_bound(problem) if self.projection and len(self.other) and \
+            len(self.rot_inputs) else None
+        if self.rotation is not None:  # the fastest input each way: the duration bound holds
+            self.rot_inputs = self.rotation.inputs
+        self.noise = pads(problem, problem.simulation.measurement_noise)
         dnames = list(problem.disturbance_names)
         self.d_fix = np.zeros(len(dnames), dtype=bool)
         self.d_val = np.zeros(len(dnames))
@@ -111,6 +121,9 @@ class _Loop:
         self._cols: dict[int, tuple[Any, np.ndarray, np.ndarray, np.ndarray]] = {}
         self.prefix_steps, self.loop_steps, self.cycles = prefix_steps, loop_steps, cycles
         self.planned = planned
+        if max_reorient is None:  # the proven duration, plus one integration step
+            self.max_reorient = (self.rotation.duration + self.h if self.rotation is not None
+                                 else 10 * problem.tau)
         if self.projection and len(self.other) and len(self.rot_inputs) == 0:
             raise InputError("synthesis.reorient.input matches no input of U_a; the "
                              "re-orientation needs one")
@@ -141,6 +154,20 @@ class _Loop:
         a[..., p] = np.mod(a[..., p] + P / 2, P) - P / 2
         return a
 
+    def measured(self, z: np.ndarray, rows: np.ndarray, noise_gens: list[np.random.Generator],
+                 step_lo: np.ndarray, step_hi: np.ndarray) -> np.ndarray:
+        """What the controller sees of runs ``rows``: ``z`` plus uniform noise within
+        ``simulation.measurement_noise``, clipped to the step's box along the bounded
+        dimensions (the true state is known to lie there), shape (len(rows), n)."""
+        zm = z[rows].copy()
+        if not self.noise.any():
+            return zm
+        for i, b in enumerate(np.asarray(rows).tolist()):
+            zm[i] += self.noise * (2 * noise_gens[b].random(self.n) - 1)
+        b = ~self.periodic
+        zm[:, b] = np.clip(zm[:, b], step_lo[b], step_hi[b])
+        return self.wrap(zm)
+
     # -- symbols ----------------------------------------------------------------
     def _columns(self, step: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """A step's symbol bounds as contiguous columns (n, N) and its closed-box tolerance (n,)."""
@@ -150,6 +177,11 @@ class _Loop:
             self._cols[key] = (step, np.ascontiguousarray(step.lower.T),
                                np.ascontiguousarray(step.upper.T), tol)
         return self._cols[key][1:]
+
+    def _valid_at(self, step: Any, z: np.ndarray) -> bool:
+        """True if some valid symbol of ``step`` contains ``z`` (n,)."""
+        inside = self._inside(step, z)
+        return bool(step.valid[inside].any())
 
     def _tol(self, step: Any) -> np.ndarray:
         return self._columns(step)[2]
@@ -173,9 +205,13 @@ class _Loop:
         B, n = len(run_ids), self.n
         gens = [np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(int(r),)))
                 for r in run_ids]
+        self.noise_gens = [np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(
+            int(r), 1))) for r in run_ids]
         first = self.legs[0].route[0]
         z = np.empty((B, n))
         box_lo, box_hi = step_box(self.problem, first)
+        if self.rotation is not None:  # start where the first rotation's drift stays in the cell
+            box_lo, box_hi = box_lo + self.rotation.drift, box_hi - self.rotation.drift
         for b, g in enumerate(gens):
             z[b] = initial[b] if initial is not None else box_lo + (box_hi - box_lo) * g.random(n)
         z = self.wrap(z)
@@ -217,10 +253,15 @@ class _Loop:
         for li, leg in enumerate(self.legs):
             for k, step in enumerate(leg.steps):
                 measure(j, li, k)
-                ctrl, rot = self._lookup(step, z, alive, violate, li, k)
+                slo, shi = step_box(self.problem, leg.route[k])
+                zm = z.copy()
+                live = np.flatnonzero(alive)
+                zm[live] = self.measured(z, live, self.noise_gens, slo, shi)
+                self._box = (slo, shi)
+                ctrl, rot = self._lookup(step, zm, alive, violate, li, k)
                 acc.contact[:] = False
                 if rot:
-                    self._reorient(rot, step, z, t, ctrl, gens, acc, j, li, k, violate)
+                    self._reorient(rot, step, z, zm, t, ctrl, gens, acc, j, li, k, violate)
                 act = np.flatnonzero(alive & (ctrl >= 0))
                 controls[act, j] = ctrl[act]
                 if len(act):
@@ -387,10 +428,10 @@ class _Loop:
         return np.array(runs), np.array(target), np.array(aim), np.array(uidx), over
 
     def _reorient(self, rot: list[tuple[int, np.ndarray]], step: Any, z: np.ndarray,
-                  t: np.ndarray, ctrl: np.ndarray, gens: list[np.random.Generator], acc: _Acc,
+                  zm: np.ndarray, t: np.ndarray, ctrl: np.ndarray, gens: list[np.random.Generator], acc: _Acc,
                   j: int, li: int, k: int, violate: Callable[..., None]) -> None:
         o = self.other
-        aimed = self._aim_all(rot, step, z, lambda b: violate(
+        aimed = self._aim_all(rot, step, zm, lambda b: violate(
             b, "reorient_failed", li, k, "cannot be re-oriented toward a valid symbol with the "
                                          "re-orientation inputs"))
         if aimed is None:
@@ -424,10 +465,16 @@ class _Loop:
                 z1[c] = zc
                 step_t[c] = s_hi
                 entered[c] = ((zc >= lo[c] - tol) & (zc <= hi[c] + tol)).all(axis=1)
+            if self.noise.any():  # the controller sees only the measured state
+                zm[bs] = self.measured(z1, np.arange(len(bs)), [self.noise_gens[b] for b in bs],
+                                       *self._box)
+                entered = np.array([self._valid_at(step, zm[b]) for b in bs.tolist()])
             tnew = t[bs] + step_t
             seg = np.stack([z0, z1])
             acc.contact[bs] |= self._dense_check(seg)
             z[bs], t[bs] = z1, tnew
+            if not self.noise.any():
+                zm[bs] = z1
             for r, i in enumerate(ia.tolist()):
                 pts[i].append(z1[r])
                 tms[i].append(float(tnew[r]))
@@ -438,7 +485,7 @@ class _Loop:
             for r in np.flatnonzero(crossed & ~entered).tolist():  # drifted off: aim again
                 i = int(ia[r])
                 b = int(runs_a[i])
-                a = self._aim(z[b], step, over[b])
+                a = self._aim(zm[b], step, over[b])
                 if a is None:
                     active[i] = False
                 else:
@@ -452,7 +499,7 @@ class _Loop:
                         f"did not reach a valid symbol within {self.max_reorient:g} s of rotation "
                         f"(started at {_fmt_state(start_z[i], self.problem.state_names)})")
                 continue
-            good = self._inside(step, z[b])
+            good = self._inside(step, zm[b])
             good = good[step.valid[good]]
             if len(good) == 0:  # cannot happen: the target is valid and contains z
                 violate(b, "reorient_failed", li, k, "ended the rotation in no valid symbol")

@@ -33,7 +33,7 @@ def _mission(plan: Any, cycles: int) -> tuple[list[str], int]:
 
 
 def _options(problem: Problem, runs: Any, seed: Any, cycles: Any, batch: Any, dense_dt: Any,
-             max_reorient: Any, initial: Any) -> tuple[Any, Any, Any, int, float, Any]:
+             max_reorient: Any, initial: Any) -> tuple[Any, Any, Any, int, float | None, Any]:
     """Check the options of :func:`simulate`, with the problem's defaults.
 
     Returns ``(runs, seed, cycles, substeps, max_reorient, initial)``,
@@ -53,8 +53,8 @@ def _options(problem: Problem, runs: Any, seed: Any, cycles: Any, batch: Any, de
     if not (isinstance(dense_dt, int | float) and math.isfinite(dense_dt) and 0 < dense_dt <= tau):
         raise InputError(f"dense_dt must be in (0, tau = {tau:g}], got {dense_dt!r}")
     substeps = max(1, math.ceil(tau / dense_dt - 1e-9))
-    max_reorient = 10 * tau if max_reorient is None else float(max_reorient)
-    if not (math.isfinite(max_reorient) and max_reorient > 0):
+    if max_reorient is not None and not (isinstance(max_reorient, int | float) and math.isfinite(
+            max_reorient) and max_reorient > 0):
         raise InputError(f"max_reorient must be > 0, got {max_reorient!r}")
     n = len(problem.state)
     if initial is not None:
@@ -140,6 +140,7 @@ def simulate(problem: Problem, plan: Any, routes: Any, synth: Any, *, runs: int 
              seed: int | None = None, cycles: int | None = None,
              initial: np.ndarray | None = None, dense_dt: float | None = None,
              max_reorient: float | None = None, batch: int = 64,
+             measurement_noise: dict[str, float] | None = None,
              progress: Callable[[int, int], None] | None = None) -> SimulationResult:
     """Simulate the closed loop of the true system along the plan's lasso.
 
@@ -165,7 +166,12 @@ def simulate(problem: Problem, plan: Any, routes: Any, synth: Any, *, runs: int 
         Integration step and resolution of the intersample check (default
         ``tau / 100``; rounded down so that ``tau`` is a whole number of steps).
     max_reorient : float, optional
-        Longest re-orientation before it counts as failed (default ``10 * tau``).
+        Longest re-orientation before it counts as failed (default: the proven
+        bound of :func:`hierlt.synth.rotation.rotation_bound`, half a turn at the
+        slowest guaranteed rate, plus one integration step).
+    measurement_noise : mapping of str to float, optional
+        Overrides ``simulation.measurement_noise``: the controller sees the
+        state plus uniform noise within this bound per state variable.
     batch : int
         Runs integrated together (results do not depend on it).
     progress : callable, optional
@@ -184,6 +190,14 @@ def simulate(problem: Problem, plan: Any, routes: Any, synth: Any, *, runs: int 
     """
     t0 = time.perf_counter()
     plan = getattr(plan, "plan", plan)
+    if measurement_noise is not None:
+        bad = [k for k, v in measurement_noise.items() if k not in problem.state_names
+               or not (isinstance(v, int | float) and math.isfinite(v) and v >= 0)]
+        if bad:
+            raise InputError(f"measurement_noise: {bad[0]!r} is not a state variable with a "
+                             f"bound >= 0")
+        problem = problem.with_changes("simulation", measurement_noise=tuple(
+            (k, float(v)) for k, v in measurement_noise.items()))
     runs, seed, cycles, substeps, max_reorient, initial = _options(
         problem, runs, seed, cycles, batch, dense_dt, max_reorient, initial)
     tau = problem.tau
@@ -221,7 +235,7 @@ def simulate(problem: Problem, plan: Any, routes: Any, synth: Any, *, runs: int 
 
 
 def _loop(problem: Problem, plan: Any, synth: Any, legs: list[_Leg], substeps: int,
-          max_reorient: float, prefix_legs: int, cycles: int) -> _Loop:
+          max_reorient: float | None, prefix_legs: int, cycles: int) -> _Loop:
     """The closed loop of the mission, with the plan's word for the ``word_differs`` count."""
     from ..planning import observed_word
 

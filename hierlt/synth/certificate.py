@@ -190,5 +190,62 @@ def certify(problem: Problem, route: np.ndarray, steps: Sequence[StepController]
             return Certificate(False, checked, int((~ok).sum()),
                                f"step {k}, symbol {bad}: the reach box of its input leaves the "
                                f"valid set of the next cell", (k, bad))
+    robust = _robustness_failure(problem, route, steps, reach)
+    if robust is not None:
+        return Certificate(False, checked, 1, robust[1], robust[0])
+    recorded = [s.margin for s in steps if np.isfinite(s.margin)]
+    shown = f"; smallest margin {min(recorded):.4g} checked" if recorded else ""
     return Certificate(True, checked, 0, f"{checked} transitions re-checked, all inside the "
-                                         f"valid sets")
+                                         f"valid sets{shown}")
+
+
+def _robustness_failure(problem: Problem, route: np.ndarray, steps: Sequence[StepController],
+                        reach: Any) -> tuple[tuple[int, int], str] | None:
+    """Re-check ``synthesis.margin``, ``measurement_error``, the re-orientation drift and the
+    margins recorded per step; the first failure ((step, symbol), message) or None.
+
+    Every valid symbol, grown by the measurement error within its step's box, is
+    re-reached with its input; the reach box grown by the margin, the drift and the
+    recorded margin beyond the required one must lie in the next cell, and grown by the
+    measurement error as well it must meet only valid places there.
+    """
+    from .refine import pads
+    from .rotation import rotation_bound
+
+    margin = pads(problem, problem.synthesis.margin)
+    error = pads(problem, problem.synthesis.measurement_error)
+    rot = rotation_bound(problem)
+    drift = rot.drift if rot is not None else np.zeros(len(margin))
+    recorded = [s.margin for s in steps]
+    if not (margin.any() or error.any() or drift.any() or np.isfinite(recorded).any()):
+        return None
+    ws = np.zeros(len(margin), dtype=bool)
+    ws[list(problem.workspace.axes)] = True
+    base = margin[ws].min()
+    bounded = ~problem.periodic
+    dims = list(problem.workspace.axes) if problem.synthesis.valid_set == "projection" else \
+        list(range(len(problem.state)))
+    for k, step in enumerate(steps):
+        valid = np.flatnonzero(step.valid)
+        box = step_box(problem, route[k])
+        lo = np.where(bounded, np.maximum(step.lower[valid] - error, box[0]),
+                      step.lower[valid] - error)
+        hi = np.where(bounded, np.minimum(step.upper[valid] + error, box[1]),
+                      step.upper[valid] + error)
+        rlo, rhi = reach.reach(lo, hi, problem.input_values[step.control[valid]])
+        extra = max(recorded[k] - base, 0.0) * (1 - 1e-9) if np.isfinite(recorded[k]) else 0.0
+        cell = margin + drift + extra * ws
+        tbox = step_box(problem, route[k + 1])
+        ok = ((rlo - cell)[:, bounded] >= tbox[0][bounded]).all(axis=1) & \
+             ((rhi + cell)[:, bounded] <= tbox[1][bounded]).all(axis=1)
+        if k + 1 < len(steps):
+            cov = _FloatCoverage(steps[k + 1], dims, periodic=problem.periodic, box=tbox)
+            for i in np.flatnonzero(ok):
+                ok[i] = cov.covers(rlo[i] - cell - error, rhi[i] + cell + error)
+        if not ok.all():
+            bad = int(valid[np.flatnonzero(~ok)[0]])
+            return (k, bad), (f"step {k}, symbol {bad}: the reach box of its input, grown by "
+                              f"the margin, measurement error and re-orientation drift, leaves "
+                              f"the valid set of the next cell (recorded margin "
+                              f"{recorded[k]:.4g})")
+    return None

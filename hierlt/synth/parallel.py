@@ -83,7 +83,8 @@ def route_tree(r: RouteResult, cert: Certificate | None) -> dict[str, Any]:
                                   "index": s.index.astype(np.int64),
                                   "depth": s.depth.astype(np.int16),
                                   "valid": s.valid.astype(np.bool_),
-                                  "control": s.control.astype(np.int32)}
+                                  "control": s.control.astype(np.int32),
+                                  "margin": float(s.margin)}
                      for k, s in enumerate(r.steps)}},
     }
 
@@ -97,7 +98,8 @@ def route_from_tree(g: Mapping[str, Any]) -> tuple[RouteResult, Certificate | No
             tuple(int(c) for c in s["cell"]), np.asarray(s["lower"], float),
             np.asarray(s["upper"], float), np.asarray(s["level"], np.int64),
             np.asarray(s["index"], np.int64), np.asarray(s["depth"], np.int64),
-            np.asarray(s["valid"], bool), np.asarray(s["control"], np.int64)))
+            np.asarray(s["valid"], bool), np.asarray(s["control"], np.int64),
+            float(s.get("margin", float("nan")))))
     res = RouteResult(np.asarray(g["route"], np.int64), steps, bool(g["success"]),
                       str(g["status"]), str(g["message"]), int(g["iterations"]),
                       int(g["reach_pairs"]), float(g["seconds"]),

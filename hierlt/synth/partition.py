@@ -218,6 +218,9 @@ class StepController:
     valid : ndarray of bool, shape (N,)
     control : ndarray of int, shape (N,)
         Index into U_a, -1 where invalid.
+    margin : float
+        The smallest margin achieved by the reach boxes of the valid symbols
+        (see ``synthesis.margin``; NaN: not recorded or no valid symbol).
     """
 
     cell: tuple[int, ...]
@@ -228,13 +231,14 @@ class StepController:
     depth: np.ndarray
     valid: np.ndarray
     control: np.ndarray
+    margin: float = float("nan")
 
     @property
     def size(self) -> int:
         return len(self.valid)
 
     @classmethod
-    def of(cls, step: StepPartition) -> StepController:
+    def of(cls, step: StepPartition, margin: float = float("nan")) -> StepController:
         return cls(step.cell, step.lower, step.upper, step.level, step.index, step.depth,
-                   step.valid, step.control)
+                   step.valid, step.control, margin)
 

@@ -43,6 +43,7 @@ from ..errors import InputError
 from ..problem import Problem
 from .coverage import Coverage, tube_admissible
 from .partition import PendingCache, StepController, StepPartition, _boxes, step_box
+from .rotation import rotation_bound
 
 __all__ = [
     "Layer3",
@@ -51,6 +52,7 @@ __all__ = [
     "RefinerState",
     "refine_route",
     "make_reach",
+    "pads",
 ]
 
 log = logging.getLogger(__name__)
@@ -104,6 +106,26 @@ class Layer3:
         #: Dynamics for the point prefilter (None: compute every reach box).
         self.dynamics = getattr(self.reach, "dynamics", None)
         self.d_mid = (problem.d_lower + problem.d_upper) / 2
+        self.bounded = ~self.periodic
+        #: Robustness pads, shape (n,): the margin (workspace dimensions), the drift of a
+        #: re-orientation (projection mode, see :mod:`hierlt.synth.rotation`) and the
+        #: measurement error. A reach box padded by ``cell_pad`` must lie in the next cell,
+        #: padded by ``cover_pad`` it must meet only valid places there.
+        self.margin = pads(problem, cfg.margin)
+        self.error = pads(problem, cfg.measurement_error)
+        self.rotation = rotation_bound(problem)
+        drift = self.rotation.drift if self.rotation is not None else np.zeros(self.n)
+        self.cell_pad = self.margin + drift
+        self.cover_pad = self.cell_pad + self.error
+
+
+def pads(problem: Problem, values: tuple[tuple[str, float], ...]) -> np.ndarray:
+    """A per-variable option (``synthesis.margin``, ``measurement_error``) as an array (n,)."""
+    out = np.zeros(len(problem.state))
+    names = list(problem.state_names)
+    for name, v in values:
+        out[names.index(name)] = v
+    return out
 
 
 def make_reach(problem: Problem) -> Any:
@@ -163,6 +185,12 @@ class RouteResult:
     @property
     def valid_symbols(self) -> int:
         return sum(int(s.valid.sum()) for s in self.steps)
+
+    @property
+    def margin(self) -> float:
+        """The smallest margin achieved over the steps (NaN when not recorded)."""
+        m = [s.margin for s in self.steps if np.isfinite(s.margin)]
+        return float(min(m)) if m else float("nan")
 
 
 @dataclass(frozen=True)
@@ -242,7 +270,7 @@ class _Refiner:
         """Fill the reach cache of pending rows ``rows`` for inputs ``m`` (one each)."""
         ids = step.cache.ids[rows]
         u = self.l3.inputs[m]
-        lo, hi = step.lower[ids], step.upper[ids]
+        lo, hi = self.inflated(step, step.lower[ids], step.upper[ids])
         if self.l3.config.intersample:
             rlo, rhi, tlo, thi = self.l3.reach.reach_with_tube(lo, hi, u)
             step.cache.ok[m, rows] = tube_admissible(self.l3.problem, tlo, thi)
@@ -251,6 +279,17 @@ class _Refiner:
         step.cache.lo[m, rows], step.cache.hi[m, rows] = rlo, rhi
         step.cache.have[m, rows] = True
         self.reach_pairs += len(rows)
+
+    def inflated(self, step: StepPartition, lo: np.ndarray, hi: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray]:
+        """Symbols (K, n) grown by the measurement error, within the step's box along the
+        bounded dimensions (the true state is known to be in the box)."""
+        e = self.l3.error
+        if not e.any():
+            return lo, hi
+        b = self.l3.bounded
+        return (np.where(b, np.maximum(lo - e, step.box_lower), lo - e),
+                np.where(b, np.minimum(hi + e, step.box_upper), hi + e))
 
     def _centre_successors(self, step: StepPartition, rows: np.ndarray) -> np.ndarray:
         """Nominal successors of the centres of pending rows under every input, (M, K, n)."""
@@ -272,27 +311,39 @@ class _Refiner:
         return self.target_ok(k, pts - e, pts + e)
 
     def _clearance(self, k: int, rlo: np.ndarray, rhi: np.ndarray) -> np.ndarray:
-        """Clearance of reach boxes (K, n) inside the next cell: the smallest margin to its
-        facets over the workspace dimensions, relative to the cell size, shape (K,)."""
-        tlo, thi = self.final_box if k + 1 == len(self.steps) else (
-            self.steps[k + 1].box_lower, self.steps[k + 1].box_upper)
-        ax = self.l3.axes
-        size = thi[ax] - tlo[ax]
-        return np.minimum((rlo[:, ax] - tlo[ax]) / size, (thi[ax] - rhi[:, ax]) / size).min(axis=1)
+        """Margin achieved by valid reach boxes (K, n): the largest distance ``m`` such that
+        the boxes grown by ``m`` along the workspace dimensions (on top of the pads) still pass
+        :meth:`target_ok`, plus the smallest required margin; by bisection (a lower bound,
+        within 1e-9 of the cell size), shape (K,)."""
+        size = float(self.l3.ws.cell_size.max())
+        good, bad = np.zeros(len(rlo)), np.full(len(rlo), size)
+        for _ in range(32):
+            mid = (good + bad) / 2
+            ok = self.target_ok(k, rlo, rhi, mid)
+            good, bad = np.where(ok, mid, good), np.where(ok, bad, mid)
+        return good + self.l3.margin[self.l3.axes].min()
 
     def target_version(self, k: int) -> int:
         return self.steps[k + 1].version if k + 1 < len(self.steps) else 0
 
-    def target_ok(self, k: int, rlo: np.ndarray, rhi: np.ndarray) -> np.ndarray:
-        """Validity of reach boxes (K, n) of step ``k`` against step ``k+1``."""
+    def target_ok(self, k: int, rlo: np.ndarray, rhi: np.ndarray,
+                  extra: np.ndarray | None = None) -> np.ndarray:
+        """Validity of reach boxes (K, n) of step ``k`` against step ``k+1``: grown by the
+        cell pad they lie in the next cell, grown by the cover pad they meet only valid
+        places of step k+1; ``extra`` (K,) grows them further along the workspace dimensions."""
         l3 = self.l3
         tgt = self.steps[k + 1] if k + 1 < len(self.steps) else None
         tlo, thi = (tgt.box_lower, tgt.box_upper) if tgt else self.final_box
-        bounded = ~l3.periodic
-        ok = (rlo[:, bounded] >= tlo[bounded]).all(axis=1) & \
-             (rhi[:, bounded] <= thi[bounded]).all(axis=1)
+        cell, cover = l3.cell_pad, l3.cover_pad
+        if extra is not None:
+            grow = extra[:, None] * l3.is_ws
+            cell, cover = cell + grow, cover + grow
+        b = l3.bounded
+        ok = ((rlo - cell)[:, b] >= tlo[b]).all(axis=1) & ((rhi + cell)[:, b] <= thi[b]).all(axis=1)
         if tgt is not None and ok.any():
-            ok[ok] = self.coverage(k + 1).avoids_invalid(rlo[ok], rhi[ok])
+            if np.ndim(cover) == 2:
+                cover = cover[ok]
+            ok[ok] = self.coverage(k + 1).avoids_invalid(rlo[ok] - cover, rhi[ok] + cover)
         return ok
 
     def valid_set(self, k: int) -> bool:
@@ -338,10 +389,13 @@ class _Refiner:
             rlo, rhi = step.cache.lo[m, r], step.cache.hi[m, r]
             ok = self.target_ok(k, rlo, rhi) & step.cache.ok[m, r]
             cand[idx, m] = False
-            if robust:  # every valid input is looked at; keep the largest clearance in sigma_{k+1}
-                better = ok & (self._clearance(k, rlo, rhi) > clearance[idx])
+            if robust:  # every valid input is looked at; keep the deepest (largest margin)
+                depth = np.full(len(idx), -np.inf)
+                if ok.any():
+                    depth[ok] = self._clearance(k, rlo[ok], rhi[ok])
+                better = ok & (depth > clearance[idx])
                 choice[idx[better]] = m[better]
-                clearance[idx[better]] = self._clearance(k, rlo[better], rhi[better])
+                clearance[idx[better]] = depth[better]
             else:  # the first valid input in U_a order, as in the paper
                 choice[idx[ok]] = m[ok]
                 cand[idx[ok]] = False
@@ -361,6 +415,24 @@ class _Refiner:
             ids = step.cache.ids[alive]
             step.cache.live[alive[self.coverage(k).covered(step.level[ids], step.index[ids])]] = False
         return True
+
+    def margins(self) -> list[float]:
+        """The smallest margin achieved per step by the final controller (NaN: no valid
+        symbol), against the final valid sets."""
+        out = []
+        for k, st in enumerate(self.steps):
+            ids = np.flatnonzero(st.valid)
+            if len(ids) == 0:
+                out.append(float("nan"))
+                continue
+            lo, hi = self.inflated(st, st.lower[ids], st.upper[ids])
+            u = self.l3.inputs[st.control[ids]]
+            if self.l3.config.intersample:
+                rlo, rhi, _, _ = self.l3.reach.reach_with_tube(lo, hi, u)
+            else:
+                rlo, rhi = self.l3.reach.reach(lo, hi, u)
+            out.append(float(self._clearance(k, rlo, rhi).min()))
+        return out
 
     def snapshot(self, k: int, iterations: int, seconds: float) -> RefinerState:
         steps = [{"level": st.level.astype(np.int8), "index": st.index, "depth": st.depth,
@@ -519,6 +591,8 @@ def refine_route(
         if status != "solved":
             break
     empty = tuple(k for k, s in enumerate(R.steps) if not s.valid.any())
-    return RouteResult(R.route, [StepController.of(s) for s in R.steps], status == "solved",
+    margins = R.margins() if status == "solved" else [float("nan")] * r
+    return RouteResult(R.route, [StepController.of(s, m) for s, m in zip(R.steps, margins)],
+                       status == "solved",
                        status, message, iterations, R.reach_pairs, time.perf_counter() - t0, empty)
 

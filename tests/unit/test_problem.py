@@ -46,7 +46,7 @@ def test_office_loads(office: Problem, office_path: Path) -> None:
     assert syn.reorient_input == (("v", 0.0),)
     assert syn.reorient_disturbance == (("d1", 0.0), ("d2", 0.0))
     assert (syn.split, syn.valid_set, syn.max_iterations) == ("all", "projection", 500)
-    assert dataclasses.astuple(office.simulation) == (0, 2, 100)
+    assert dataclasses.astuple(office.simulation)[:3] == (0, 2, 100)
 
 
 def test_office_workspace(office: Problem) -> None:
