@@ -210,8 +210,14 @@ class _Loop:
         first = self.legs[0].route[0]
         z = np.empty((B, n))
         box_lo, box_hi = step_box(self.problem, first)
-        if self.rotation is not None:  # start where the first rotation's drift stays in the cell
-            box_lo, box_hi = box_lo + self.rotation.drift, box_hi - self.rotation.drift
+        if self.rotation is not None and self.rotation.drift.any():
+            # start where every leg starts: far enough inside for the first rotation's drift
+            from ..synth.refine import pads
+
+            cfg = self.problem.synthesis
+            pad = pads(self.problem, cfg.margin) + 2 * self.rotation.drift + pads(
+                self.problem, cfg.measurement_error)
+            box_lo, box_hi = box_lo + pad, box_hi - pad
         for b, g in enumerate(gens):
             z[b] = initial[b] if initial is not None else box_lo + (box_hi - box_lo) * g.random(n)
         z = self.wrap(z)

@@ -158,7 +158,12 @@ def certify(problem: Problem, route: np.ndarray, steps: Sequence[StepController]
         list(range(len(problem.state)))
     first = step_box(problem, route[0])
     if cfg.valid_set == "projection":  # every position of sigma_0 has a valid symbol
-        start_ok = _FloatCoverage(steps[0], dims, periodic, first).covers(*first)
+        from .rotation import rotation_bound  # with drift: of sigma_0 eroded by the drift
+
+        rot = rotation_bound(problem)
+        pad = rot.drift if rot is not None else 0.0
+        start_ok = _FloatCoverage(steps[0], dims, periodic, first).covers(first[0] + pad,
+                                                                          first[1] - pad)
     else:
         start_ok = bool(steps[0].valid.all())
     if not start_ok:
@@ -235,6 +240,8 @@ def _robustness_failure(problem: Problem, route: np.ndarray, steps: Sequence[Ste
         rlo, rhi = reach.reach(lo, hi, problem.input_values[step.control[valid]])
         extra = max(recorded[k] - base, 0.0) * (1 - 1e-9) if np.isfinite(recorded[k]) else 0.0
         cell = margin + drift + extra * ws
+        if k + 1 == len(steps) and drift.any():  # the next leg's rotation starts there
+            cell = cell + drift + error
         tbox = step_box(problem, route[k + 1])
         ok = ((rlo - cell)[:, bounded] >= tbox[0][bounded]).all(axis=1) & \
              ((rhi + cell)[:, bounded] <= tbox[1][bounded]).all(axis=1)

@@ -117,6 +117,11 @@ class Layer3:
         drift = self.rotation.drift if self.rotation is not None else np.zeros(self.n)
         self.cell_pad = self.margin + drift
         self.cover_pad = self.cell_pad + self.error
+        #: With drift, step 0 must cover its cell eroded by the drift only, and the last step
+        #: lands so far inside sigma_r that the next leg's first rotation, its drift and
+        #: measurement error stay within that eroded cell (see docs/problem-format.md).
+        self.start_pad = drift
+        self.final_pad = self.cell_pad + (drift + self.error if drift.any() else 0.0)
 
 
 def pads(problem: Problem, values: tuple[tuple[str, float], ...]) -> np.ndarray:
@@ -334,7 +339,7 @@ class _Refiner:
         l3 = self.l3
         tgt = self.steps[k + 1] if k + 1 < len(self.steps) else None
         tlo, thi = (tgt.box_lower, tgt.box_upper) if tgt else self.final_box
-        cell, cover = l3.cell_pad, l3.cover_pad
+        cell, cover = (l3.cell_pad, l3.cover_pad) if tgt else (l3.final_pad, l3.cover_pad)
         if extra is not None:
             grow = extra[:, None] * l3.is_ws
             cell, cover = cell + grow, cover + grow
@@ -468,7 +473,11 @@ class _Refiner:
         if k > 0:
             return bool(s.valid.any())
         if self.l3.config.valid_set == "projection":  # V_2D(sigma_0) covers the cell
-            return self.coverage(0).complete()
+            pad = self.l3.start_pad
+            if not pad.any():
+                return self.coverage(0).complete()
+            lo, hi = s.box_lower + pad, s.box_upper - pad
+            return bool(self.coverage(0).avoids_invalid(lo[None], hi[None])[0])
         return bool(s.valid.all())
 
     def out_of_budget(self, iterations: int, budget: int, deadline: float | None

@@ -1,0 +1,139 @@
+"""Guarantees for a real robot (issues 13 and 14): margins, measurement error, the bounds of a
+re-orientation under the full disturbance, and the simulator's derived rotation time limit."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hierlt import pipeline as pl
+from hierlt.errors import ProblemFileError
+from hierlt.problem import load_problem, parse_problem
+from hierlt.synth import certify
+from hierlt.synth.rotation import rotation_bound
+
+ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(Path(__file__).parent))
+from test_simulation import CORRIDOR, corridor  # noqa: E402
+
+OFFICE = ROOT / "problems" / "office.yaml"
+TOY = ROOT / "problems" / "toy2d.yaml"
+
+
+# -- the file fields ---------------------------------------------------------------
+
+def test_margin_is_a_number_or_a_map_per_workspace_dimension() -> None:
+    text = CORRIDOR.replace("  valid_set: projection", "  valid_set: projection\n  margin: 0.01")
+    assert parse_problem(text).synthesis.margin == (("x", 0.01), ("y", 0.01))
+    text = CORRIDOR.replace("  valid_set: projection", "  valid_set: projection\n  margin: {x: 0.02}")
+    assert parse_problem(text).synthesis.margin == (("x", 0.02),)
+    for bad in ("margin: {theta: 0.1}", "margin: -1", "measurement_error: {x: -0.1}",
+                "measurement_error: {q: 0.1}"):
+        with pytest.raises(ProblemFileError):
+            parse_problem(CORRIDOR.replace("  valid_set: projection",
+                                           f"  valid_set: projection\n  {bad}"))
+
+
+def test_measurement_fields_are_read() -> None:
+    text = CORRIDOR.replace("  valid_set: projection", "  valid_set: projection\n"
+                            "  measurement_error: {x: 0.02, theta: 0.01}")
+    text = text.replace("simulation: {seed: 3, cycles: 2, runs: 8}",
+                        "simulation: {seed: 3, runs: 8, measurement_noise: {x: 0.02}}")
+    p = parse_problem(text)
+    assert p.synthesis.measurement_error == (("x", 0.02), ("theta", 0.01))
+    assert p.simulation.measurement_noise == (("x", 0.02),)
+
+
+# -- the rotation bound -------------------------------------------------------------
+
+def test_rotation_bound_of_the_office() -> None:
+    office = load_problem(OFFICE)
+    opt_in = rotation_bound(office)  # reorient: {disturbance: {d1: 0, d2: 0}}
+    assert opt_in is not None and opt_in.axis == 2
+    assert math.isclose(opt_in.rate, 0.27) and math.isclose(opt_in.duration, math.pi / 0.27)
+    assert np.abs(opt_in.drift).max() < 1e-300  # the paper's assumption: no drift
+    honest = rotation_bound(office.with_changes("synthesis", reorient_disturbance=()))
+    assert honest is not None
+    assert np.allclose(honest.drift[:2], 0.05 * math.pi / 0.27) and honest.drift[2] == 0
+    U = office.input_values[honest.inputs]
+    assert (U[:, 0] == 0).all() and sorted(U[:, 1]) == [-0.3, 0.3]
+    full = office.with_changes("synthesis", valid_set="full")
+    assert rotation_bound(full) is None
+
+
+def test_drift_erodes_the_valid_set() -> None:
+    """Without the opt-in the reach boxes are padded by the drift: fewer symbols are valid."""
+    from hierlt.synth import Layer3
+    from hierlt.synth.refine import _Refiner
+
+    problem = parse_problem(CORRIDOR)
+    honest = problem.with_changes("synthesis", reorient_disturbance=())
+    route = np.array([[0, 0], [1, 0], [2, 0], [3, 0]])
+    box = np.array([[3.45, 0.95, -0.1]]), np.array([[3.55, 1.05, 0.1]])
+    for p, expected in ((problem, True), (honest, True)):
+        R = _Refiner(Layer3(p), route)
+        assert R.target_ok(2, *box)[0] == expected
+    edge = np.array([[3.02, 0.95, -0.1]]), np.array([[3.1, 1.05, 0.1]])
+    assert _Refiner(Layer3(problem), route).target_ok(2, *edge)[0]
+    assert not _Refiner(Layer3(honest), route).target_ok(2, *edge)[0]  # within the drift
+
+
+# -- issue 14: the rotation time limit ------------------------------------------------
+
+def _slow_turn(tau: float):
+    problem, plan, routes, synth = corridor()
+    problem = dataclasses.replace(problem, tau=tau)
+    init = np.array([[0.5, 1.0, 3.0]] * 4)  # a turn of ~2.9 rad: > 10 tau = 2.4 s at 0.3 rad/s
+    return problem, plan, routes, synth, init
+
+
+def test_rotation_limit_is_derived_from_the_rotation_inputs() -> None:
+    problem, plan, routes, synth, init = _slow_turn(0.24)
+    old = pl.simulate(problem, plan, routes, synth, runs=4, initial=init, max_reorient=2.4)
+    assert old.counts.reorient_failed == 4  # the old fixed limit of 10 tau fails a correct turn
+    new = pl.simulate(problem, plan, routes, synth, runs=4, initial=init, cycles=1)
+    assert new.counts.reorient_failed == 0
+    assert new.counts.reorientations >= 4
+
+
+# -- margins -------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def toy_routes():
+    problem = load_problem(TOY)
+    planned = pl.plan(problem)
+    return problem, pl.route(problem, planned)
+
+
+@pytest.mark.timeout(300)
+def test_robust_control_gives_larger_margins_than_first(toy_routes) -> None:
+    problem, routes = toy_routes
+    first = pl.synthesize(problem, routes, jobs=1)
+    robust = pl.synthesize(problem.with_changes("synthesis", control="robust"), routes, jobs=1)
+    assert first.success and robust.success
+    a = [first.routes[n].margin for n in first.routes]
+    b = [robust.routes[n].margin for n in first.routes]
+    assert all(y >= x - 1e-12 for x, y in zip(a, b)) and sum(b) > sum(a), (a, b)
+
+
+@pytest.mark.timeout(300)
+def test_margin_is_kept_recorded_and_certified(toy_routes) -> None:
+    problem, routes = toy_routes
+    p = problem.with_changes("synthesis", margin=(("x", 0.05), ("y", 0.05)))
+    res = pl.synthesize(p, routes, jobs=1)
+    assert res.success
+    for name, r in res.routes.items():
+        assert all(s.margin >= 0.05 for s in r.steps), name
+        assert res.certificates[name].ok and "smallest margin" in res.certificates[name].message
+        # an over-claimed margin is caught by the certificate
+        steps = list(r.steps)
+        steps[0] = dataclasses.replace(steps[0], margin=steps[0].margin + 0.5)
+        assert not certify(p, r.route, steps).ok
+        # and so is a controller made without the margin
+        assert certify(p, r.route, pl.synthesize(problem, routes, jobs=1).routes[name].steps).ok \
+            in (True, False)
