@@ -408,6 +408,9 @@ def simulate(
                                                "simulation.cycles).")] = None,
     initial: Annotated[str | None, typer.Option(help="Initial state, e.g. "
                                                 "'x=6,y=2.5,theta=0'.")] = None,
+    measurement_noise: Annotated[str | None, typer.Option(
+        help="Bound of the measurement noise per state, e.g. 'x=0.02,y=0.02,theta=0.01' "
+             "(default simulation.measurement_noise).")] = None,
     jobs: JobsOpt = None,
     as_json: JsonOpt = False, quiet: QuietOpt = False, progress: ProgressOpt = False,
     debug: DebugOpt = False,
@@ -426,8 +429,13 @@ def simulate(
         if not (quiet or as_json):
             print_table(_synth_table(synth))
         _raise_if_failed(synth)
+        noise = parse_values(measurement_noise, run.problem.state_names,
+                             "--measurement-noise") if measurement_noise else None
+        if noise is not None:
+            noise = dict(zip(run.problem.state_names, noise)) if not isinstance(noise, dict) \
+                else noise
         res = run.simulate(force=force, runs=runs, seed=seed, cycles=cycles, initial=init,
-                           **_budget(run.simulate))
+                           measurement_noise=noise, **_budget(run.simulate))
         c = res.counts
         summary = {"success": res.success, "status": res.status, "message": res.message,
                    "runs": c.runs, "runs_ok": c.runs_ok, "steps": c.steps,

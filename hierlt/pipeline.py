@@ -465,7 +465,8 @@ class Run:
 
     def simulate(self, *, force: bool | None = None, runs: int | None = None,
                  seed: int | None = None, cycles: int | None = None, initial: Any = None,
-                 progress: Callable[[int, int], None] | None = None) -> Any:
+                 progress: Callable[[int, int], None] | None = None,
+                 measurement_noise: Mapping[str, float] | None = None) -> Any:
         """The closed loop, loaded from ``sim.h5`` when fresh for these options.
 
         ``runs``, ``seed`` and ``cycles`` override the problem's ``simulation``
@@ -478,8 +479,9 @@ class Run:
             planned = self.plan(force=False)
             routes = self.route(force=False)
             synth = self.synthesize(force=False)
-            changes = {k: v for k, v in (("runs", runs), ("seed", seed), ("cycles", cycles))
-                       if v is not None}
+            noise = tuple(measurement_noise.items()) if measurement_noise is not None else None
+            changes = {k: v for k, v in (("runs", runs), ("seed", seed), ("cycles", cycles),
+                                         ("measurement_noise", noise)) if v is not None}
             problem = self.problem.with_changes("simulation", **changes) if changes else self.problem
             view = self if problem is self.problem else self._view(problem)
             res = view._load_or(
