@@ -300,13 +300,14 @@ def _progress_display(quiet: bool, force: bool) -> tuple[Any, Callable[..., None
 
 def _synth_table(res: Any) -> Table:
     t = Table(title="Layer 3: abstraction refinement", box=None)
-    for col in ("route", "status", "iterations", "symbols", "valid", "reach pairs", "seconds",
-                "certificate"):
+    for col in ("route", "status", "iterations", "symbols", "valid", "reach pairs", "margin",
+                "seconds", "certificate"):
         t.add_column(col, justify="right" if col not in ("route", "status") else "left")
     for name, r in res.routes.items():
         cert = res.certificates.get(name)
         t.add_row(name, r.status, str(r.iterations), f"{r.symbols:,}", f"{r.valid_symbols:,}",
-                  f"{r.reach_pairs:,}", f"{r.seconds:.1f}",
+                  f"{r.reach_pairs:,}", f"{r.margin:.4g}" if r.margin == r.margin else "-",
+                  f"{r.seconds:.1f}",
                   "ok" if cert and cert.ok else ("FAILED" if cert else "-"))
     return t
 
@@ -318,6 +319,7 @@ def _synth_json(res: Any, path: Path) -> dict[str, Any]:
                               "valid_symbols": r.valid_symbols, "reach_pairs": r.reach_pairs,
                               "seconds": r.seconds, "cells": r.route.tolist(),
                               "empty_steps": list(r.empty_steps),
+                              "margin": r.margin if r.margin == r.margin else None,
                               "certificate": (res.certificates[name].ok
                                               if name in res.certificates else None)}
                        for name, r in res.routes.items()}}
@@ -447,6 +449,9 @@ def simulate(
                                                "simulation.cycles).")] = None,
     initial: Annotated[str | None, typer.Option(help="Initial state, e.g. "
                                                 "'x=6,y=2.5,theta=0'.")] = None,
+    measurement_noise: Annotated[str | None, typer.Option(
+        help="Bound of the measurement noise per state, e.g. 'x=0.02,y=0.02,theta=0.01' "
+             "(default simulation.measurement_noise).")] = None,
     jobs: JobsOpt = None,
     as_json: JsonOpt = False, quiet: QuietOpt = False, progress: ProgressOpt = False,
     debug: DebugOpt = False,
@@ -465,8 +470,13 @@ def simulate(
         if not (quiet or as_json):
             print_table(_synth_table(synth))
         _raise_if_failed(synth)
+        noise = parse_values(measurement_noise, run.problem.state_names,
+                             "--measurement-noise") if measurement_noise else None
+        if noise is not None:
+            noise = dict(zip(run.problem.state_names, noise)) if not isinstance(noise, dict) \
+                else noise
         res = run.simulate(force=force, runs=runs, seed=seed, cycles=cycles, initial=init,
-                           **_budget(run.simulate))
+                           measurement_noise=noise, **_budget(run.simulate))
         c = res.counts
         summary = {"success": res.success, "status": res.status, "message": res.message,
                    "runs": c.runs, "runs_ok": c.runs_ok, "steps": c.steps,
