@@ -100,24 +100,109 @@ class _FloatCoverage:
         return all(self.mask[sl].all() for sl in itertools.product(*per_dim))
 
 
+def _initial_pieces(problem: Problem) -> np.ndarray:
+    """Pieces of the initial partition per dimension, shape (n,): 1 along the workspace."""
+    split = dict(problem.synthesis.initial_split)
+    axes = set(problem.workspace.axes)
+    return np.array([1 if i in axes else split.get(s.name, 1)
+                     for i, s in enumerate(problem.state)], dtype=np.int64)
+
+
+def _shapes(step: StepController, n: int) -> str | None:
+    """Why the arrays of a step do not describe N symbols of n dimensions; None if they do."""
+    N = len(np.asarray(step.valid))
+    for name in ("lower", "upper", "level", "index"):
+        if np.shape(getattr(step, name)) != (N, n):
+            return f"{name} has shape {np.shape(getattr(step, name))}, expected ({N}, {n})"
+    for name in ("depth", "valid", "control"):
+        if np.shape(getattr(step, name)) != (N,):
+            return f"{name} has shape {np.shape(getattr(step, name))}, expected ({N},)"
+    return None
+
+
+def _overlap(level: np.ndarray, index: np.ndarray) -> int | None:
+    """A symbol that overlaps another one, or None.
+
+    Two dyadic intervals overlap exactly when the finer one, shifted to the
+    coarser level, is the coarser one. When the level vectors of the symbols
+    form a chain (every refinement hierlt makes: ``all`` splits every
+    dimension, ``longest`` one dimension fixed by the depth), every symbol
+    shifted to the levels of a coarser group must miss that group's symbols.
+    """
+    groups, inverse = np.unique(level, axis=0, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    order = np.argsort(groups.sum(axis=1), kind="stable")
+    groups = groups[order]
+    rank = np.argsort(order)[inverse]
+    if (np.diff(groups, axis=0) < 0).any():
+        return -1
+    for g, lv in enumerate(groups):
+        own, later = np.flatnonzero(rank == g), np.flatnonzero(rank > g)
+        keys = np.concatenate([index[own], index[later] >> (level[later] - lv)])
+        _, ids = np.unique(keys, axis=0, return_inverse=True)
+        ids = ids.reshape(-1)
+        mine, theirs = ids[:len(own)], ids[len(own):]
+        twice = np.flatnonzero(np.bincount(mine)[mine] > 1)
+        if twice.size:
+            return int(own[twice[-1]])
+        hit = np.flatnonzero(np.isin(theirs, mine))
+        if hit.size:
+            return int(later[hit[0]])
+    return None
+
+
+def _tiling(problem: Problem, k: int, step: StepController,
+            box: tuple[np.ndarray, np.ndarray]) -> tuple[str, int] | None:
+    """Why the symbols of step ``k`` do not tile its box exactly on the dyadic grid."""
+    init = _initial_pieces(problem)
+    level = np.asarray(step.level, dtype=np.int64)
+    index = np.asarray(step.index, dtype=np.int64)
+    if len(level) == 0:
+        return f"step {k} has no symbol", 0
+    deep = np.flatnonzero(((level < 0) | (level + np.ceil(np.log2(init)) > 62)).any(axis=1))
+    if deep.size:
+        return f"step {k}, symbol {deep[0]}: refinement level out of range", int(deep[0])
+    pieces = init << level
+    out = np.flatnonzero(((index < 0) | (index >= pieces)).any(axis=1))
+    if out.size:
+        return f"step {k}, symbol {out[0]}: grid index outside its cell", int(out[0])
+    w = (box[1] - box[0]) / pieces
+    lo = box[0] + index * w
+    hi = np.where(index + 1 == pieces, box[1], box[0] + (index + 1) * w)
+    moved = np.flatnonzero(((lo != step.lower) | (hi != step.upper)).any(axis=1))
+    if moved.size:
+        return (f"step {k}, symbol {moved[0]}: its box is not the grid box of its level and "
+                f"index", int(moved[0]))
+    sums, counts = np.unique(level.sum(axis=1), return_counts=True)
+    top = int(sums[-1])
+    volume = sum(int(c) << (top - int(s)) for s, c in zip(sums, counts, strict=True))
+    if volume != int(np.prod(init)) << top:
+        return f"the symbols of step {k} do not tile its cell (volume)", 0
+    bad = _overlap(level, index)
+    if bad is not None:
+        what = "are not a partition made by splits" if bad < 0 else \
+            f"overlap at symbol {bad} (a hole elsewhere)"
+        return f"the symbols of step {k} {what}", max(bad, 0)
+    return None
+
+
 def _malformed(problem: Problem, k: int, step: StepController, cell: Any,
                n_inputs: int) -> tuple[str, int] | None:
     """Why stored step ``k`` cannot be a controller of ``cell`` (ndarray of int, shape (w,)),
     and the symbol to blame; None if it can."""
-    box = step_box(problem, cell)
     if not np.array_equal(np.asarray(step.cell), cell):
         return f"step {k} is stored for cell {list(step.cell)}, the route has {cell.tolist()}", 0
-    vol = np.prod(step.upper - step.lower, axis=1).sum()
-    inside = (step.lower >= box[0] - 1e-12).all() and (step.upper <= box[1] + 1e-12).all()
-    if not inside or not np.isclose(vol, np.prod(box[1] - box[0]), rtol=1e-9):
-        return f"the symbols of step {k} do not tile its cell", 0
+    shapes = _shapes(step, len(problem.state))
+    if shapes is not None:
+        return f"step {k}: {shapes}", 0
+    bad = _tiling(problem, k, step, step_box(problem, cell))
+    if bad is not None:
+        return bad
     valid = np.flatnonzero(step.valid)
-    if len(valid) == 0:
-        return f"step {k} has no valid symbol", 0
-    ctrl = step.control[valid]
-    if (ctrl < 0).any() or (ctrl >= n_inputs).any():
-        return (f"step {k} has a control index outside U_a",
-                int(valid[np.flatnonzero((ctrl < 0) | (ctrl >= n_inputs))[0]]))
+    ctrl = np.asarray(step.control)[valid]
+    wrong = np.flatnonzero((ctrl < 0) | (ctrl >= n_inputs))
+    if wrong.size:
+        return f"step {k}, symbol {valid[wrong[0]]}: control index outside U_a", int(valid[wrong[0]])
     return None
 
 
@@ -146,14 +231,18 @@ def certify(problem: Problem, route: np.ndarray, steps: Sequence[StepController]
     Certificate
     """
     route = np.asarray(route)
-    if len(steps) != len(route) - 1:
+    if route.ndim != 2 or len(route) < 2 or len(steps) != len(route) - 1:
         return Certificate(False, 0, 1, f"{len(steps)} steps stored for a route of "
                                         f"{len(route) - 1} steps")
+    inputs = problem.input_values
+    for k, step in enumerate(steps):
+        bad_step = _malformed(problem, k, step, route[k], len(inputs))
+        if bad_step is not None:
+            return Certificate(False, 0, 1, bad_step[0], (k, bad_step[1]))
     reach = reach if reach is not None else make_reach(problem)
     cfg = problem.synthesis
     periodic = problem.periodic
     bounded = ~periodic
-    inputs = problem.input_values
     dims = list(problem.workspace.axes) if cfg.valid_set == "projection" else \
         list(range(len(problem.state)))
     first = step_box(problem, route[0])
@@ -165,9 +254,6 @@ def certify(problem: Problem, route: np.ndarray, steps: Sequence[StepController]
         return Certificate(False, 0, 1, "the valid set does not cover the first cell", (0, 0))
     checked = 0
     for k, step in enumerate(steps):
-        bad_step = _malformed(problem, k, step, route[k], len(inputs))
-        if bad_step is not None:
-            return Certificate(False, checked, 1, bad_step[0], (k, bad_step[1]))
         valid = np.flatnonzero(step.valid)
         ctrl = step.control[valid]
         if cfg.intersample:
