@@ -189,3 +189,9 @@ def test_a_step_without_symbols(line) -> None:
                                                      lower=np.zeros((0, 1)),
                                                      upper=np.zeros((0, 1)))])
     assert not cert.ok and "has no symbol" in cert.message
+
+
+def test_a_missing_symbol(line) -> None:
+    """Step 0 without [.25, .5]: no overlap, every stored symbol fine, a hole in the start."""
+    cert = certify(line, ROUTE, [quarters(0, control=(2, 1, 0), index=(0, 2, 3)), quarters(1)])
+    assert not cert.ok and "(volume)" in cert.message, cert.message
