@@ -133,12 +133,10 @@ def _run(problem_file: Path, out_dir: Path | None, force: bool, talk: bool) -> t
 def check(problem: ProblemArg, as_json: JsonOpt = False, debug: DebugOpt = False) -> None:
     """Validate a problem file and summarize it."""
     with guard(debug):
-        from hierlt.dynamics import Dynamics
         from hierlt.problem import load_problem
 
         p = load_problem(problem)
-        dyn = Dynamics.from_expressions(p.state_names, p.input_names, p.disturbance_names,
-                                        dict(p.dynamics))
+        dyn = p.vector_field
         sparsity = dyn.sparsity()
         ws = p.workspace
         summary: dict[str, Any] = {
@@ -393,7 +391,8 @@ def verify(problem: ProblemArg, out_dir: OutOpt = None, as_json: JsonOpt = False
                 out.print(f"{name:>10}  {mark}  {esc(c.message)}")
         bad = [n for n, c in certs.items() if not c.ok]
         if bad:
-            raise VerificationFailed(f"route {bad[0]}: {certs[bad[0]].message}")
+            raise VerificationFailed(f"{run.path('synth')}:/routes/{bad[0]}: "
+                                     f"{certs[bad[0]].message}")
 
 
 @app.command()

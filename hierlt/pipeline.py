@@ -31,6 +31,7 @@ from .synth import (
     RouteResult,
     SynthesisResult,
     certify,
+    make_reach,
     route_from_tree,
     route_name,
     route_tree,
@@ -352,49 +353,82 @@ class Run:
         self.out = Path(out) if out is not None else Path("runs") / problem.name
         self.force = force
         self.notify = notify or (lambda msg: None)
-        self._cache: dict[str, tuple[Any, str]] = {}
+        self._cache: dict[str, tuple[Any, str, str]] = {}  # stage: value, content, inputs
         self._depth = 0  # nesting of stage calls: > 1 while running an upstream stage
 
     def path(self, stage: str) -> Path:
         return self.out / self.FILES[stage]
 
     def status(self, stage: str) -> str:
-        """``fresh``, ``missing`` or ``stale: <why>`` for a stage's artifact."""
+        """``fresh``, ``missing`` or ``stale: <why>`` for a stage's artifact.
+
+        Reads root attributes only (:func:`hierlt.artifacts.read_head`); the
+        content itself is checked against its hash when a stage loads it.
+        """
         path = self.path(stage)
         if not path.exists():
             return "missing"
         try:
-            art = artifacts.read(path, stage)
+            meta = artifacts.read_meta(path, stage)
         except ArtifactError as err:
             return f"stale: {err}"
-        if art.meta.inputs_sha256 != self.problem.stage_hash(stage):
+        if meta.inputs_sha256 != self.problem.stage_hash(stage):
             return "stale: the problem sections it depends on changed"
         up = _UPSTREAM[stage]
         if up is not None:
             up_status = self.status(up)
             if up_status != "fresh":
                 return f"stale: upstream {self.FILES[up]} is {up_status.split(':')[0]}"
-            if art.meta.upstream_sha256 != artifacts.read(self.path(up), up).content_sha256:
+            if meta.upstream_sha256 != self._content_hash(up):
                 return f"stale: upstream {self.FILES[up]} changed"
         return "fresh"
 
+    def _content_hash(self, stage: str) -> str:
+        """The content hash of a stage: from the cache if loaded, else its root attributes."""
+        cached = self._cached(stage)
+        if cached is not None:
+            return cached[1]
+        return artifacts.read_head(self.path(stage), stage).content_sha256
+
+    def _cached(self, stage: str) -> tuple[Any, str] | None:
+        """The decoded artifact of a stage loaded or written by this Run, if still current:
+        made for the same problem sections and with the content hash the file has."""
+        entry = self._cache.get(stage)
+        if entry is None or entry[2] != self.problem.stage_hash(stage):
+            return None
+        return entry[0], entry[1]
+
     def _load_or(self, stage: str, compute: Callable[[], Any], to_tree: Callable[[Any], dict],
                  from_tree: Callable[[Mapping[str, Any]], Any], force: bool) -> Any:
-        if stage in self._cache and not force:
-            return self._cache[stage][0]
+        cached = self._cached(stage)
+        if cached is not None and not force:
+            return cached[0]
+        path = self.path(stage)
         state = self.status(stage)
         if state == "fresh" and not force:
-            art = artifacts.read(self.path(stage), stage)
-            self.notify(f"using {self.path(stage)}")
-            value = from_tree(art.payload)
-            self._cache[stage] = (value, art.content_sha256)
-            return value
+            try:
+                art = artifacts.read(path, stage, verify=True)
+            except ArtifactError:
+                if not self.force:
+                    raise
+                state = "stale: its content does not match its content-sha256"
+            else:
+                self.notify(f"using {path}")
+                value = from_tree(art.payload)
+                self._remember(stage, value, art.content_sha256)
+                return value
+        if not (force or self.force) and artifacts.is_newer(path):
+            raise ArtifactError(f"{path}: written by a newer hierlt; refusing to overwrite it "
+                                f"(use --force)")
         if not force and (state != "missing" or self._depth > 1):  # say why, for upstream
             verb = "running" if state == "missing" else "rerunning"
             self.notify(f"{self.FILES[stage]} is {state}; {verb} {stage}")
         value = compute()
         self.save(stage, value, to_tree)
         return value
+
+    def _remember(self, stage: str, value: Any, content_sha256: str) -> None:
+        self._cache[stage] = (value, content_sha256, self.problem.stage_hash(stage))
 
     @contextlib.contextmanager
     def _stage(self) -> Iterator[None]:
@@ -408,11 +442,12 @@ class Run:
     def save(self, stage: str, value: Any, to_tree: Callable[[Any], dict]) -> Path:
         """Write a stage's artifact atomically and remember its content hash."""
         up = _UPSTREAM[stage]
-        upstream = self._cache[up][1] if up is not None and up in self._cache else ""
+        cached = self._cached(up) if up is not None else None
+        upstream = cached[1] if cached is not None else ""
         tree = to_tree(value)
         meta = artifacts.Meta(stage, self.problem.stage_hash(stage), upstream, self.problem.name)
         path = artifacts.write(self.path(stage), tree, meta)
-        self._cache[stage] = (value, artifacts.content_hash(tree))
+        self._remember(stage, value, artifacts.content_hash(tree))
         self.notify(f"wrote {path}")
         return path
 
@@ -487,7 +522,6 @@ class Run:
                                         progress=progress),
                 lambda v: v.to_payload(), SimulationResult.from_payload,
                 (self.force if force is None else force) or initial is not None)
-            self._cache["sim"] = view._cache["sim"]
             return res
 
     def simulation_on_disk(self) -> Any:
@@ -510,12 +544,102 @@ class Run:
         return other
 
     def verify(self) -> dict[str, Certificate]:
-        """Re-check every route's controller stored in ``synth.h5``."""
-        art = artifacts.read(self.path("synth"), "synth")
-        res = read_synth(art.payload)
+        """Re-check every route's controller stored in ``synth.h5`` against the problem.
+
+        The file must be the one of this problem (its inputs U_a in order, tau,
+        the state space and the synthesis options), hold a controller for every
+        route of ``route.h5``, and its content must match its content hash;
+        then :func:`hierlt.synth.certify` re-checks every controller.
+
+        Raises
+        ------
+        ArtifactError
+            A malformed synth.h5 (exit 2).
+        InputError
+            synth.h5 was made for other problem settings or another route.h5.
+        VerificationFailed
+            The file does not match the problem or the routes (names the key).
+        """
+        from .errors import VerificationFailed
+
+        path = self.path("synth")
+        art = artifacts.read(path, "synth")
         if art.meta.inputs_sha256 != self.problem.stage_hash("synth"):
-            raise InputError(f"{self.path('synth')} was made for other problem settings; "
+            raise InputError(f"{path} was made for other problem settings; rerun synthesize")
+        routes = self.route(force=False)
+        if art.meta.upstream_sha256 != self._content_hash("route"):
+            raise InputError(f"{path} was made from another {self.path('route')}; "
                              f"rerun synthesize")
-        return {name: certify(self.problem, r.route, r.steps) if r.success else
+        wrong = _mismatch(self.problem, art.payload, routes)
+        if wrong is not None:
+            raise VerificationFailed(f"{path}:{wrong}")
+        if artifacts.content_hash(art.payload) != art.content_sha256:
+            raise VerificationFailed(f"{path}: its content does not match its content-sha256 "
+                                     f"(edited after it was written)")
+        res = read_synth(art.payload)
+        reach = make_reach(self.problem)
+        return {name: certify(self.problem, r.route, r.steps, reach=reach) if r.success else
                 Certificate(False, 0, 1, f"no controller ({r.status}: {r.message})")
                 for name, r in res.routes.items()}
+
+
+def _mismatch(problem: Problem, tree: Mapping[str, Any], routes: RouteSet) -> str | None:
+    """``key: why`` for the first entry of a synth.h5 tree that does not fit the problem
+    and its routes, or None."""
+    cfg = problem.synthesis
+    same = {
+        "/inputs@names": (tree["inputs"]["names"], list(problem.input_names)),
+        "/inputs/values": (tree["inputs"]["values"], problem.input_values),
+        "/state@names": (tree["state"]["names"], list(problem.state_names)),
+        "/state/lower": (tree["state"]["lower"], problem.state_lower),
+        "/state/upper": (tree["state"]["upper"], problem.state_upper),
+        "/state/periodic": (tree["state"]["periodic"], problem.periodic),
+        "/config@tau": (tree["config"]["tau"], problem.tau),
+        "/config@valid_set": (tree["config"]["valid_set"], cfg.valid_set),
+        "/config@split": (tree["config"]["split"], cfg.split),
+        "/config@intersample": (bool(tree["config"]["intersample"]), cfg.intersample),
+        "/config@workspace_dims": (tree["config"]["workspace_dims"], list(problem.workspace.dims)),
+    }
+    for key, (stored, want) in same.items():
+        if not np.array_equal(np.asarray(stored), np.asarray(want)) or \
+                np.shape(stored) != np.shape(want):
+            return f"{key}: does not match the problem ({_difference(stored, want)})"
+    stored_routes = {k: v for k, v in tree["routes"].items() if isinstance(v, Mapping)}
+    for name, cells in routes.routes.items():
+        g = stored_routes.get(name)
+        if g is None:
+            return f"/routes/{name}: missing (route.h5 has this route)"
+        if not _same_pair(problem, np.asarray(g["route"]), cells, int(g.get("alternative", 0))):
+            return f"/routes/{name}/route: not the route of route.h5 (nor an admissible " \
+                   f"alternative)"
+    extra = sorted(set(stored_routes) - set(routes.routes))
+    return f"/routes/{extra[0]}: not a route of route.h5" if extra else None
+
+
+def _difference(stored: Any, want: Any) -> str:
+    """Where a stored value differs from the problem's, in a few words."""
+    a, b = np.asarray(stored), np.asarray(want)
+    if a.shape != b.shape or a.ndim == 0:
+        return f"stored {_short(a)}, the problem has {_short(b)}"
+    row = int(np.flatnonzero((a != b).reshape(len(a), -1).any(axis=1))[0])
+    return f"row {row}: stored {_short(a[row])}, the problem has {_short(b[row])}"
+
+
+def _same_pair(problem: Problem, stored: np.ndarray, cells: np.ndarray, alternative: int) -> bool:
+    """The stored route is route.h5's, or (plan revision) one between the same cells whose
+    inner cells are free and outside every region."""
+    if alternative == 0 or not len(stored):
+        return stored.shape == cells.shape and bool(np.array_equal(stored, cells))
+    if stored[0].tolist() != cells[0].tolist() or stored[-1].tolist() != cells[-1].tolist():
+        return False
+    ws = problem.workspace
+    if ((stored < 0) | (stored >= np.array(ws.cells))).any():
+        return False
+    free = ws.free_mask()
+    regions = {tuple(c) for c in ws.region_cells.values()}
+    return all(bool(free[tuple(c)]) and tuple(c) not in regions for c in stored[1:-1].tolist())
+
+
+def _short(value: Any) -> str:
+    text = " ".join(np.array2string(np.asarray(value), threshold=4).split())
+    return text if len(text) <= 50 else text[:47] + "..."

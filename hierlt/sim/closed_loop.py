@@ -75,12 +75,9 @@ class _Loop:
 
     def __init__(self, problem: Problem, legs: list[_Leg], substeps: int, max_reorient: float,
                  *, prefix_steps: int, loop_steps: int, cycles: int, planned: _Word) -> None:
-        from ..dynamics import Dynamics
-
         self.problem = problem
         self.legs = legs
-        self.dyn = Dynamics.from_expressions(problem.state_names, problem.input_names,
-                                             problem.disturbance_names, dict(problem.dynamics))
+        self.dyn = problem.vector_field
         self.geo = _Geometry(problem)
         self.n = len(problem.state)
         self.inputs = problem.input_values

@@ -108,11 +108,9 @@ class Layer3:
 
 def make_reach(problem: Problem) -> Any:
     """The :class:`hierlt.reach.ReachSystem` of a problem, from its synthesis options."""
-    from ..dynamics import Dynamics
     from ..reach import ReachConfig, ReachSystem
 
-    dyn = Dynamics.from_expressions(problem.state_names, problem.input_names,
-                                    problem.disturbance_names, dict(problem.dynamics))
+    dyn = problem.vector_field
     kw: dict[str, Any] = {"tau": problem.tau, "global_bounds": problem.synthesis.global_bounds}
     if problem.synthesis.substeps is not None:
         kw["substeps"] = problem.synthesis.substeps
