@@ -227,7 +227,8 @@ def test_read_meta_reads_no_dataset(written, monkeypatch) -> None:
 def test_meta_fields_map_to_root_attributes() -> None:
     """A new Meta field is one more root attribute, read back by read_meta."""
     assert Meta.attr_names() == {"inputs_sha256": "inputs-sha256",
-                                 "upstream_sha256": "upstream-sha256", "problem": "problem"}
+                                 "upstream_sha256": "upstream-sha256", "problem": "problem",
+                                 "route_sha256": "route-sha256"}
 
 
 def test_is_newer(written, tmp_path: Path) -> None:
@@ -583,9 +584,9 @@ def test_tau_does_not_make_the_plan_stale(office_run) -> None:
     assert run.status("plan") == run.status("route") == "fresh"
 
 
-def test_newer_plan_file_is_rerun(office_run) -> None:
-    """An out-dir whose plan.h5 has a newer major encoding-version: the plan is stale (it
-    cannot be read) and is recomputed, with a message that says why."""
+def test_newer_plan_file_is_not_overwritten(office_run) -> None:
+    """An out-dir whose plan.h5 has a newer major encoding-version: it cannot be read, and
+    it is not overwritten either (exit 2) unless forced."""
     make, messages = office_run
     run = make()
     run.plan()
@@ -593,6 +594,10 @@ def test_newer_plan_file_is_rerun(office_run) -> None:
     run = make()
     assert run.status("plan").startswith("stale: ")
     assert "written by a newer hierlt" in run.status("plan")
-    run.plan()
-    assert "written by a newer hierlt" in messages[0] and messages[0].endswith("rerunning plan")
+    with pytest.raises(ArtifactError, match="refusing to overwrite it") as info:
+        run.plan()
+    assert info.value.exit_code == 2
+    with pytest.raises(ArtifactError, match="written by a newer hierlt"):
+        read(run.path("plan"))
+    run.plan(force=True)
     assert read(run.path("plan")).attrs["encoding-version"] == ENCODING_VERSIONS["plan"]
