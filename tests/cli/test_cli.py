@@ -398,18 +398,17 @@ def test_quiet_and_json_say_nothing_on_stderr(office_path: Path, tmp_path: Path)
 
 
 def test_newer_plan_file(office_path: Path, office_out: Path, tmp_path: Path) -> None:
-    """plan.h5 of a newer major encoding-version: show summarizes it, plan and route treat
-    it as stale (it cannot be read), say why, and rerun."""
+    """plan.h5 of a newer major encoding-version: show summarizes it; plan and route cannot
+    read it and refuse to overwrite it (exit 2) unless --force."""
     out = tmp_path / "out"
     shutil.copytree(office_out, out)
     with h5py.File(out / "plan.h5", "a") as f:
         f.attrs["encoding-version"] = "2.0"
     assert "hierlt.plan v2.0" in ok(invoke("show", out / "plan.h5")).stdout
-    res = ok(invoke("route", office_path, "--out", out))
-    assert res.stderr.splitlines()[0].startswith(f"plan.h5 is stale: {out / 'plan.h5'}: written "
-                                                 f"by a newer hierlt")
-    # the rerun plan has the same content hash (timings are volatile), so route.h5 stays fresh
-    assert f"using {out / 'route.h5'}" in res.stderr
+    failed(invoke("route", office_path, "--out", out), 2,
+           f"{out / 'plan.h5'}: written by a newer hierlt; refusing to overwrite it")
+    res = ok(invoke("route", office_path, "--out", out, "--force"))
+    assert f"{out / 'plan.h5'}: written by a newer hierlt" in res.stderr.splitlines()[0]
     with h5py.File(out / "plan.h5", "r") as f:
         assert f.attrs["encoding-version"] == "1.0"
 
