@@ -19,6 +19,7 @@ import h5py
 import numpy as np
 import pytest
 
+from hierlt.artifacts import file_content_hash
 from hierlt.errors import ProblemFileError
 
 from clitools import failed, hierltl_cmd, invoke, ok, run_capped
@@ -471,10 +472,12 @@ def test_verify_tampered_controller(toy2d_path: Path, toy2d_out, tmp_path: Path)
         assert opposite != control[k]
         control[k] = opposite
         step["control"][...] = control
+    with h5py.File(copy / "synth.h5", "a") as f:   # as if rewritten: only the certificate sees it
+        f.attrs["content-sha256"] = file_content_hash(copy / "synth.h5")
     res = invoke("verify", toy2d_path, "--out", copy)
     failed_line = res.stderr.rstrip().splitlines()[-1]
     assert res.exit_code == 1, (res.stdout, res.stderr)
-    assert failed_line.startswith(f"error: route {name}")
+    assert failed_line.startswith(f"error: {copy / 'synth.h5'}:/routes/{name}: step 0")
     assert "FAILED" in res.stdout and "Traceback" not in res.stderr
 
 
