@@ -11,6 +11,7 @@
 ``docs/artifacts.md`` documents the files.
 """
 
+from . import kinds as _kinds  # noqa: F401  (registers the encoders and decoders)
 from . import layouts as _layouts  # noqa: F401  (declares the layouts)
 from .codec import register
 from .store import (

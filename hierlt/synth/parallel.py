@@ -26,10 +26,10 @@ from typing import Any
 import numpy as np
 
 from .. import artifacts
+from ..artifacts.kinds import route_from_tree, route_tree  # the file format's owner
 from ..errors import ArtifactError
 from ..problem import Problem
 from .certificate import Certificate, certify
-from .partition import StepController
 from .refine import Layer3, Progress, RefinerState, RouteResult, refine_route
 
 __all__ = [
@@ -61,53 +61,6 @@ class SynthesisResult:
         return all(r.success for r in self.routes.values()) and all(
             c.ok for c in self.certificates.values())
 
-
-
-def route_tree(r: RouteResult, cert: Certificate | None) -> dict[str, Any]:
-    """The ``synth.h5`` group of one route (see docs/artifacts.md)."""
-    return {
-        "encoding-type": "hierlt.synth.route",
-        "route": np.asarray(r.route, dtype=np.int64),
-        "success": bool(r.success), "status": r.status, "message": r.message,
-        "iterations": int(r.iterations), "reach_pairs": int(r.reach_pairs),
-        "seconds": float(r.seconds), "empty_steps": [int(k) for k in r.empty_steps],
-        "alternative": int(r.alternative),
-        "certificate_ok": bool(cert.ok) if cert else False,
-        "certificate_checked": int(cert.checked) if cert else 0,
-        "certificate_message": cert.message if cert else "not certified",
-        "steps": {"encoding-type": "hierlt.synth.steps",
-                  **{f"{k:04d}": {"encoding-type": "hierlt.synth.step",
-                                  "cell": [int(c) for c in s.cell],
-                                  "lower": s.lower, "upper": s.upper,
-                                  "level": s.level.astype(np.int8),
-                                  "index": s.index.astype(np.int64),
-                                  "depth": s.depth.astype(np.int16),
-                                  "valid": s.valid.astype(np.bool_),
-                                  "control": s.control.astype(np.int32)}
-                     for k, s in enumerate(r.steps)}},
-    }
-
-
-def route_from_tree(g: Mapping[str, Any]) -> tuple[RouteResult, Certificate | None]:
-    """Inverse of :func:`route_tree`."""
-    steps = []
-    for key in sorted(k for k, v in g["steps"].items() if isinstance(v, Mapping)):
-        s = g["steps"][key]
-        steps.append(StepController(
-            tuple(int(c) for c in s["cell"]), np.asarray(s["lower"], float),
-            np.asarray(s["upper"], float), np.asarray(s["level"], np.int64),
-            np.asarray(s["index"], np.int64), np.asarray(s["depth"], np.int64),
-            np.asarray(s["valid"], bool), np.asarray(s["control"], np.int64)))
-    res = RouteResult(np.asarray(g["route"], np.int64), steps, bool(g["success"]),
-                      str(g["status"]), str(g["message"]), int(g["iterations"]),
-                      int(g["reach_pairs"]), float(g["seconds"]),
-                      tuple(int(k) for k in g.get("empty_steps", ())),
-                      int(g.get("alternative", 0)))
-    cert = None
-    if g["success"]:
-        cert = Certificate(bool(g["certificate_ok"]), int(g["certificate_checked"]),
-                           0 if g["certificate_ok"] else 1, str(g["certificate_message"]))
-    return res, cert
 
 
 class _Checkpoints:

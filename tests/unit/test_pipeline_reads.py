@@ -152,3 +152,15 @@ def test_a_resumed_synthesis_has_the_content_hash_of_a_clean_one(made: Path, tmp
     assert any("resumed from its finished checkpoint" in m for m in messages), messages
     assert artifacts.read_head(out / "synth.h5").content_sha256 == clean
     assert artifacts.verify_content(out / "synth.h5") == clean
+
+
+def test_load_decodes_the_groups_by_their_type(made: Path) -> None:
+    """The registered codecs (hierlt.artifacts.kinds) turn a route group into its result and
+    certificate, and each step group into its controller."""
+    from hierlt.synth import Certificate, RouteResult, StepController
+
+    tree = artifacts.load(made / "synth.h5", "synth")
+    for group in (g for k, g in tree["routes"].items() if not k.startswith("encoding")):
+        res, cert = group
+        assert isinstance(res, RouteResult) and isinstance(cert, Certificate) and cert.ok
+        assert res.steps and all(isinstance(s, StepController) for s in res.steps)
