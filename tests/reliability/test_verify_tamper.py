@@ -163,3 +163,12 @@ def test_verify_builds_the_dynamics_once(folder: Path, toy2d_path: Path, monkeyp
     certs = Run(load_problem(toy2d_path), folder).verify()
     assert len(certs) >= 2 and all(c.ok for c in certs.values())
     assert len(calls) == 1
+
+
+def test_verify_refuses_a_file_of_other_problem_settings(folder: Path, toy2d_path: Path) -> None:
+    from hierlt.errors import InputError
+
+    problem = load_problem(toy2d_path).with_changes("synthesis", max_iterations=7)
+    with pytest.raises(InputError, match="made for other problem settings") as info:
+        Run(problem, folder).verify()
+    assert info.value.exit_code == 2
