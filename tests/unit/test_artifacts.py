@@ -584,9 +584,9 @@ def test_tau_does_not_make_the_plan_stale(office_run) -> None:
     assert run.status("plan") == run.status("route") == "fresh"
 
 
-def test_newer_plan_file_is_rerun(office_run) -> None:
-    """An out-dir whose plan.h5 has a newer major encoding-version: the plan is stale (it
-    cannot be read) and is recomputed, with a message that says why."""
+def test_newer_plan_file_is_not_overwritten(office_run) -> None:
+    """An out-dir whose plan.h5 has a newer major encoding-version: it cannot be read, and
+    it is not overwritten either (exit 2) unless forced."""
     make, messages = office_run
     run = make()
     run.plan()
@@ -594,6 +594,10 @@ def test_newer_plan_file_is_rerun(office_run) -> None:
     run = make()
     assert run.status("plan").startswith("stale: ")
     assert "written by a newer hierlt" in run.status("plan")
-    run.plan()
-    assert "written by a newer hierlt" in messages[0] and messages[0].endswith("rerunning plan")
+    with pytest.raises(ArtifactError, match="refusing to overwrite it") as info:
+        run.plan()
+    assert info.value.exit_code == 2
+    with pytest.raises(ArtifactError, match="written by a newer hierlt"):
+        read(run.path("plan"))
+    run.plan(force=True)
     assert read(run.path("plan")).attrs["encoding-version"] == ENCODING_VERSIONS["plan"]
