@@ -10,7 +10,6 @@ shows the traceback.
 from __future__ import annotations
 
 import contextlib
-import inspect
 import io
 import signal
 import sys
@@ -62,7 +61,6 @@ class _Settings:
     """The global options of this invocation (set by the app's callback)."""
 
     max_memory: int | None = None
-    noted: bool = False   # said once that a stage ignores max_memory
 
 
 _settings = _Settings()
@@ -91,16 +89,8 @@ def _main(version: Annotated[bool, typer.Option("--version", callback=_version, 
 
 
 def _budget(method: Callable[..., Any]) -> dict[str, Any]:
-    """The global budgets that ``method`` of the library takes, as keyword arguments."""
-    settings = _settings
-    if settings.max_memory is None:
-        return {}
-    if "max_memory" in inspect.signature(method).parameters:
-        return {"max_memory": settings.max_memory}
-    if not settings.noted:
-        settings.noted = True
-        err.print(f"note: {method.__name__} takes no memory budget yet; --max-memory is ignored")
-    return {}
+    """The global budgets (``--max-memory``) as keyword arguments of ``method``."""
+    return {} if _settings.max_memory is None else {"max_memory": _settings.max_memory}
 
 
 

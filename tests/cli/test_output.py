@@ -31,6 +31,7 @@ def test_failed_synthesis_message_is_short() -> None:
     @dataclasses.dataclass
     class Route:
         success: bool = False
+        status: str = "max_iterations"
         message: str = "ran out of 1 iterations"
         route: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((300, 2), int))
         empty_steps: tuple[int, ...] = tuple(range(298))
@@ -38,7 +39,7 @@ def test_failed_synthesis_message_is_short() -> None:
     res = type("Res", (), {"routes": {"a->b": Route()}, "certificates": {}})()
     with pytest.raises(SynthesisFailed) as e:
         cli_main._raise_if_failed(res)
-    assert len(str(e.value)) < 300 and "298 in all" in str(e.value)
+    assert len(str(e.value)) < 400 and "298 in all" in str(e.value)  # not 298 cells
 
 
 def _cap() -> None:
@@ -71,7 +72,7 @@ def test_environment_variables(office_path: Path, tmp_path: Path) -> None:
 
 
 def test_max_memory_reaches_the_library(toy2d_path: Path, tmp_path: Path, monkeypatch) -> None:
-    """--max-memory goes to the stages that take a memory budget; the others say they do not."""
+    """--max-memory goes to the library's synthesis."""
     import hierlt.pipeline
 
     seen = {}
@@ -85,9 +86,6 @@ def test_max_memory_reaches_the_library(toy2d_path: Path, tmp_path: Path, monkey
     res = ok(invoke("--max-memory", "1.5G", "synthesize", toy2d_path, "--out", tmp_path,
                     "--jobs", "1", "--quiet"))
     assert seen == {"max_memory": 3 * 2**29} and res.stderr == ""
-    monkeypatch.setattr(hierlt.pipeline.Run, "synthesize", real)
-    res = ok(invoke("--max-memory", "8G", "synthesize", toy2d_path, "--out", tmp_path, "-q"))
-    assert res.stderr.startswith("note: synthesize takes no memory budget yet")
 
 
 @pytest.mark.parametrize(("text", "size"), [("8G", 8 * 2**30), ("512M", 512 * 2**20),
