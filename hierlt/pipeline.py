@@ -24,10 +24,11 @@ from .errors import ArtifactError, InputError, Unsatisfiable
 from .planning import Plan, RoiSystem, build_roi_system
 from .planning import plan as plan_lasso
 from .problem import Problem
-from .refinement import Progress, RouteResult
 from .routing import Grid, all_region_routes
-from .synthesis import (
+from .synth import (
     Certificate,
+    Progress,
+    RouteResult,
     SynthesisResult,
     certify,
     route_from_tree,
@@ -186,12 +187,14 @@ def revision_routes(problem: Problem, routes: RouteSet) -> dict[str, list[np.nda
     between the two regions. It is admissible when it has the same length,
     or when the formula has no ``X`` (X-free LTL is stutter-invariant) and the
     shortest route already has an intermediate cell, so the alternative only
-    repeats a ∅ letter. Up to ``synthesis.route_alternatives - 1`` per pair.
+    repeats a ∅ letter. Up to ``synthesis.routes_per_pair - 1`` per pair.
     """
-    from .ltl import parse
-    from .routing import alternative_routes
+    from itertools import islice
 
-    k = problem.synthesis.route_alternatives
+    from .ltl import parse
+    from .routing import iter_alternatives
+
+    k = problem.synthesis.routes_per_pair
     if k <= 1:
         return {}
     has_next = any(f.op == "X" for f in parse(problem.spec.formula).subformulas())
@@ -201,14 +204,10 @@ def revision_routes(problem: Problem, routes: RouteSet) -> dict[str, list[np.nda
     for name, primary in routes.routes.items():
         a, b = name.split("->")
         avoid = frozenset(c for n, c in cells.items() if n not in (a, b))
-        alts = []
-        for r in alternative_routes(grid, cells[a], cells[b], 4 * k, avoid=avoid)[1:]:
-            same = len(r) == len(primary)
-            if same or (not has_next and len(primary) >= 3):
-                alts.append(np.array(r, dtype=np.int64))
-            if len(alts) == k - 1:
-                break
-        out[name] = alts
+        longer = not has_next and len(primary) >= 3
+        found = iter_alternatives(grid, cells[a], cells[b], avoid=avoid, longer=longer)
+        same = (r for r in found if longer or len(r) == len(primary))
+        out[name] = [np.array(r, dtype=np.int64) for r in islice(same, k - 1)]
     return out
 
 
@@ -217,7 +216,7 @@ def synthesize(problem: Problem, routes: RouteSet, **kwargs: Any) -> SynthesisRe
 
     A route that fails within its budget is retried on the alternatives of
     :func:`revision_routes` (plan revision). Keyword arguments go to
-    :func:`hierlt.synthesis.synthesize_routes` (``jobs``, ``time_limit``,
+    :func:`hierlt.synth.synthesize_routes` (``jobs``, ``time_limit``,
     ``progress``, ``executor``, ``checkpoint_dir``, ``resume``).
     """
     kwargs.setdefault("alternatives", revision_routes(problem, routes))
@@ -226,8 +225,8 @@ def synthesize(problem: Problem, routes: RouteSet, **kwargs: Any) -> SynthesisRe
 
 def simulate(problem: Problem, planned: PlanResult | Plan, routes: RouteSet,
              synth: SynthesisResult, **kwargs: Any) -> Any:
-    """Closed loop of the true system under random disturbances; see :mod:`hierlt.simulation`."""
-    from .simulation import simulate as run_closed_loop
+    """Closed loop of the true system under random disturbances; see :mod:`hierlt.sim`."""
+    from .sim import simulate as run_closed_loop
 
     lasso = planned.plan if isinstance(planned, PlanResult) else planned
     return run_closed_loop(problem, lasso, routes, synth, **kwargs)
@@ -474,7 +473,7 @@ class Run:
         always reruns.
         """
         with self._stage():
-            from .simulation import SimulationResult
+            from .sim import SimulationResult
 
             planned = self.plan(force=False)
             routes = self.route(force=False)
@@ -493,7 +492,7 @@ class Run:
 
     def simulation_on_disk(self) -> Any:
         """``sim.h5`` if it was made from the current controllers (whatever its run options)."""
-        from .simulation import SimulationResult
+        from .sim import SimulationResult
 
         self.synthesize(force=False)
         try:

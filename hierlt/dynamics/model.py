@@ -11,11 +11,15 @@ assumes a C^1 vector field.
 
 from __future__ import annotations
 
+import ast
 import io
 import keyword
+import math
 import tokenize
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
+from typing import TYPE_CHECKING
 
 import numpy as np
 import sympy as sp
@@ -23,7 +27,10 @@ from numpy.typing import NDArray
 from sympy.parsing.sympy_parser import convert_xor, parse_expr, standard_transformations
 
 from hierlt.dynamics.intervals import SUPPORTED_FUNCTIONS
-from hierlt.errors import ProblemFileError
+from hierlt.errors import InputError, ProblemFileError
+
+if TYPE_CHECKING:
+    from hierlt.dynamics.codegen import PointKernels
 
 __all__ = ["Dynamics", "ALLOWED_FUNCTIONS", "NON_C1_FUNCTIONS"]
 
@@ -57,6 +64,61 @@ _SAFE_GLOBALS = {
 }
 
 
+#: Longest expression text accepted.
+MAX_EXPRESSION_LENGTH = 10_000
+#: Largest magnitude of a number or a constant subexpression (sympy would evaluate it exactly).
+MAX_CONSTANT = 1e300
+
+
+def _constant(node: ast.AST, text: str, where: str) -> float | None:
+    """The value of a constant subexpression (None if it has a variable), refusing before
+    evaluating any that would exceed :data:`MAX_CONSTANT` (``9**9**9``, ``1e400``)."""
+    if isinstance(node, ast.Constant):
+        value = float(node.value) if isinstance(node.value, int | float) else None
+    elif isinstance(node, ast.UnaryOp):
+        inner = _constant(node.operand, text, where)
+        value = None if inner is None else (-inner if isinstance(node.op, ast.USub) else inner)
+    elif isinstance(node, ast.BinOp):
+        a, b = _constant(node.left, text, where), _constant(node.right, text, where)
+        value = None if a is None or b is None else _binop(node.op, a, b)
+    else:
+        for child in ast.iter_child_nodes(node):
+            _constant(child, text, where)
+        return None
+    if value is not None and not abs(value) <= MAX_CONSTANT:
+        raise ProblemFileError(f"constant too large in {text[:80]!r} (more than "
+                               f"{MAX_CONSTANT:g} in magnitude)", field=where)
+    return value
+
+
+def _binop(op: ast.operator, a: float, b: float) -> float | None:
+    """``a op b`` for floats; ``inf`` for a power too large, None where undefined."""
+    if isinstance(op, ast.Pow):
+        if a == 0 or abs(a) == 1:
+            return None
+        if b * math.log10(abs(a)) > math.log10(MAX_CONSTANT):
+            return math.inf
+        return abs(a) ** b
+    if isinstance(op, ast.Div):
+        return a / b if b != 0 else None
+    return {ast.Add: a + b, ast.Sub: a - b, ast.Mult: a * b}.get(type(op))
+
+
+def _check_size(text: str, where: str) -> None:
+    """Refuse an expression too long, too deep, or with a constant too large for sympy."""
+    if len(text) > MAX_EXPRESSION_LENGTH:
+        raise ProblemFileError(f"expression of {len(text)} characters (at most "
+                               f"{MAX_EXPRESSION_LENGTH})", field=where)
+    try:
+        tree = ast.parse(text.replace("^", "**"), mode="eval")
+    except (SyntaxError, ValueError, MemoryError, RecursionError) as err:
+        raise ProblemFileError(f"cannot parse expression {text[:80]!r}: {err}", field=where) from err
+    try:
+        _constant(tree.body, text, where)
+    except RecursionError as err:
+        raise ProblemFileError(f"expression {text[:80]!r} is nested too deeply", field=where) from err
+
+
 def _check_tokens(text: str, names: set[str], where: str) -> None:
     """Reject any token other than a known name, a real number or an operator."""
     try:
@@ -82,6 +144,9 @@ def _check_tokens(text: str, names: set[str], where: str) -> None:
         elif kind == tokenize.NUMBER:
             if s[-1] in "jJ":
                 raise ProblemFileError(f"complex number {s!r} in {text!r}", field=where)
+            if len(s) > 300 or not abs(float(ast.literal_eval(s))) <= MAX_CONSTANT:
+                raise ProblemFileError(f"number {s[:40]!r} in {text[:80]!r} is larger than "
+                                       f"{MAX_CONSTANT:g}", field=where)
         elif kind == tokenize.OP and s in _OPERATORS:
             continue
         elif kind == tokenize.OP and s == "%":
@@ -99,6 +164,7 @@ def _parse(text: str, local: dict[str, sp.Basic], where: str) -> sp.Expr:
     if not text.strip():
         raise ProblemFileError("empty expression", field=where)
     _check_tokens(text, set(local), where)
+    _check_size(text, where)
     try:
         expr = parse_expr(
             text, local_dict=dict(local), global_dict=dict(_SAFE_GLOBALS), transformations=_TRANSFORMATIONS
@@ -255,6 +321,18 @@ class Dynamics:
         return sp.Matrix(self.n, self.q, [e.diff(s) for e in self.exprs for s in self.disturbance_symbols])
 
     # ------------------------------------------------------------ numerics
+    def _batch(self, z: Array, u: Array, d: Array) -> tuple[Array, Array, Array]:
+        """``z, u, d`` as float arrays of shapes (N, n), (N, p), (N, q), or InputError."""
+        z = np.asarray(z, dtype=float)
+        u = np.asarray(u, dtype=float)
+        d = np.asarray(d, dtype=float)
+        for name, arr, m in (("z", z, self.n), ("u", u, self.p), ("d", d, self.q)):
+            if arr.ndim != 2 or arr.shape[1] != m:
+                raise InputError(f"{name} must have shape (N, {m}), got {arr.shape}")
+        if not z.shape[0] == u.shape[0] == d.shape[0]:
+            raise InputError(f"batch sizes differ: {z.shape[0]}, {u.shape[0]}, {d.shape[0]}")
+        return z, u, d
+
     def f(self, z: Array, u: Array, d: Array) -> Array:
         """Evaluate the vector field on a batch.
 
@@ -267,20 +345,80 @@ class Dynamics:
         Returns
         -------
         ndarray, shape (N, n)
+
+        Raises
+        ------
+        InputError
+            On a shape that does not match the model.
         """
-        z = np.asarray(z, dtype=float)
-        u = np.asarray(u, dtype=float)
-        d = np.asarray(d, dtype=float)
-        for name, arr, m in (("z", z, self.n), ("u", u, self.p), ("d", d, self.q)):
-            if arr.ndim != 2 or arr.shape[1] != m:
-                raise ValueError(f"{name} must have shape (N, {m}), got {arr.shape}")
-        if not z.shape[0] == u.shape[0] == d.shape[0]:
-            raise ValueError(f"batch sizes differ: {z.shape[0]}, {u.shape[0]}, {d.shape[0]}")
+        z, u, d = self._batch(z, u, d)
         cols = [*z.T, *u.T, *d.T]
         out = np.empty((z.shape[0], self.n))
         for i, fi in enumerate(self._f):
             out[:, i] = fi(*cols)  # assignment broadcasts constants
         return out
+
+    @cached_property
+    def kernels(self) -> PointKernels:
+        """Compiled point kernels of this model, built on first use (numba, cached on disk)."""
+        from hierlt.dynamics.codegen import point_kernels
+
+        return point_kernels(self)
+
+    def flow(self, z: Array, u: Array, d: Array, t: float, steps: int = 8) -> Array:
+        """Nominal successors ``Phi(t, z, u, d)`` of points under constant inputs (compiled RK4).
+
+        Not an enclosure: ``steps`` classical RK4 steps of size ``t / steps``,
+        the same operations as the numpy reference, on all cores for large
+        batches (bit-identical for any number of threads). No periodic
+        wrapping.
+
+        Parameters
+        ----------
+        z : ndarray, shape (N, n)
+        u : ndarray, shape (N, p)
+        d : ndarray, shape (N, q)
+        t : float
+        steps : int
+            RK4 steps over ``[0, t]``, at least 1.
+
+        Returns
+        -------
+        ndarray, shape (N, n)
+
+        Raises
+        ------
+        InputError
+            On a shape that does not match the model, or ``steps < 1``.
+        """
+        z, u, d = self._batch(z, u, d)
+        if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
+            raise InputError(f"steps must be a positive integer, got {steps!r}")
+        return self.kernels.flow(z, u, d, float(t), int(steps))
+
+    def rk4_step(self, z: Array, u: Array, d: Array, h: Array | float) -> Array:
+        """One classical RK4 step per row, with its own step size (compiled).
+
+        Parameters
+        ----------
+        z : ndarray, shape (N, n)
+        u : ndarray, shape (N, p)
+        d : ndarray, shape (N, q)
+        h : float or ndarray, shape (N,) or (N, 1)
+            Step size, one for all rows or one per row.
+
+        Returns
+        -------
+        ndarray, shape (N, n)
+            ``z + (h/6) (k1 + 2 k2 + 2 k3 + k4)``, no periodic wrapping.
+
+        Raises
+        ------
+        InputError
+            On a shape that does not match the model.
+        """
+        z, u, d = self._batch(z, u, d)
+        return self.kernels.rk4_step(z, u, d, h)
 
     def sparsity(self) -> NDArray[np.bool_]:
         """Structural nonzeros of ``[df/dz, df/dd]``, bool array of shape (n, n + q)."""
