@@ -57,6 +57,13 @@ class ReachConfig:
         Largest number of recursive halvings of a (sub)step (when the Picard
         iteration does not contract or the validity check keeps failing);
         beyond it the box gets ``[-inf, inf]``.
+    validated : bool
+        Replace the padded error estimate by a proven enclosure of the
+        duplicated system's solution (interval Taylor method with its
+        Lagrange remainder over an a priori enclosure of the duplicated
+        trajectory, :mod:`hierlt.reach.validated`, argument in
+        ``docs/validated-integration.md``). ``steps``, ``rtol``, ``atol`` and
+        ``max_steps`` then drive its sub-stepping rule. Slower (numpy).
     chunk : int
         Boxes processed at a time by the reference engine (keeps its working
         set in cache); the compiled engine works box by box.
@@ -70,6 +77,7 @@ class ReachConfig:
     atol: float = 1e-9
     max_steps: int = 64
     max_splits: int = 8
+    validated: bool = False
     chunk: int = 8192
 
     def __post_init__(self) -> None:

@@ -120,6 +120,10 @@ class ReachSystem:
         c = config
         self._cfg = np.array([c.steps, c.rtol, c.atol, c.max_steps, float(c.global_bounds), c.max_splits])
         self._kernel = None
+        if config.validated:  # the proven integration bound (numpy), see hierlt.reach.validated
+            from hierlt.reach.validated import ValidatedReachSystem
+
+            self._validated = ValidatedReachSystem(dynamics, d_lower, d_upper, z_lower, z_upper, config)
 
     def __getstate__(self) -> dict:
         return {**self.__dict__, "_kernel": None}  # a module does not pickle; reloaded on use
@@ -170,6 +174,8 @@ class ReachSystem:
         period ``[0, tau]``: the hull over the (sub)steps of the a priori
         enclosures.
         """
+        if self.config.validated:
+            return self._validated.reach_with_tube(lower, upper, inputs)
         lower, upper, inputs = check_batch(lower, upper, inputs, self.n, self.p)
         self.compile()
         N, n = lower.shape
