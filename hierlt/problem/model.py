@@ -194,6 +194,7 @@ class SynthesisConfig:
     control: Literal["first", "robust"] = "first"
     substeps: int | None = None
     global_bounds: bool = False
+    validated: bool = False
     routes_per_pair: int = 3
     intersample: bool = False
     max_depth: int = 10

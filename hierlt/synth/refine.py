@@ -113,7 +113,8 @@ def make_reach(problem: Problem) -> Any:
 
     dyn = Dynamics.from_expressions(problem.state_names, problem.input_names,
                                     problem.disturbance_names, dict(problem.dynamics))
-    kw: dict[str, Any] = {"tau": problem.tau, "global_bounds": problem.synthesis.global_bounds}
+    kw: dict[str, Any] = {"tau": problem.tau, "global_bounds": problem.synthesis.global_bounds,
+                          "validated": problem.synthesis.validated}
     if problem.synthesis.substeps is not None:
         kw["substeps"] = problem.synthesis.substeps
     return ReachSystem(dyn, problem.d_lower, problem.d_upper, problem.state_lower,
