@@ -114,3 +114,18 @@ def test_unsupported_function_is_an_input_error():
     dyn = Dynamics.from_expressions(["x"], [], [], {"x": "asin(x/10)"})
     with pytest.raises(InputError, match="validated"):
         ReachSystem(dyn, [], [], [-1.0], [1.0], ReachConfig(tau=1.0, validated=True))
+
+
+def test_picard_enclosure_of_the_duplicated_system():
+    """x' = x^2 from 1 blows up at t = 1: no enclosure over [0, 2]; over [0, 0.1] it holds 1/(1 - t)."""
+    from hierlt.reach.validated import ValidatedReachSystem
+
+    dyn = Dynamics.from_expressions(["x"], ["u"], ["d"], {"x": "x**2 + u + d"})
+    rs = ValidatedReachSystem(dyn, [0.0], [0.0], [-5.0], [5.0], ReachConfig(tau=1.0))
+    one, u = np.ones((1, 1)), np.zeros((1, 1))
+    ctx, _ = rs._context(one - 0.5, one + 0.5, u)
+    y = [(np.ones(1), np.ones(1))] * 2
+    ok, _ = rs._dup_enclose(ctx, y, 2.0, 1)
+    assert not ok[0]
+    ok, enc = rs._dup_enclose(ctx, y, 0.1, 1)
+    assert ok[0] and enc[0][0][0] <= 1.0 and enc[1][1][0] >= 1 / 0.9
