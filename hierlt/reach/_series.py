@@ -273,17 +273,17 @@ class SeriesFunction:
             if ex.is_number and ex.is_real and constant_interval(ex)[0] * constant_interval(ex)[1] > 0:
                 r = constant_interval(ex)
                 if r[0] == r[1] and float(r[0]).is_integer():
-                    fn = (lambda L, dom, x, k=int(r[0]), w=what: s_ipow(x, k, dom, w))
+                    tape.append((lambda L, dom, x, k=int(r[0]), w=what: s_ipow(x, k, dom, w), (b,)))
                 else:
-                    fn = (lambda L, dom, x, r=r, w=what: s_rpow(x, r, dom, w))
-                tape.append((fn, (b,)))
+                    tape.append((lambda L, dom, x, r=r, w=what: s_rpow(x, r, dom, w), (b,)))
             else:  # b ** x = exp(x log b)
                 x = self._compile(ex, slots, tape)
                 tape.append((lambda L, dom, bb, xx, w=what: s_exp(s_mul(xx, s_log(bb, dom, w)), dom, w),
                              (b, x)))
         elif isinstance(e, sp.Function):
             a = self._compile(e.args[0], slots, tape)
-            tape.append((lambda L, dom, x, f=_UNARY[type(e)], w=what: f(x, dom, w), (a,)))
+            unary = _UNARY[type(e)]
+            tape.append((lambda L, dom, x, f=unary, w=what: f(x, dom, w), (a,)))
         else:
             raise InputError(f"synthesis.validated: unsupported operation in {what}")
         slots[e] = self._nsym + len(tape) - 1
