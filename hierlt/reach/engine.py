@@ -119,14 +119,20 @@ class ReachSystem:
             raise InputError("need z_lower <= z_upper")
         c = config
         self._cfg = np.array([c.steps, c.rtol, c.atol, c.max_steps, float(c.global_bounds), c.max_splits])
-        self._kernel = None
+        self._kernel = self._validated = None
         if config.validated:  # the proven integration bound (numpy), see hierlt.reach.validated
-            from hierlt.reach.validated import ValidatedReachSystem
-
-            self._validated = ValidatedReachSystem(dynamics, d_lower, d_upper, z_lower, z_upper, config)
+            self._validated_system()
 
     def __getstate__(self) -> dict:
-        return {**self.__dict__, "_kernel": None}  # a module does not pickle; reloaded on use
+        return {**self.__dict__, "_kernel": None, "_validated": None}  # rebuilt on use
+
+    def _validated_system(self):
+        if self._validated is None:
+            from hierlt.reach.validated import ValidatedReachSystem
+
+            self._validated = ValidatedReachSystem(self.dynamics, self.d_lower, self.d_upper, self.z_lower,
+                                                   self.z_upper, self.config)
+        return self._validated
 
     def compile(self) -> None:
         """Load (and if needed compile) the kernel now rather than on the first :meth:`reach`."""
@@ -175,7 +181,7 @@ class ReachSystem:
         enclosures.
         """
         if self.config.validated:
-            return self._validated.reach_with_tube(lower, upper, inputs)
+            return self._validated_system().reach_with_tube(lower, upper, inputs)
         lower, upper, inputs = check_batch(lower, upper, inputs, self.n, self.p)
         self.compile()
         N, n = lower.shape
