@@ -44,6 +44,7 @@ itself has no finite interval bound (``log`` of a box reaching 0) raises
 from __future__ import annotations
 
 import logging
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -155,11 +156,23 @@ class ReachSystem:
     >>> from hierlt.dynamics import Dynamics
     >>> dyn = Dynamics.from_expressions(["x"], ["u"], ["d"], {"x": "-x + u + d"})
     >>> rs = ReachSystem(dyn, np.array([-0.1]), np.array([0.1]), np.array([-5.0]),
-    ...                           np.array([5.0]), ReachConfig(tau=1.0))
+    ...                  np.array([5.0]), ReachConfig(tau=1.0))
     >>> lo, hi = rs.reach(np.array([[0.0]]), np.array([[1.0]]), np.array([[0.5]]))
     >>> bool(lo[0, 0] < 0.5 * (1 - np.exp(-1)) - 0.1 * (1 - np.exp(-1)) + 1e-6)
     True
+
+    With ``config.validated`` the instance is a
+    :class:`hierlt.reach.validated.ValidatedReachSystem` (the proven
+    integration bound, ``docs/validated-integration.md``).
     """
+
+    def __new__(cls, *args: Any, **kwargs: Any) -> ReachSystem:
+        config = kwargs.get("config", args[5] if len(args) > 5 else None)
+        if cls is ReachSystem and getattr(config, "validated", False):
+            from hierlt.reach.validated import ValidatedReachSystem
+
+            cls = ValidatedReachSystem
+        return super().__new__(cls)
 
     def __init__(
         self,
