@@ -31,12 +31,15 @@ spec: {formula: "F b", start: a}
 synthesis: {valid_set: full}
 """
 
-#: The same line with a second, periodic, non-workspace dimension y in [0, 1] that stays put.
-PLANE = LINE.replace("state: {x: {range: [0, 4]}}",
+#: The same line with a second, periodic, non-workspace dimension y in [0, 1], which stays put during a
+#: step (w = 0) and is turned by w = +-1, which does not move x (no drift under the d = 0 opt-in).
+PLANE = LINE.replace("input: {u: [0.5, 1.0, 1.5]}", "input: {u: [0.5, 1.0, 1.5], w: [-1, 0, 1]}") \
+    .replace("state: {x: {range: [0, 4]}}",
                        "state: {x: {range: [0, 4]}, y: {range: [0, 1], periodic: true}}") \
-    .replace("dynamics: {x: u + d}", "dynamics: {x: u + d, y: 0*y}") \
+    .replace("dynamics: {x: u + d}", "dynamics: {x: u*(1 - w**2) + d, y: w}") \
     .replace("synthesis: {valid_set: full}",
-             "synthesis: {valid_set: projection, initial_split: {y: 2}}")
+             "synthesis: {valid_set: projection, initial_split: {y: 2},\n"
+             "            reorient: {disturbance: {d: 0}}}")
 
 ROUTE = np.array([[0], [1], [2]])
 
@@ -94,7 +97,7 @@ def test_the_first_cell_is_covered_in_projection_mode(plane) -> None:
     def step(k: int, valid: tuple[bool, ...]) -> StepController:
         index = np.array([(i, j) for i in range(4) for j in range(2)], dtype=np.int64)
         lower = np.column_stack([k + index[:, 0] * 0.25, index[:, 1] * 0.5])
-        control = np.where(valid, np.repeat([2, 1, 1, 0], 2), -1)
+        control = np.where(valid, 3 * np.repeat([2, 1, 1, 0], 2) + 1, -1)  # (u, w = 0)
         return StepController((k,), lower, lower + [0.25, 0.5], np.tile([2, 0], (8, 1)), index,
                               np.full(8, 2), np.array(valid), control)
 
