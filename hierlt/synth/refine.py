@@ -32,7 +32,6 @@ answer:
 from __future__ import annotations
 
 import logging
-import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -42,8 +41,18 @@ import numpy as np
 
 from ..errors import InputError
 from ..problem import Problem
+from .budget import (
+    _CHUNK,
+    _nbytes,
+    _Stop,
+    iteration_budget,
+    pending_bytes,
+    rss_bytes,
+    symbol_bytes,
+)
 from .coverage import Coverage, tube_admissible
 from .partition import PendingCache, StepController, StepPartition, _boxes, step_box
+from .result import RefinerState, RouteResult
 from .rotation import rotation_bound
 
 __all__ = [
@@ -151,142 +160,6 @@ def make_reach(problem: Problem) -> Any:
                        problem.state_upper, ReachConfig(**kw))
 
 
-
-
-@dataclass(frozen=True)
-class RouteResult:
-    """The outcome of Algorithm 1 on one route (a result, also when it failed).
-
-    Attributes
-    ----------
-    route : ndarray of int, shape (r+1, w)
-    steps : list of StepController
-        Controllers of steps 0 .. r-1.
-    success : bool
-    status : str
-        ``solved``, ``max_iterations``, ``time_limit``, ``max_memory``, ``max_symbols`` or
-        ``max_depth``.
-    message : str
-    iterations : int
-    reach_pairs : int
-    seconds : float
-    empty_steps : tuple of int
-        Steps whose valid set was empty when the run stopped.
-    alternative : int
-        Which route of the pair this is: 0 the shortest, k the k-th
-        alternative tried by plan revision.
-    """
-
-    route: np.ndarray
-    steps: list[StepController]
-    success: bool
-    status: str
-    message: str
-    iterations: int
-    reach_pairs: int
-    seconds: float
-    empty_steps: tuple[int, ...] = ()
-    alternative: int = 0
-
-    @property
-    def symbols(self) -> int:
-        return sum(s.size for s in self.steps)
-
-    @property
-    def valid_symbols(self) -> int:
-        return sum(int(s.valid.sum()) for s in self.steps)
-
-    @property
-    def margin(self) -> float:
-        """The smallest margin achieved over the steps (NaN when not recorded)."""
-        m = [s.margin for s in self.steps if np.isfinite(s.margin)]
-        return float(min(m)) if m else float("nan")
-
-
-@dataclass(frozen=True)
-class RefinerState:
-    """A resumable snapshot of Algorithm 1, taken between two iterations.
-
-    The reach caches are not kept: on resume, the invalid symbols of the
-    steps already visited are known to be invalid against the current valid
-    sets (that is the loop invariant), and their reach boxes are recomputed
-    only if a target grows. So a resumed run makes the same decisions as an
-    uninterrupted one.
-
-    Attributes
-    ----------
-    route : ndarray of int, shape (r+1, w)
-    k : int
-        The step the outer loop of Algorithm 1 is at (its valid set computed).
-    iterations, clock, reach_pairs : int
-    seconds : float
-        Time spent before the snapshot.
-    steps : list of dict
-        Per step: ``level``, ``index``, ``depth``, ``valid``, ``control``
-        arrays and the ``refinements``, ``touched`` and ``version`` counters.
-    """
-
-    route: np.ndarray
-    k: int
-    iterations: int
-    clock: int
-    reach_pairs: int
-    seconds: float
-    steps: list[dict[str, Any]]
-
-    def to_payload(self) -> dict[str, Any]:
-        return {"route": self.route, "k": self.k, "iterations": self.iterations,
-                "clock": self.clock, "reach_pairs": self.reach_pairs, "seconds": self.seconds,
-                "steps": {f"{i:04d}": dict(st) for i, st in enumerate(self.steps)}}
-
-    @classmethod
-    def from_payload(cls, tree: dict[str, Any]) -> RefinerState:
-        steps = [tree["steps"][key] for key in sorted(tree["steps"])
-                 if isinstance(tree["steps"][key], dict)]
-        return cls(np.asarray(tree["route"]), int(tree["k"]), int(tree["iterations"]),
-                   int(tree["clock"]), int(tree["reach_pairs"]), float(tree["seconds"]),
-                   [{key: st[key] for key in _STATE_KEYS} for st in steps])
-
-
-_STATE_KEYS = ("level", "index", "depth", "valid", "control", "refinements", "touched", "version")
-
-#: Boxes per reach call and points per flow call: the deadline and the memory
-#: budget are checked between two such chunks.
-_CHUNK = 16384
-_PAGE = os.sysconf("SC_PAGE_SIZE") if hasattr(os, "sysconf") else 4096
-
-
-def rss_bytes() -> int:
-    """Resident memory of this process (``/proc/self/statm``; 0 where unavailable)."""
-    try:
-        with open("/proc/self/statm", "rb") as f:
-            return int(f.read().split()[1]) * _PAGE
-    except (OSError, IndexError, ValueError):
-        return 0
-
-
-def symbol_bytes(n: int) -> int:
-    """Bytes of one symbol of an n-dimensional partition (level, index, lower, upper: n
-    each; depth, valid, control)."""
-    return 32 * n + 17
-
-
-def pending_bytes(n: int, M: int) -> int:
-    """Bytes of the reach cache of one pending symbol with M inputs (lo, hi, pt: M x n
-    floats; have, ok: M flags; ids, seen, live, pthave)."""
-    return 24 * M * n + 2 * M + 18
-
-
-class _Stop(Exception):
-    """A budget ran out inside an iteration: ``args`` are the status and the message."""
-
-
-def _nbytes(step: StepPartition) -> int:
-    """Bytes of a step's partition arrays and reach cache."""
-    c = step.cache
-    return sum(a.nbytes for a in (step.level, step.index, step.lower, step.upper, step.depth,
-                                  step.valid, step.control, c.ids, c.lo, c.hi, c.have, c.ok,
-                                  c.seen, c.live, c.pt, c.pthave))
 
 
 class _Refiner:
@@ -594,14 +467,6 @@ class _Refiner:
             grew = self.valid_set(l)
             if not grew and l < j:
                 break  # nothing upstream can change
-
-
-def iteration_budget(config: Any, steps: int) -> int:
-    """The refinement budget of a route of ``steps`` steps: ``synthesis.max_iterations``,
-    or by default ``synthesis.max_iterations_per_step * steps`` (at least that per step)."""
-    if config.max_iterations is not None:
-        return int(config.max_iterations)
-    return int(config.max_iterations_per_step) * max(int(steps), 1)
 
 
 def refine_route(

@@ -1,0 +1,57 @@
+"""The budgets of Algorithm 1 on one route: iterations, memory, and the chunking that
+lets the deadline and the memory budget be checked inside an iteration."""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+from .partition import StepPartition
+
+__all__ = ["iteration_budget", "pending_bytes", "rss_bytes", "symbol_bytes"]
+
+#: Boxes per reach call and points per flow call: the deadline and the memory
+#: budget are checked between two such chunks.
+_CHUNK = 16384
+_PAGE = os.sysconf("SC_PAGE_SIZE") if hasattr(os, "sysconf") else 4096
+
+
+def rss_bytes() -> int:
+    """Resident memory of this process (``/proc/self/statm``; 0 where unavailable)."""
+    try:
+        with open("/proc/self/statm", "rb") as f:
+            return int(f.read().split()[1]) * _PAGE
+    except (OSError, IndexError, ValueError):
+        return 0
+
+
+def symbol_bytes(n: int) -> int:
+    """Bytes of one symbol of an n-dimensional partition (level, index, lower, upper: n
+    each; depth, valid, control)."""
+    return 32 * n + 17
+
+
+def pending_bytes(n: int, M: int) -> int:
+    """Bytes of the reach cache of one pending symbol with M inputs (lo, hi, pt: M x n
+    floats; have, ok: M flags; ids, seen, live, pthave)."""
+    return 24 * M * n + 2 * M + 18
+
+
+class _Stop(Exception):
+    """A budget ran out inside an iteration: ``args`` are the status and the message."""
+
+
+def _nbytes(step: StepPartition) -> int:
+    """Bytes of a step's partition arrays and reach cache."""
+    c = step.cache
+    return sum(a.nbytes for a in (step.level, step.index, step.lower, step.upper, step.depth,
+                                  step.valid, step.control, c.ids, c.lo, c.hi, c.have, c.ok,
+                                  c.seen, c.live, c.pt, c.pthave))
+
+
+def iteration_budget(config: Any, steps: int) -> int:
+    """The refinement budget of a route of ``steps`` steps: ``synthesis.max_iterations``,
+    or by default ``synthesis.max_iterations_per_step * steps`` (at least that per step)."""
+    if config.max_iterations is not None:
+        return int(config.max_iterations)
+    return int(config.max_iterations_per_step) * max(int(steps), 1)
