@@ -127,8 +127,11 @@ def check(problem: ProblemArg, as_json: JsonOpt = False, debug: DebugOpt = False
     with guard(debug):
         from hierlt.problem import load_problem
 
+        from hierlt.dynamics.domain import check_domain
+
         p = load_problem(problem)
         dyn = p.vector_field
+        check_domain(dyn, p.state_lower, p.state_upper, p.input_values, p.d_lower, p.d_upper)
         sparsity = dyn.sparsity()
         ws = p.workspace
         summary: dict[str, Any] = {

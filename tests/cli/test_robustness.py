@@ -236,3 +236,20 @@ def test_non_ascii_names_do_not_crash_an_ascii_stdout(tmp_path: Path, write_prob
     res = run_capped(["check", path], env={"PYTHONIOENCODING": "ascii"})
     assert res.returncode == 0, res.stderr
     assert res.stdout.startswith("b?r: ")
+
+
+@pytest.mark.parametrize("expr", ["sqrt(x) + u", "x**(1/3) + u", "1/(x - 2) + u", "log(x) + u"])
+def test_check_names_where_f_is_unbounded_on_z(tmp_path: Path, expr: str) -> None:
+    """f or its Jacobian unbounded on Z: `check` names the expression (exit 2), before any run."""
+    path = tmp_path / "unbounded.yaml"
+    path.write_text(f"""name: unbounded
+state: {{x: {{range: [0, 4]}}}}
+input: {{u: [0.5, 1.0]}}
+disturbance: {{d: [-0.05, 0.05]}}
+dynamics: {{x: "{expr} + d"}}
+tau: 1
+workspace: {{dims: [x], cells: [4], regions: {{a: [0], b: [3]}}}}
+spec: {{formula: "F b", start: a}}
+""")
+    line = failed(invoke("check", path), 2)
+    assert "unbounded" in line or "domain" in line, line
