@@ -85,5 +85,9 @@ def guard(debug: bool) -> Iterator[None]:
 
 
 def sigterm_interrupts(signum: int, frame: FrameType | None) -> None:
-    """A SIGTERM handler: stop like Ctrl-C (exit 130, "interrupted")."""
+    """A SIGTERM handler: stop like Ctrl-C (exit 130, "interrupted"), even if this first
+    KeyboardInterrupt is swallowed inside a C extension (the library's loops re-raise it)."""
+    from hierlt.limits import request_interrupt
+
+    request_interrupt()
     raise KeyboardInterrupt

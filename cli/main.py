@@ -125,9 +125,8 @@ def _run(problem_file: Path, out_dir: Path | None, force: bool, talk: bool) -> t
 def check(problem: ProblemArg, as_json: JsonOpt = False, debug: DebugOpt = False) -> None:
     """Validate a problem file and summarize it."""
     with guard(debug):
-        from hierlt.problem import load_problem
-
         from hierlt.dynamics.domain import check_domain
+        from hierlt.problem import load_problem
 
         p = load_problem(problem)
         dyn = p.vector_field

@@ -22,7 +22,23 @@ import re
 from .errors import BudgetExceeded, InputError
 
 __all__ = ["ENV_MAX_MEMORY", "parse_size", "format_size", "default_max_memory",
-           "check_memory"]
+           "check_memory", "request_interrupt", "interrupt_requested"]
+
+_interrupt = {"requested": False}
+
+
+def request_interrupt() -> None:
+    """Ask long loops of this process to stop with KeyboardInterrupt at their next check.
+
+    A signal handler's own KeyboardInterrupt can be swallowed inside a C extension
+    (h5py); the flag makes the request stick until a loop honours it.
+    """
+    _interrupt["requested"] = True
+
+
+def interrupt_requested() -> bool:
+    """Whether :func:`request_interrupt` was called in this process."""
+    return _interrupt["requested"]
 
 #: Environment variable that sets the memory budget.
 ENV_MAX_MEMORY = "HIERLTL_MAX_MEMORY"

@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import InputError
+from ..limits import interrupt_requested
 from ..problem import Problem
 from .budget import (
     _CHUNK,
@@ -191,7 +192,10 @@ class _Refiner:
 
     def check(self, extra: int = 0) -> None:
         """Raise :class:`_Stop` past the deadline, or when the resident memory plus
-        ``extra`` bytes about to be allocated exceeds ``max_memory``."""
+        ``extra`` bytes about to be allocated exceeds ``max_memory``; re-raise an
+        interrupt that a signal handler requested (:func:`hierlt.limits.request_interrupt`)."""
+        if interrupt_requested():
+            raise KeyboardInterrupt
         if self.deadline is not None and time.monotonic() > self.deadline:
             raise _Stop("time_limit", "ran out of time")
         if self.max_memory is not None:

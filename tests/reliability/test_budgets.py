@@ -216,3 +216,15 @@ def test_a_300_cell_corridor_solves_with_the_default_budget(tmp_path: Path) -> N
     problem = _corridor(tmp_path, 301)
     res = refine_route(Layer3(problem), np.arange(301)[:, None])
     assert res.success and res.iterations > 500
+
+
+def test_a_requested_interrupt_sticks(tmp_path: Path, monkeypatch) -> None:
+    """A signal handler's KeyboardInterrupt may be swallowed inside h5py; the request made
+    through hierlt.limits stops refinement at its next check all the same."""
+    from hierlt import limits
+    from hierlt.synth import Layer3, refine_route
+
+    problem = _corridor(tmp_path, 31)
+    monkeypatch.setitem(limits._interrupt, "requested", True)
+    with pytest.raises(KeyboardInterrupt):
+        refine_route(Layer3(problem), np.arange(31)[:, None])
