@@ -42,8 +42,13 @@ EXAMPLES = [
 ]
 
 
+def _word(letters: list) -> str:
+    """A test id that does not depend on set order (xdist workers must collect the same ids)."""
+    return "[" + ", ".join("{" + ",".join(sorted(a)) + "}" for a in letters) + "]"
+
+
 @pytest.mark.parametrize(("formula", "prefix", "loop", "expected"), EXAMPLES,
-                         ids=[f"{f} on {p}{l}" for f, p, l, _ in EXAMPLES])
+                         ids=[f"{f} on {_word(p)}{_word(l)}" for f, p, l, _ in EXAMPLES])
 def test_examples(formula: str, prefix: list, loop: list, expected: bool) -> None:
     assert holds(formula, prefix, loop) is expected
     assert holds(parse(formula), tuple(prefix), tuple(loop)) is expected
