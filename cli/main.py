@@ -88,8 +88,8 @@ def _main(version: Annotated[bool, typer.Option("--version", callback=_version, 
     _settings = _Settings(max_memory=max_memory)  # type: ignore[arg-type]  # the callback made it int
 
 
-def _budget(method: Callable[..., Any]) -> dict[str, Any]:
-    """The global budgets (``--max-memory``) as keyword arguments of ``method``."""
+def _budget() -> dict[str, Any]:
+    """The global budgets (``--max-memory``) as keyword arguments of a stage."""
     return {} if _settings.max_memory is None else {"max_memory": _settings.max_memory}
 
 
@@ -467,7 +467,7 @@ def simulate(
             noise = dict(zip(run.problem.state_names, noise)) if not isinstance(noise, dict) \
                 else noise
         res = run.simulate(force=force, runs=runs, seed=seed, cycles=cycles, initial=init,
-                           measurement_noise=noise, **_budget(run.simulate))
+                           measurement_noise=noise, **_budget())
         c = res.counts
         summary = {"success": res.success, "status": res.status, "message": res.message,
                    "runs": c.runs, "runs_ok": c.runs_ok, "steps": c.steps,
@@ -491,7 +491,7 @@ def simulate(
 def _synthesize_with(run: Any, quiet: bool, progress: bool, **kw: Any) -> Any:
     """``run.synthesize(**kw)`` under the progress bar, with the global budgets."""
     bar, update = _progress_display(quiet, progress)
-    kw.update(_budget(run.synthesize))
+    kw.update(_budget())
     if bar is None:
         return run.synthesize(**kw)
     with bar:
