@@ -133,9 +133,6 @@ class _Loop:
             z[..., p] = self.z_lo[p] + np.mod(z[..., p] - self.z_lo[p], self.period[p])
         return z
 
-    def rk4(self, z: np.ndarray, u: np.ndarray, d: np.ndarray, h: Any) -> np.ndarray:
-        """One RK4 step per row (the model's compiled kernel)."""
-        return self.dyn.rk4_step(z, u, d, h)
 
     def wrapdiff(self, a: np.ndarray) -> np.ndarray:
         """Differences with periodic components folded into [-P/2, P/2)."""
@@ -330,7 +327,7 @@ class _Loop:
         pts = np.empty((N + 1, m, self.n))
         pts[0] = zz = z[act]
         for s in range(N):
-            zz = self.wrap(self.rk4(zz, u, D[s], self.h))
+            zz = self.wrap(self.dyn.rk4_step(zz, u, D[s], self.h))
             pts[s + 1] = zz
         z[act] = zz
         times = t[act][None, :] + self.h * np.arange(1, N + 1)[:, None]
@@ -399,7 +396,7 @@ class _Loop:
         s_lo, s_hi = np.zeros(len(z0)), np.full(len(z0), self.h)
         for _ in range(_BISECT):
             mid = (s_lo + s_hi) / 2
-            zm = self.rk4(z0, u, d, mid[:, None])
+            zm = self.dyn.rk4_step(z0, u, d, mid[:, None])
             past = (self.wrapdiff(centre - zm)[:, o] * aim).sum(axis=1) <= 0
             s_hi = np.where(past, mid, s_hi)
             s_lo = np.where(past, s_lo, mid)
@@ -449,7 +446,7 @@ class _Loop:
             d = self._rotation_disturbance(ia, bs, signals, gens)
             z0 = z[bs]
             u = self.inputs[u_a[ia]]
-            z1 = self.wrap(self.rk4(z0, u, d, self.h))
+            z1 = self.wrap(self.dyn.rk4_step(z0, u, d, self.h))
             lo, hi = step.lower[tgt[ia]], step.upper[tgt[ia]]
             centre = (lo + hi) / 2
             tol = self._tol(step)
@@ -460,7 +457,7 @@ class _Loop:
             if crossed.any():  # stepped over the target: bisect for the centre crossing
                 c = np.flatnonzero(crossed)
                 s_hi = self._crossing(z0[c], u[c], d[c], centre[c], aim_a[ia[c]])
-                zc = self.wrap(self.rk4(z0[c], u[c], d[c], s_hi[:, None]))
+                zc = self.wrap(self.dyn.rk4_step(z0[c], u[c], d[c], s_hi[:, None]))
                 z1[c] = zc
                 step_t[c] = s_hi
                 entered[c] = ((zc >= lo[c] - tol) & (zc <= hi[c] + tol)).all(axis=1)
