@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from ..problem import Problem
-from .coverage import tube_admissible
+from .coverage import SummedArea, tube_admissible
 from .partition import StepController, step_box
 from .refine import make_reach
 
@@ -68,36 +68,45 @@ class _FloatCoverage:
             sl = tuple(slice(np.searchsorted(e, lo[s, i]), np.searchsorted(e, hi[s, i]))
                        for i, e in enumerate(self.edges))
             self.mask[sl] = True
+        self.invalid = SummedArea(~self.mask)
 
-    def _ranges(self, i: int, a: float, b: float) -> list[slice]:
+    def _ranges(self, i: int, a: np.ndarray, b: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Grid cells of dimension ``i`` met by the intervals ``[a, b]`` (K,): one or two
+        ranges ``(first, last)`` (inclusive) per interval, empty where ``last < first``
+        (a periodic interval that wraps around the box has two; one of a period or more
+        wraps onto every cell)."""
         e = self.edges[i]
-        ncell = len(e) - 1
-        if self.periodic[i]:
-            P = self.box_hi[i] - self.box_lo[i]
-            if b - a >= P:
-                return [slice(0, ncell)]
-            k = np.floor((a - self.box_lo[i]) / P)
-            a, b = a - k * P, b - k * P
-            slack = 1e-12 * P
-            a, b = a - slack, b + slack
-            if b > self.box_hi[i]:
-                return self._ranges_plain(e, a, self.box_hi[i]) + \
-                    self._ranges_plain(e, self.box_lo[i], b - P)
-            if a < self.box_lo[i]:
-                return self._ranges_plain(e, self.box_lo[i], b) + \
-                    self._ranges_plain(e, a + P, self.box_hi[i])
-        return self._ranges_plain(e, a, b)
+        if not self.periodic[i]:
+            return [self._plain(e, a, b)]
+        lo, hi = self.box_lo[i], self.box_hi[i]
+        P = hi - lo
+        k = np.floor((a - lo) / P)
+        slack = 1e-12 * P
+        a, b = a - k * P - slack, b - k * P + slack
+        over, under = b > hi, (a < lo) & ~(b > hi)
+        one = self._plain(e, np.where(under, lo, a), np.where(over, hi, b))
+        two = self._plain(e, np.where(over, lo, a + P), np.where(over, b - P, hi))
+        none = ~(over | under)
+        return [one, (two[0], np.where(none, two[0] - 1, two[1]))]
 
     @staticmethod
-    def _ranges_plain(e: np.ndarray, a: float, b: float) -> list[slice]:
-        first = max(int(np.searchsorted(e, a, side="left")) - 1, 0)
-        last = min(int(np.searchsorted(e, b, side="right")) - 1, len(e) - 2)
-        return [slice(first, last + 1)] if last >= first else []
+    def _plain(e: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        first = np.maximum(np.searchsorted(e, a, side="left") - 1, 0)
+        last = np.minimum(np.searchsorted(e, b, side="right") - 1, len(e) - 2)
+        return first, last
 
-    def covers(self, lo: np.ndarray, hi: np.ndarray) -> bool:
-        """True if the box (n,) meets only valid places."""
-        per_dim = [self._ranges(i, lo[d], hi[d]) for i, d in enumerate(self.dims)]
-        return all(self.mask[sl].all() for sl in itertools.product(*per_dim))
+    def covers(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """Which boxes meet only valid places: bounds (K, n) -> (K,) of bool."""
+        lo, hi = np.atleast_2d(lo), np.atleast_2d(hi)
+        ok = np.ones(len(lo), dtype=bool)
+        per_dim = [self._ranges(i, lo[:, d], hi[:, d]) for i, d in enumerate(self.dims)]
+        for pieces in itertools.product(*per_dim):
+            first = np.stack([p[0] for p in pieces], axis=1)
+            last = np.stack([p[1] for p in pieces], axis=1)
+            met = (last >= first).all(axis=1)
+            if met.any():
+                ok[met] &= self.invalid.count(first[met], last[met]) == 0
+        return ok
 
 
 def _initial_pieces(problem: Problem) -> np.ndarray:
@@ -251,13 +260,13 @@ def certify(problem: Problem, route: np.ndarray, steps: Sequence[StepController]
 
         rot = rotation_bound(problem)
         pad = rot.drift if rot is not None else 0.0
-        start_ok = _FloatCoverage(steps[0], dims, periodic, first).covers(first[0] + pad,
-                                                                          first[1] - pad)
+        start_ok = bool(_FloatCoverage(steps[0], dims, periodic, first).covers(
+            first[0] + pad, first[1] - pad)[0])
     else:
         start_ok = bool(steps[0].valid.all())
     if not start_ok:
         return Certificate(False, 0, 1, "the valid set does not cover the first cell", (0, 0))
-    checked = 0
+    checked, reached = 0, []
     for k, step in enumerate(steps):
         valid = np.flatnonzero(step.valid)
         ctrl = step.control[valid]
@@ -266,6 +275,7 @@ def certify(problem: Problem, route: np.ndarray, steps: Sequence[StepController]
                                                        inputs[ctrl])
         else:
             rlo, rhi = reach.reach(step.lower[valid], step.upper[valid], inputs[ctrl])
+        reached.append((rlo, rhi))
         tbox = step_box(problem, route[k + 1])
         ok = (rlo[:, bounded] >= tbox[0][bounded]).all(axis=1) & \
              (rhi[:, bounded] <= tbox[1][bounded]).all(axis=1)
@@ -273,15 +283,14 @@ def certify(problem: Problem, route: np.ndarray, steps: Sequence[StepController]
             ok &= tube_admissible(problem, tlo, thi)
         if k + 1 < len(steps):
             cov = _FloatCoverage(steps[k + 1], dims, periodic, tbox)
-            for i in np.flatnonzero(ok):
-                ok[i] = cov.covers(rlo[i], rhi[i])
+            ok[ok] = cov.covers(rlo[ok], rhi[ok])
         checked += len(valid)
         if not ok.all():
             bad = int(valid[np.flatnonzero(~ok)[0]])
             return Certificate(False, checked, int((~ok).sum()),
                                f"step {k}, symbol {bad}: the reach box of its input leaves the "
                                f"valid set of the next cell", (k, bad))
-    robust = _robustness_failure(problem, route, steps, reach)
+    robust = _robustness_failure(problem, route, steps, reach, reached)
     if robust is not None:
         return Certificate(False, checked, 1, robust[1], robust[0])
     recorded = [s.margin for s in steps if np.isfinite(s.margin)]
@@ -291,14 +300,17 @@ def certify(problem: Problem, route: np.ndarray, steps: Sequence[StepController]
 
 
 def _robustness_failure(problem: Problem, route: np.ndarray, steps: Sequence[StepController],
-                        reach: Any) -> tuple[tuple[int, int], str] | None:
+                        reach: Any, reached: Sequence[tuple[np.ndarray, np.ndarray]]
+                        ) -> tuple[tuple[int, int], str] | None:
     """Re-check ``synthesis.margin``, ``measurement_error``, the re-orientation drift and the
     margins recorded per step; the first failure ((step, symbol), message) or None.
 
     Every valid symbol, grown by the measurement error within its step's box, is
-    re-reached with its input; the reach box grown by the margin, the drift and the
-    recorded margin beyond the required one must lie in the next cell, and grown by the
-    measurement error as well it must meet only valid places there.
+    re-reached with its input (without a measurement error, ``reached`` holds those
+    boxes already: the first pass's ``(lower, upper)`` per step, each (V_k, n)). The
+    reach box grown by the margin, the drift and the recorded margin beyond the
+    required one must lie in the next cell, and grown by the measurement error as well
+    it must meet only valid places there.
     """
     from .refine import pads
     from .rotation import rotation_bound
@@ -318,12 +330,15 @@ def _robustness_failure(problem: Problem, route: np.ndarray, steps: Sequence[Ste
         list(range(len(problem.state)))
     for k, step in enumerate(steps):
         valid = np.flatnonzero(step.valid)
-        box = step_box(problem, route[k])
-        lo = np.where(bounded, np.maximum(step.lower[valid] - error, box[0]),
-                      step.lower[valid] - error)
-        hi = np.where(bounded, np.minimum(step.upper[valid] + error, box[1]),
-                      step.upper[valid] + error)
-        rlo, rhi = reach.reach(lo, hi, problem.input_values[step.control[valid]])
+        if error.any():
+            box = step_box(problem, route[k])
+            lo = np.where(bounded, np.maximum(step.lower[valid] - error, box[0]),
+                          step.lower[valid] - error)
+            hi = np.where(bounded, np.minimum(step.upper[valid] + error, box[1]),
+                          step.upper[valid] + error)
+            rlo, rhi = reach.reach(lo, hi, problem.input_values[step.control[valid]])
+        else:
+            rlo, rhi = reached[k]
         extra = max(recorded[k] - base, 0.0) * (1 - 1e-9) if np.isfinite(recorded[k]) else 0.0
         cell = margin + drift + extra * ws
         if k + 1 == len(steps) and drift.any():  # the next leg's rotation starts there
@@ -333,8 +348,7 @@ def _robustness_failure(problem: Problem, route: np.ndarray, steps: Sequence[Ste
              ((rhi + cell)[:, bounded] <= tbox[1][bounded]).all(axis=1)
         if k + 1 < len(steps):
             cov = _FloatCoverage(steps[k + 1], dims, periodic=problem.periodic, box=tbox)
-            for i in np.flatnonzero(ok):
-                ok[i] = cov.covers(rlo[i] - cell - error, rhi[i] + cell + error)
+            ok[ok] = cov.covers(rlo[ok] - cell - error, rhi[ok] + cell + error)
         if not ok.all():
             bad = int(valid[np.flatnonzero(~ok)[0]])
             return (k, bad), (f"step {k}, symbol {bad}: the reach box of its input, grown by "
