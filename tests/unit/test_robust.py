@@ -134,6 +134,41 @@ def test_margin_is_kept_recorded_and_certified(toy_routes) -> None:
         steps = list(r.steps)
         steps[0] = dataclasses.replace(steps[0], margin=steps[0].margin + 0.5)
         assert not certify(p, r.route, steps).ok
-        # and so is a controller made without the margin
-        assert certify(p, r.route, pl.synthesize(problem, routes, jobs=1).routes[name].steps).ok \
-            in (True, False)
+    # and so is a controller made without the margin, on a route where it falls short
+    plain = pl.synthesize(problem, routes, jobs=1)
+    short = [n for n, r in plain.routes.items() if min(s.margin for s in r.steps) < 0.05]
+    assert short
+    for name in short:
+        r = plain.routes[name]
+        assert certify(problem, r.route, r.steps).ok
+        assert not certify(p, r.route, r.steps).ok
+
+
+@pytest.mark.timeout(300)
+def test_measurement_error_is_certified_from_the_grown_symbols(toy_routes) -> None:
+    """With a measurement error the certificate re-reaches every valid symbol grown by it
+    (clipped to the step's cell): the reach of a grown box is not the grown reach box."""
+    from hierlt.synth.partition import step_box
+    from hierlt.synth.refine import make_reach
+
+    problem, routes = toy_routes
+    error = np.array([0.02, 0.02])
+    p = problem.with_changes("synthesis", measurement_error=(("x", 0.02), ("y", 0.02)))
+    name = next(iter(routes.routes))
+    r = pl.synthesize(p, pl.RouteSet({name: routes.routes[name]}), jobs=1).routes[name]
+    engine, calls = make_reach(p), []
+
+    class Spy:
+        def reach(self, lo, hi, u):
+            calls.append((lo, hi))
+            return engine.reach(lo, hi, u)
+
+        def reach_with_tube(self, lo, hi, u):
+            return engine.reach_with_tube(lo, hi, u)
+
+    assert certify(p, r.route, r.steps, reach=Spy()).ok
+    for k, step in enumerate(r.steps):
+        box = step_box(p, r.route[k])
+        v = step.valid
+        want = (np.maximum(step.lower[v] - error, box[0]), np.minimum(step.upper[v] + error, box[1]))
+        assert any(np.array_equal(lo, want[0]) and np.array_equal(hi, want[1]) for lo, hi in calls), k
