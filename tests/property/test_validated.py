@@ -129,3 +129,28 @@ def test_picard_enclosure_of_the_duplicated_system():
     assert not ok[0]
     ok, enc = rs._dup_enclose(ctx, y, 0.1, 1)
     assert ok[0] and enc[0][0][0] <= 1.0 and enc[1][1][0] >= 1 / 0.9
+
+
+@pytest.mark.parametrize("name", ["unicycle", "gain"])
+def test_validity_check_repairs_a_too_small_jacobian_region(name, monkeypatch):
+    """The Jacobian region comes from an a priori enclosure; when that enclosure is too
+    small (here: the initial box itself), only the validity check of step 4 (the hull of
+    the Picard enclosures inside the region) keeps the boxes sound. Without it, trajectories
+    of both systems escape."""
+    system = _system(name)
+    enclose = type(system)._enclose
+
+    def initial_box(self, lo, hi, u, t):
+        ok, _, _ = enclose(self, lo, hi, u, t)
+        return ok, lo.copy(), hi.copy()
+
+    monkeypatch.setattr(type(system), "_enclose", initial_box)
+    spec = SPECS[name]
+    lo, hi, u, rng = _batch(name, 8, 5)
+    rlo, rhi = system.reach(lo, hi, u)
+    for b in range(len(lo)):
+        z0 = initial_states(lo[b], hi[b], rng)
+        for signal in disturbance_signals(spec, rng):
+            zt, _ = simulate(spec, z0, u[b], signal)
+            tol = 1e-11 * (1 + np.abs(zt))
+            assert np.all(zt >= rlo[b][:, None] - tol) and np.all(zt <= rhi[b][:, None] + tol), b
