@@ -22,7 +22,7 @@ from .coverage import SummedArea, tube_admissible
 from .partition import StepController, step_box
 from .refine import make_reach
 
-__all__ = ["Certificate", "certify"]
+__all__ = ["Certificate", "certify", "symbol_margins"]
 
 
 @dataclass(frozen=True)
@@ -356,3 +356,57 @@ def _robustness_failure(problem: Problem, route: np.ndarray, steps: Sequence[Ste
                               f"the valid set of the next cell (recorded margin "
                               f"{recorded[k]:.4g})")
     return None
+
+
+def symbol_margins(problem: Problem, route: np.ndarray, steps: Sequence[StepController],
+                   *, reach: Any = None, rounds: int = 40) -> list[np.ndarray]:
+    """The margin of every valid symbol, recomputed from the stored float boxes alone.
+
+    The margin of a symbol is the largest ``m`` such that the reach box of its
+    input, grown by ``m`` along the workspace dimensions, lies in the next cell
+    and meets only valid places of the next step (the last step: lies in the
+    final cell). It is found by bisection on ``[0, largest cell edge]`` (a lower
+    bound within ``2**-rounds`` of that edge); it does not include the pads of
+    ``synthesis.margin``, the measurement error or the drift.
+
+    Parameters
+    ----------
+    problem : Problem
+    route : ndarray of int, shape (r+1, w)
+    steps : sequence of StepController
+        Steps 0 .. r-1 of a controller that :func:`certify` accepts.
+    reach : object, optional
+        A reach system; by default a new one is built from the problem.
+    rounds : int
+
+    Returns
+    -------
+    list of ndarray of float, shape (V_k,)
+        Per step, the margins of its valid symbols in their stored order.
+    """
+    reach = reach if reach is not None else make_reach(problem)
+    bounded = ~problem.periodic
+    ws = np.zeros(len(problem.state))
+    ws[list(problem.workspace.axes)] = 1.0
+    dims = list(problem.workspace.axes) if problem.synthesis.valid_set == "projection" else \
+        list(range(len(problem.state)))
+    size = float(np.max(problem.workspace.cell_size))
+    out = []
+    for k, step in enumerate(steps):
+        valid = np.flatnonzero(step.valid)
+        rlo, rhi = reach.reach(step.lower[valid], step.upper[valid],
+                               problem.input_values[step.control[valid]])
+        tbox = step_box(problem, route[k + 1])
+        cov = _FloatCoverage(steps[k + 1], dims, problem.periodic, tbox) \
+            if k + 1 < len(steps) else None
+        good, bad = np.zeros(len(valid)), np.full(len(valid), size)
+        for _ in range(rounds):
+            mid = (good + bad) / 2
+            lo, hi = rlo - mid[:, None] * ws, rhi + mid[:, None] * ws
+            ok = (lo[:, bounded] >= tbox[0][bounded]).all(axis=1) & \
+                 (hi[:, bounded] <= tbox[1][bounded]).all(axis=1)
+            if cov is not None:
+                ok[ok] = cov.covers(lo[ok], hi[ok])
+            good, bad = np.where(ok, mid, good), np.where(ok, bad, mid)
+        out.append(good)
+    return out

@@ -110,10 +110,17 @@ def toy_routes():
     return problem, pl.route(problem, planned)
 
 
-@pytest.mark.timeout(300)
-def test_robust_control_gives_larger_margins_than_first(toy_routes) -> None:
+@pytest.fixture(scope="module")
+def toy_plain(toy_routes):
+    """toy2d synthesized with the defaults (no margin, ``control: first``)."""
     problem, routes = toy_routes
-    first = pl.synthesize(problem, routes, jobs=1)
+    return pl.synthesize(problem, routes, jobs=1)
+
+
+@pytest.mark.timeout(300)
+def test_robust_control_gives_larger_margins_than_first(toy_routes, toy_plain) -> None:
+    problem, routes = toy_routes
+    first = toy_plain
     robust = pl.synthesize(problem.with_changes("synthesis", control="robust"), routes, jobs=1)
     assert first.success and robust.success
     a = [first.routes[n].margin for n in first.routes]
@@ -122,7 +129,7 @@ def test_robust_control_gives_larger_margins_than_first(toy_routes) -> None:
 
 
 @pytest.mark.timeout(300)
-def test_margin_is_kept_recorded_and_certified(toy_routes) -> None:
+def test_margin_is_kept_recorded_and_certified(toy_routes, toy_plain) -> None:
     problem, routes = toy_routes
     p = problem.with_changes("synthesis", margin=(("x", 0.05), ("y", 0.05)))
     res = pl.synthesize(p, routes, jobs=1)
@@ -135,7 +142,7 @@ def test_margin_is_kept_recorded_and_certified(toy_routes) -> None:
         steps[0] = dataclasses.replace(steps[0], margin=steps[0].margin + 0.5)
         assert not certify(p, r.route, steps).ok
     # and so is a controller made without the margin, on a route where it falls short
-    plain = pl.synthesize(problem, routes, jobs=1)
+    plain = toy_plain
     short = [n for n, r in plain.routes.items() if min(s.margin for s in r.steps) < 0.05]
     assert short
     for name in short:
@@ -172,3 +179,29 @@ def test_measurement_error_is_certified_from_the_grown_symbols(toy_routes) -> No
         v = step.valid
         want = (np.maximum(step.lower[v] - error, box[0]), np.minimum(step.upper[v] + error, box[1]))
         assert any(np.array_equal(lo, want[0]) and np.array_equal(hi, want[1]) for lo, hi in calls), k
+
+
+@pytest.mark.timeout(300)
+def test_recorded_margins_match_an_independent_recomputation(toy_routes, toy_plain) -> None:
+    """The margin stored per step is the smallest symbol margin that the certificate's own
+    float coverage gives (``symbol_margins``), to the bisection's resolution."""
+    from hierlt.synth.certificate import symbol_margins
+
+    problem, _ = toy_routes
+    res = toy_plain
+    tol = 1e-8 * float(np.max(problem.workspace.cell_size))
+    for name, r in res.routes.items():
+        again = symbol_margins(problem, r.route, r.steps)
+        assert [len(m) for m in again] == [int(s.valid.sum()) for s in r.steps]
+        for k, (step, m) in enumerate(zip(r.steps, again, strict=True)):
+            assert abs(step.margin - m.min()) <= tol, (name, k, step.margin, m.min())
+    # the margins see the next step's valid set, not only its cell: invalidating half of
+    # step 1 lowers some margins of step 0 and raises none
+    name, r = next((n, r) for n, r in res.routes.items() if len(r.steps) > 1)
+    steps = list(r.steps)
+    valid = steps[1].valid.copy()
+    valid[np.flatnonzero(valid)[::2]] = False
+    steps[1] = dataclasses.replace(steps[1], valid=valid)
+    before = symbol_margins(problem, r.route, r.steps)[0]
+    after = symbol_margins(problem, r.route, steps)[0]
+    assert (after <= before + tol).all() and (after < before - tol).any()
