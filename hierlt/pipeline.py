@@ -132,7 +132,7 @@ def plan(problem: Problem, *, backend: str | None = None) -> PlanResult:
     t0 = time.perf_counter()
     spec = problem.spec
     grid = _grid(problem)
-    regions = problem.workspace.region_cells
+    regions = problem.workspace.region_areas
     pair_routes = all_region_routes(grid, regions)
     roi = build_roi_system(regions, pair_routes, spec.transitions, spec.exclude, spec.directed,
                            grid=grid)
@@ -171,11 +171,11 @@ def route(problem: Problem, planned: PlanResult | Plan) -> RouteSet:
     t0 = time.perf_counter()
     lasso = planned.plan if isinstance(planned, PlanResult) else planned
     grid = _grid(problem)
-    cells = problem.workspace.region_cells
+    cells = problem.workspace.region_areas
     out: dict[str, np.ndarray] = {}
     costs: dict[str, float] = {}
     for a, b in lasso.pairs:
-        avoid = frozenset(c for n, c in cells.items() if n not in (a, b))
+        avoid = frozenset(c for n, area in cells.items() if n not in (a, b) for c in area)
         r = shortest(grid, cells[a], cells[b], avoid=avoid)
         out[route_name((a, b))] = np.array(r, dtype=np.int64)
         costs[route_name((a, b))] = float(route_cost(grid, r))
@@ -210,12 +210,11 @@ class RevisionRoutes:
             return
         primary = self.routes[name]
         has_next = any(f.op == "X" for f in parse(self.problem.spec.formula).subformulas())
-        cells = self.problem.workspace.region_cells
-        a, b = name.split("->")
-        avoid = frozenset(c for n, c in cells.items() if n not in (a, b))
+        ends = tuple(primary[0]), tuple(primary[-1])  # the ends of the primary route
+        avoid = frozenset(c for area in self.problem.workspace.region_areas.values()
+                          for c in area) - set(ends)
         longer = not has_next and len(primary) >= 3
-        found = iter_alternatives(_grid(self.problem), cells[a], cells[b], avoid=avoid,
-                                  longer=longer)
+        found = iter_alternatives(_grid(self.problem), *ends, avoid=avoid, longer=longer)
         same = (r for r in found if longer or len(r) == len(primary))
         for r in islice(same, k - 1):
             yield np.array(r, dtype=np.int64)
@@ -665,7 +664,7 @@ def _same_pair(problem: Problem, stored: np.ndarray, cells: np.ndarray, alternat
     if ((stored < 0) | (stored >= np.array(ws.cells))).any():
         return False
     free = ws.free_mask()
-    regions = {tuple(c) for c in ws.region_cells.values()}
+    regions = {c for area in ws.region_areas.values() for c in area}
     return all(bool(free[tuple(c)]) and tuple(c) not in regions for c in stored[1:-1].tolist())
 
 

@@ -38,15 +38,19 @@ from __future__ import annotations
 import heapq
 import itertools
 import math
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Iterable, Mapping, Set
 from dataclasses import dataclass
 from fractions import Fraction
 from functools import cached_property
+from typing import TYPE_CHECKING
 
 import networkx as nx
 import numpy as np
 
 from .errors import InputError, NoRoute
+
+if TYPE_CHECKING:
+    from .alternatives import alternative_routes, iter_alternatives
 
 __all__ = [
     "Cell",
@@ -225,8 +229,9 @@ def _check_cell(grid: Grid, cell: Cell, what: str) -> Cell:
     return cell
 
 
-def _search(t: _Topology, dst: int, blocked: Iterable[int], sinks: set[int]) -> list[int]:
-    """Cheapest cost from every cell to ``dst`` (integer units), searching backwards.
+def _search(t: _Topology, dst: int | Iterable[int], blocked: Iterable[int],
+            sinks: set[int]) -> list[int]:
+    """Cheapest cost from every cell to ``dst`` (one index or several), searching backwards.
 
     ``blocked`` cells are never entered; ``sinks`` get their cost but are not
     expanded (no route passes through them). The search stops once every sink
@@ -236,11 +241,14 @@ def _search(t: _Topology, dst: int, blocked: Iterable[int], sinks: set[int]) -> 
     for b in blocked:
         dist[b] = _BLOCKED
     nbrs, enter = t.nbrs, t.enter
-    dist[dst] = 0
-    left = len(sinks - {dst})
+    dsts = [dst] if isinstance(dst, int) else sorted(set(dst))
+    ends = set(dsts)
+    for i in dsts:
+        dist[i] = 0
+    left = len(sinks - ends)
     if t.uniform:
         step = t.den
-        frontier = [dst]
+        frontier = dsts
         d = 0
         while frontier and left:
             d += step
@@ -255,8 +263,8 @@ def _search(t: _Topology, dst: int, blocked: Iterable[int], sinks: set[int]) -> 
                             nxt.append(j)
             frontier = nxt
         return dist
-    best = {dst: 0}
-    heap = [(0, dst)]
+    best = dict.fromkeys(dsts, 0)
+    heap = [(0, i) for i in dsts]
     done = set()
     while heap and left:
         d, i = heapq.heappop(heap)
@@ -264,7 +272,7 @@ def _search(t: _Topology, dst: int, blocked: Iterable[int], sinks: set[int]) -> 
             continue
         done.add(i)
         dist[i] = d
-        if i in sinks and i != dst:
+        if i in sinks and i not in ends:
             left -= 1
             continue
         nd = d + enter[i]   # every u -> i step costs the cost of entering i
@@ -275,15 +283,18 @@ def _search(t: _Topology, dst: int, blocked: Iterable[int], sinks: set[int]) -> 
     return dist
 
 
-def _walk(t: _Topology, dist: list[int], src: int, dst: int, sinks: set[int]) -> list[int]:
-    """Lexicographically smallest cheapest path src -> dst along ``dist`` (indices)."""
+def _walk(t: _Topology, dist: list[int], src: int, dst: int | set[int],
+          sinks: set[int]) -> list[int]:
+    """Lexicographically smallest cheapest path src -> dst (one index or a set: the path
+    ends at its first cell of the set) along ``dist`` (indices)."""
+    ends = {dst} if isinstance(dst, int) else dst
     path = [src]
     cur = src
-    while cur != dst:
+    while cur not in ends:
         need = dist[cur]
         for j in t.nbrs[cur]:   # ascending = lexicographic order
             dj = dist[j]
-            if dj >= 0 and (j == dst or j not in sinks) and dj + t.enter[j] == need:
+            if dj >= 0 and (j in ends or j not in sinks) and dj + t.enter[j] == need:
                 cur = j
                 break
         else:  # pragma: no cover - dist is consistent by construction
@@ -292,24 +303,40 @@ def _walk(t: _Topology, dist: list[int], src: int, dst: int, sinks: set[int]) ->
     return path
 
 
-def route(grid: Grid, src: Cell, dst: Cell, *, avoid: frozenset[Cell] = frozenset()) -> Route:
+def _cells(grid: Grid, end: Cell | Set[Cell], what: str) -> list[Cell]:
+    """The cells of a route end (one cell, or a set of cells), checked, in ascending order."""
+    if isinstance(end, Set):
+        if not end:
+            raise InputError(f"{what} is an empty set of cells")
+        return sorted(_check_cell(grid, c, what) for c in end)
+    return [_check_cell(grid, end, what)]
+
+
+def _name(cells: list[Cell]) -> str:
+    return str(cells[0]) if len(cells) == 1 else f"{len(cells)} cells from {cells[0]}"
+
+
+def route(grid: Grid, src: Cell | Set[Cell], dst: Cell | Set[Cell], *,
+          avoid: frozenset[Cell] = frozenset()) -> Route:
     """Cheapest route in S_P from ``src`` to ``dst``, never through ``avoid``.
 
     Parameters
     ----------
     grid : Grid
         The workspace.
-    src, dst : Cell
-        Free cells, the two ends (they may belong to ``avoid``).
+    src, dst : Cell or set of Cell
+        The two ends: free cells, or the sets of cells of two regions (they may
+        belong to ``avoid``). From a set the route starts at the cell of ``src``
+        nearest to ``dst`` and ends at its first cell of ``dst``.
     avoid : frozenset of Cell, optional
         Cells the route may not pass through (typically the other regions).
 
     Returns
     -------
     Route
-        ``(src, ..., dst)`` of length r + 1 for r steps; ``(src, src)`` (a stay
-        of one step) when ``src == dst``. Among the cheapest routes, the
-        lexicographically smallest cell sequence.
+        ``(src, ..., dst)`` of length r + 1 for r steps; ``(c, c)`` (a stay of
+        one step) when the ends meet, ``c`` their smallest common cell. Among
+        the cheapest routes, the lexicographically smallest cell sequence.
 
     Raises
     ------
@@ -318,19 +345,21 @@ def route(grid: Grid, src: Cell, dst: Cell, *, avoid: frozenset[Cell] = frozense
     NoRoute
         No route avoids the obstacles and ``avoid``; the message names the pair.
     """
-    src = _check_cell(grid, src, "route start")
-    dst = _check_cell(grid, dst, "route end")
-    if src == dst:
-        return (src, src)
+    srcs, dsts = _cells(grid, src, "route start"), _cells(grid, dst, "route end")
+    common = sorted(set(srcs) & set(dsts))
+    if common:
+        return (common[0], common[0])
     t = grid._topo
-    s, d = grid.index(src), grid.index(dst)
-    avoided = {tuple(c) for c in avoid} - {src, dst}
+    s, d = {grid.index(c) for c in srcs}, {grid.index(c) for c in dsts}
+    avoided = {tuple(c) for c in avoid} - set(srcs) - set(dsts)
     blocked = [grid.index(c) for c in avoided if _inside(grid.cells, c)]
-    dist = _search(t, d, blocked, {s})
-    if dist[s] < 0:
-        raise NoRoute(f"no route from {src} to {dst} that avoids the obstacles"
+    dist = _search(t, d, blocked, s)
+    near = [i for i in sorted(s) if dist[i] >= 0]
+    if not near:
+        raise NoRoute(f"no route from {_name(srcs)} to {_name(dsts)} that avoids the obstacles"
                       + (f" and {len(blocked)} avoided cell(s)" if blocked else ""))
-    return tuple(t.coords[i] for i in _walk(t, dist, s, d, {s}))
+    first = min(near, key=lambda i: dist[i])  # ties: the smallest index, lexicographic order
+    return tuple(t.coords[i] for i in _walk(t, dist, first, d, s))
 
 
 def _int_cost(grid: Grid, path: Route) -> int:
@@ -368,7 +397,7 @@ def route_cost(grid: Grid, path: Route) -> float:
 
 
 def all_region_routes(
-    grid: Grid, regions: Mapping[str, Cell]
+    grid: Grid, regions: Mapping[str, Cell | Set[Cell]]
 ) -> dict[tuple[str, str], Route | None]:
     """Routes between every ordered pair of regions, each avoiding the other regions.
 
@@ -378,217 +407,53 @@ def all_region_routes(
     Parameters
     ----------
     grid : Grid
-    regions : mapping of str to Cell
-        Region name -> its cell (free, distinct cells).
+    regions : mapping of str to Cell or set of Cell
+        Region name -> its cell, or its cells (free cells, no cell in two regions).
 
     Returns
     -------
     dict of (str, str) to Route or None
         Keys are all ordered pairs ``(a, b)`` in region order, including
-        ``(a, a)`` whose route is the stay ``(cell, cell)``. The route of
-        ``(a, b)`` is ``route(grid, A, B, avoid=other region cells)``; ``None``
-        where no such route exists.
+        ``(a, a)`` whose route is the stay ``(c, c)`` at its smallest cell. The
+        route of ``(a, b)`` is ``route(grid, A, B, avoid=other region cells)``;
+        ``None`` where no such route exists.
 
     Raises
     ------
     InputError
         A region cell that is outside the grid, an obstacle, or shared.
     """
-    cells = {name: _check_cell(grid, c, f"region {name}") for name, c in regions.items()}
+    cells = {name: _cells(grid, c, f"region {name}") for name, c in regions.items()}
     seen: dict[Cell, str] = {}
-    for name, c in cells.items():
-        if c in seen:
-            raise InputError(f"regions {seen[c]} and {name} share the cell {c}")
-        seen[c] = name
+    for name, cs in cells.items():
+        for c in cs:
+            if c in seen:
+                raise InputError(f"regions {seen[c]} and {name} share the cell {c}")
+            seen[c] = name
     t = grid._topo
-    idx = {name: grid.index(c) for name, c in cells.items()}
-    sinks = set(idx.values())
+    idx = {name: {grid.index(c) for c in cs} for name, cs in cells.items()}
+    sinks = set().union(*idx.values())
     out: dict[tuple[str, str], Route | None] = {}
     by_dst: dict[str, dict[str, Route | None]] = {}
     for b, d in idx.items():
         dist = _search(t, d, (), sinks)
-        by_dst[b] = {
-            a: (tuple(t.coords[i] for i in _walk(t, dist, s, d, sinks)) if dist[s] >= 0 else None)
-            for a, s in idx.items() if a != b
-        }
+        by_dst[b] = {}
+        for a, s in idx.items():
+            near = [i for i in sorted(s) if dist[i] >= 0]
+            if a != b:
+                first = min(near, key=lambda i: dist[i]) if near else None
+                by_dst[b][a] = None if first is None else \
+                    tuple(t.coords[i] for i in _walk(t, dist, first, d, sinks))
     for a in cells:
         for b in cells:
-            out[(a, b)] = (cells[a], cells[a]) if a == b else by_dst[b][a]
+            out[(a, b)] = (cells[a][0], cells[a][0]) if a == b else by_dst[b][a]
     return out
 
 
-def alternative_routes(grid: Grid, src: Cell, dst: Cell, k: int, *,
-                       avoid: frozenset[Cell] = frozenset()) -> list[Route]:
-    """Up to ``k`` cheapest simple routes from ``src`` to ``dst`` (for plan revision).
+def __getattr__(name: str) -> object:
+    """The plan-revision searches live in :mod:`hierlt.alternatives` (imported on first use)."""
+    if name in ("alternative_routes", "iter_alternatives"):
+        from . import alternatives
 
-    Parameters
-    ----------
-    grid : Grid
-    src, dst : Cell
-    k : int
-        Number of routes wanted, ``k >= 1``.
-    avoid : frozenset of Cell, optional
-        As in :func:`route`.
-
-    Returns
-    -------
-    list of Route
-        ``route(grid, src, dst, avoid=avoid)`` first, then the next distinct
-        simple paths of networkx's ``shortest_simple_paths`` (Yen's algorithm
-        on the lexicographically ordered S_P); the list is sorted by (cost,
-        cell sequence). Deterministic for equal inputs. ``[(src, src)]`` when
-        ``src == dst``.
-
-    Raises
-    ------
-    InputError, NoRoute
-        As in :func:`route`; ``k < 1``.
-    """
-    if int(k) < 1:
-        raise InputError(f"k must be >= 1, got {k}")
-    first = route(grid, src, dst, avoid=avoid)
-    if first[0] == first[-1]:
-        return [first]
-    src, dst = first[0], first[-1]
-    blocked = {tuple(c) for c in avoid} - {src, dst}
-    g = grid.graph()
-    view = nx.subgraph_view(g, filter_node=lambda c: c not in blocked,
-                            filter_edge=lambda u, v: u != v)
-    weight = None if grid._topo.uniform else "weight"
-    found = [first]
-    seen = {first}
-    for path in nx.shortest_simple_paths(view, src, dst, weight=weight):
-        if len(found) >= k:
-            break
-        p = tuple(path)
-        if p not in seen:
-            seen.add(p)
-            found.append(p)
-    return sorted(found, key=lambda p: (_int_cost(grid, p), p))
-
-
-def iter_alternatives(grid: Grid, src: Cell, dst: Cell, *, avoid: frozenset[Cell] = frozenset(),
-                      longer: bool = False, max_extra: int = 8) -> Iterator[Route]:
-    """Lazily yield the alternatives to ``route(grid, src, dst, avoid=avoid)`` (plan revision).
-
-    1. The other **cheapest** routes, in lexicographic order of their cells:
-       a depth-first search in the DAG of tight edges (``u -> v`` with
-       ``d(u) = enter(v) + d(v)``, ``d`` the cost to ``dst``), in ascending
-       cell order. Every branch of that DAG reaches ``dst``, so each route
-       costs O(its length): the first alternative of a 581-cell route comes
-       in milliseconds, where Yen's algorithm took minutes.
-    2. With ``longer``, the longer simple routes, cheapest first. On a grid
-       without penalty (costs are lengths, and lengths have the parity of
-       the shortest one) the routes of length ``L + 2``, ``L + 4``, ... up to
-       ``L + max_extra`` are enumerated by a depth-first search pruned by
-       the remaining distance, each length in lexicographic order. With an
-       obstacle penalty, networkx's ``shortest_simple_paths`` (Yen) gives
-       them in order of cost.
-
-    Both orders are those of :func:`alternative_routes` (which sorts by cost,
-    then cells) wherever its finite candidate set does not cut a cost level.
-
-    Parameters
-    ----------
-    grid : Grid
-    src, dst : Cell
-        The ends, as in :func:`route`.
-    avoid : frozenset of Cell, optional
-        Cells no route passes through (the other regions).
-    longer : bool, default False
-        Also yield routes costlier than the cheapest (admissible for
-        stutter-invariant formulas when the route has an intermediate cell).
-    max_extra : int, default 8
-        Longest detour, in steps, of the penalty-free step 2.
-
-    Yields
-    ------
-    Route
-        Distinct simple routes ``(src, ..., dst)``, never the primary route.
-        Nothing when ``src == dst``.
-
-    Raises
-    ------
-    InputError, NoRoute
-        As in :func:`route` (raised at the first ``next``).
-    """
-    first = route(grid, src, dst, avoid=avoid)
-    if first[0] == first[-1]:
-        return
-    src, dst = first[0], first[-1]
-    t = grid._topo
-    s, d = grid.index(src), grid.index(dst)
-    blocked = [grid.index(c) for c in {tuple(c) for c in avoid} - {src, dst} if _inside(grid.cells, c)]
-    dist = _search(t, d, blocked, {len(t.coords)})   # the sentinel is never settled: all costs
-    for path in _tight_paths(t, dist, s, d):
-        if path != first:
-            yield path
-    if not longer:
-        return
-    if not t.uniform:
-        yield from _yen_longer(grid, first, blocked)
-        return
-    length = len(first) - 1
-    for extra in range(2, max_extra + 1, 2):
-        yield from _paths_of_length(t, dist, s, d, length + extra)
-
-
-def _tight_paths(t: _Topology, dist: list[int], s: int, d: int) -> Iterator[Route]:
-    """All cheapest paths s -> d (DAG of tight edges), lexicographically."""
-    stack = [iter(t.nbrs[s])]
-    path = [s]
-    while stack:
-        cur = path[-1]
-        if cur == d:
-            yield tuple(t.coords[i] for i in path)
-            stack.pop()
-            path.pop()
-            continue
-        for j in stack[-1]:
-            if dist[j] >= 0 and dist[j] + t.enter[j] == dist[cur]:
-                path.append(j)
-                stack.append(iter(t.nbrs[j]))
-                break
-        else:
-            stack.pop()
-            path.pop()
-
-
-def _paths_of_length(t: _Topology, dist: list[int], s: int, d: int, steps: int
-                     ) -> Iterator[Route]:
-    """Simple paths s -> d of exactly ``steps`` unit steps, lexicographically (uniform costs)."""
-    unit = t.den
-    stack = [iter(t.nbrs[s])]
-    path, on = [s], {s}
-    while stack:
-        cur = path[-1]
-        if cur == d:
-            yield tuple(t.coords[i] for i in path)
-        else:
-            left = steps - len(path)         # steps still to take after the next one
-            for j in stack[-1]:
-                if j in on or dist[j] < 0 or dist[j] > left * unit or (j == d) != (left == 0):
-                    continue
-                path.append(j)
-                on.add(j)
-                stack.append(iter(t.nbrs[j]))
-                break
-            else:
-                pass
-            if path[-1] != cur:
-                continue
-        stack.pop()
-        on.discard(path.pop())
-
-
-def _yen_longer(grid: Grid, first: Route, blocked: list[int]) -> Iterator[Route]:
-    """Costlier simple routes with obstacle penalties, by networkx's Yen algorithm."""
-    t = grid._topo
-    cut = {t.coords[i] for i in blocked}
-    view = nx.subgraph_view(grid.graph(), filter_node=lambda c: c not in cut,
-                            filter_edge=lambda u, v: u != v)
-    low = _int_cost(grid, first)
-    for path in nx.shortest_simple_paths(view, first[0], first[-1], weight="weight"):
-        p = tuple(path)
-        if _int_cost(grid, p) > low:
-            yield p
+        return getattr(alternatives, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

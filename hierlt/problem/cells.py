@@ -27,6 +27,8 @@ OBSTACLE_TOL = 1e-6
 _GRID_BYTES = 32
 #: Bytes per obstacle cell held in a Python frozenset of index tuples.
 _SET_BYTES = 200
+#: Most cells one region may have (its cells are held as Python tuples).
+_MAX_REGION_CELLS = 1_000_000
 #: Bytes per input value of U_a held as an (M, p) float array, with a temporary copy.
 _INPUT_BYTES = 16
 
@@ -103,8 +105,9 @@ _MAP_CHARS = "#.123456789"
 
 
 def _read_map(r: Reader, path: tuple[Any, ...], text: Any, cells: Cell,
-              obstacles: set[Cell], regions: dict[str, Cell]) -> None:
-    """The 2D character map: ``#`` obstacle, ``.`` free, digit k = region pk (top row first)."""
+              obstacles: set[Cell], regions: dict[str, set[Cell]]) -> None:
+    """The 2D character map: ``#`` obstacle, ``.`` free, digit k = a cell of region pk (top row
+    first); the cells of one digit must be facet-connected."""
     if len(cells) != 2:
         raise r.fail(path, "a character map needs exactly 2 workspace dims")
     if not isinstance(text, str):
@@ -126,12 +129,32 @@ def _read_map(r: Reader, path: tuple[Any, ...], text: Any, cells: Cell,
             if ch == "#":
                 obstacles.add(cell)
             elif ch.isdigit():
-                region = f"p{ch}"
-                if region in regions:
-                    first = cells[1] - regions[region][1]
-                    raise r.fail(path, f"region {region} is defined twice in the map "
-                                       f"(rows {first} and {k + 1})", line=at)
-                regions[region] = cell
+                regions.setdefault(f"p{ch}", set()).add(cell)
+    for region, area in regions.items():
+        apart = _apart(area)
+        if apart is not None:
+            first = cells[1] - max(area)[1]  # the top row of the region
+            raise r.fail(path, f"region {region} is defined twice in the map (rows {first} and "
+                               f"{cells[1] - apart[1]}): the cells of a region must be "
+                               f"connected", line=r.block_line(path, leading + cells[1] - 1
+                                                               - apart[1]))
+
+
+def _apart(area: set[Cell] | frozenset[Cell]) -> Cell | None:
+    """A cell not facet-connected to the first cell of ``area`` in top-row-first order, or None."""
+    if not area:
+        return None
+    order = sorted(area, key=lambda c: (-c[1], *c)) if len(next(iter(area))) == 2 else sorted(area)
+    seen, todo = {order[0]}, [order[0]]
+    while todo:
+        c = todo.pop()
+        for k in range(len(c)):
+            for s in (-1, 1):
+                nb = (*c[:k], c[k] + s, *c[k + 1:])
+                if nb in area and nb not in seen:
+                    seen.add(nb)
+                    todo.append(nb)
+    return next((c for c in order if c not in seen), None)
 
 
 def _read_obstacles(r: Reader, path: tuple[Any, ...], raw: Any, dims: Sequence[str],
@@ -166,21 +189,56 @@ def _read_obstacles(r: Reader, path: tuple[Any, ...], raw: Any, dims: Sequence[s
     return out
 
 
-def _read_regions(r: Reader, path: tuple[Any, ...], raw: Any, cells: Cell,
-                  regions: dict[str, Cell]) -> None:
+def _region_cell(r: Reader, path: tuple[Any, ...], raw: Any, cells: Cell, key: str) -> Cell:
+    if not isinstance(raw, list) or len(raw) != len(cells):
+        raise r.fail(path, f"expected a cell of {len(cells)} integers")
+    c = tuple(integer(r, (*path, i), v, minimum=0) for i, v in enumerate(raw))
+    if not all(0 <= i < n for i, n in zip(c, cells)):
+        raise r.fail(path, f"region {key} at {list(c)} is outside the {list(cells)} grid")
+    return c
+
+
+def _region_area(r: Reader, path: tuple[Any, ...], raw: Any, dims: Sequence[str],
+                 ws: tuple[Cell, tuple[float, ...], tuple[float, ...]], key: str) -> set[Cell]:
+    """One region: a cell ``[i, j]``, a list of cells, or a box ``{dim: [lo, hi]}`` (the cells
+    it overlaps with positive volume, with the tolerance of the obstacle boxes)."""
+    cells, lower, upper = ws
+    if isinstance(raw, dict):
+        check_keys(r, path, raw, list(dims))
+        box = [interval(r, (*path, d), raw[d], magnitude=math.inf) if d in raw else (lo, hi)
+               for d, lo, hi in zip(dims, lower, upper, strict=True)]
+        spans = box_spans(box, lower, upper, cells)
+        if math.prod(len(s) for s in spans) > _MAX_REGION_CELLS:
+            raise r.fail(path, f"region {key} covers more than {_MAX_REGION_CELLS} cells")
+        area = set(itertools.product(*spans))
+        if not area:
+            raise r.fail(path, f"region {key}: the box covers no cell of the workspace")
+        return area
+    if isinstance(raw, list) and raw and all(isinstance(c, list) for c in raw):
+        if len(raw) > _MAX_REGION_CELLS:
+            raise r.fail(path, f"region {key} has more than {_MAX_REGION_CELLS} cells")
+        return {_region_cell(r, (*path, i), c, cells, key) for i, c in enumerate(raw)}
+    if isinstance(raw, list) and raw and not all(isinstance(c, int) for c in raw):
+        raise r.fail(path, f"expected a cell of {len(cells)} integers or a list of cells")
+    return {_region_cell(r, path, raw, cells, key)}
+
+
+def _read_regions(r: Reader, path: tuple[Any, ...], raw: Any, dims: Sequence[str],
+                  ws: tuple[Cell, tuple[float, ...], tuple[float, ...]],
+                  regions: dict[str, set[Cell]]) -> None:
     if not isinstance(raw, dict):
-        raise r.fail(path, "expected a mapping name -> cell")
-    for key, cell in raw.items():
+        raise r.fail(path, "expected a mapping name -> a cell, a list of cells or a box")
+    for key, value in raw.items():
         rpath = (*path, key)
         name(r, rpath, key)
-        if not isinstance(cell, list) or len(cell) != len(cells):
-            raise r.fail(rpath, f"expected a cell of {len(cells)} integers")
-        c = tuple(integer(r, (*rpath, i), v, minimum=0) for i, v in enumerate(cell))
+        area = _region_area(r, rpath, value, dims, ws, key)
         if key in regions:
             raise r.fail(rpath, f"region {key} is defined twice")
-        if not all(0 <= i < n for i, n in zip(c, cells)):
-            raise r.fail(rpath, f"region {key} at {list(c)} is outside the {list(cells)} grid")
-        regions[key] = c
+        apart = _apart(area)
+        if apart is not None:
+            raise r.fail(rpath, f"region {key} is not connected: cell {list(apart)} does not "
+                                f"share a facet path with the others")
+        regions[key] = area
 
 
 def read_workspace(r: Reader, raw: Any, state: Sequence[StateVar],
@@ -221,24 +279,27 @@ def read_workspace(r: Reader, raw: Any, state: Sequence[StateVar],
     lower = tuple(state[a].lo for a in axes)
     upper = tuple(state[a].hi for a in axes)
     obstacles: set[Cell] = set()
-    regions: dict[str, Cell] = {}
+    regions: dict[str, set[Cell]] = {}
     if raw.get("map") is not None:
         _read_map(r, (*path, "map"), raw["map"], cells_t, obstacles, regions)
         regions = dict(sorted(regions.items()))
     obstacles |= _read_obstacles(r, (*path, "obstacles"), raw.get("obstacles") or [], dims,
                                  (cells_t, lower, upper), max_memory)
     raw_regions = raw.get("regions") or {}
-    _read_regions(r, (*path, "regions"), raw_regions, cells_t, regions)
-    for key, c in regions.items():
-        if c in obstacles:
-            raise r.fail((*path, "regions", key) if key in raw_regions else (*path, "map"),
-                         f"region {key} at {list(c)} lies on an obstacle")
+    _read_regions(r, (*path, "regions"), raw_regions, dims, (cells_t, lower, upper), regions)
     seen: dict[Cell, str] = {}
-    for key, c in regions.items():
-        if c in seen:
-            raise r.fail((*path, "regions"), f"regions {seen[c]} and {key} share cell {list(c)}")
-        seen[c] = key
+    for key, area in regions.items():
+        where = (*path, "regions", key) if key in raw_regions else (*path, "map")
+        on = sorted(area & obstacles)
+        if on:
+            raise r.fail(where, f"region {key} at {list(on[0])} lies on an obstacle")
+        for c in sorted(area):
+            if c in seen:
+                raise r.fail((*path, "regions"),
+                             f"regions {seen[c]} and {key} share cell {list(c)}")
+            seen[c] = key
     if not regions:
         raise r.fail(path, "no regions of interest (digits in the map or 'regions')")
     return Workspace(tuple(dims), axes, cells_t, lower, upper, frozenset(obstacles),
-                     tuple(regions.items()))
+                     tuple((k, min(a)) for k, a in regions.items()),
+                     tuple((k, frozenset(a)) for k, a in regions.items()))

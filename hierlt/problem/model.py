@@ -99,7 +99,11 @@ class Workspace:
     obstacles : frozenset of Cell
         Obstacle cells (integer index tuples).
     regions : tuple of (str, Cell)
-        Regions of interest in file order.
+        Regions of interest in file order, each with its *anchor*: its cell, or
+        for a region of several cells its smallest cell (lexicographic).
+    areas : tuple of (str, frozenset of Cell)
+        The cells of each region, in the order of ``regions`` (one cell, or a
+        facet-connected set; regions do not share cells).
     """
 
     #: The file keys of the ``workspace`` section (its fields are derived from them).
@@ -112,6 +116,7 @@ class Workspace:
     upper: tuple[float, ...]
     obstacles: frozenset[Cell]
     regions: tuple[tuple[str, Cell], ...]
+    areas: tuple[tuple[str, frozenset[Cell]], ...]
 
     @property
     def cell_size(self) -> np.ndarray:
@@ -125,8 +130,18 @@ class Workspace:
 
     @property
     def region_cells(self) -> dict[str, Cell]:
-        """Region name -> cell."""
+        """Region name -> its anchor cell (its only cell for a one-cell region)."""
         return dict(self.regions)
+
+    @property
+    def region_areas(self) -> dict[str, frozenset[Cell]]:
+        """Region name -> its cells."""
+        return dict(self.areas)
+
+    def region_of(self, cell: Sequence[int]) -> str | None:
+        """The name of the region whose cells hold ``cell``, or None."""
+        c = tuple(int(i) for i in cell)
+        return next((name for name, cells in self.areas if c in cells), None)
 
     @property
     def region_names(self) -> tuple[str, ...]:

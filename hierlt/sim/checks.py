@@ -36,7 +36,11 @@ class _Geometry:
         self.z_lo, self.z_hi = problem.state_lower, problem.state_upper
         self.bounded = ~problem.periodic
         self.z_tol = _TOL * (self.z_hi - self.z_lo)
-        self.regions = ws.regions
+        self.regions = []
+        for name, area in ws.areas:  # name -> a mask of its cells
+            mask = np.zeros(ws.cells, dtype=bool)
+            mask[tuple(np.array(sorted(area), dtype=np.int64).reshape(len(area), -1).T)] = True
+            self.regions.append((name, mask))
 
     def in_z(self, z: np.ndarray) -> np.ndarray:
         """(..., n) -> (...,) True inside Z (closed, non-periodic dimensions)."""
@@ -79,9 +83,22 @@ class _Geometry:
         return segment_hits_obstacle(p, q, self.lower, self.size, self.blocked,
                                      periodic=self.ws_periodic)
 
+    def in_area(self, z: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        """(K, n) -> (K,) True where a closed cell marked in ``mask`` (shape ``cells``)
+        contains the point: a point on a facet lies in the cells on both sides."""
+        rel = (z[:, self.axes] - self.lower) / self.size
+        ends = (np.floor(rel - _TOL).astype(np.int64), np.floor(rel + _TOL).astype(np.int64))
+        out = np.zeros(len(z), dtype=bool)
+        for pick in itertools.product((0, 1), repeat=len(self.axes)):
+            idx = self._wrap_idx(np.stack([ends[s][:, i] for i, s in enumerate(pick)], axis=1))
+            inside = ((idx >= 0) & (idx < self.cells)).all(axis=1)
+            out[inside] |= mask[tuple(idx[inside].T)]
+        return out
+
     def labels(self, z: np.ndarray) -> list[frozenset[str]]:
-        """(K, n) -> one letter per point: regions whose closed cell contains it."""
-        member = {name: self.in_cell(z, cell) for name, cell in self.regions}
+        """(K, n) -> one letter per point: the regions whose closed cells contain it (regions
+        may overlap: a letter can name several)."""
+        member = {name: self.in_area(z, mask) for name, mask in self.regions}
         return [frozenset(name for name in member if member[name][i]) for i in range(len(z))]
 
 

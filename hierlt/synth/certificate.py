@@ -21,6 +21,7 @@ from ..problem import Problem
 from .coverage import tube_admissible
 from .partition import StepController, step_box
 from .refine import make_reach
+from .steps import Goal, RouteSteps, route_steps, source_pads
 
 __all__ = ["Certificate", "certify"]
 
@@ -231,12 +232,15 @@ def certify(problem: Problem, route: np.ndarray, steps: Sequence[StepController]
     Certificate
     """
     route = np.asarray(route)
-    if route.ndim != 2 or len(route) < 2 or len(steps) != len(route) - 1:
+    if route.ndim != 2 or len(route) < 2:
+        return Certificate(False, 0, 1, f"a route of shape {route.shape} has no step")
+    plan = route_steps(problem.workspace, route)
+    if len(steps) != len(plan):
         return Certificate(False, 0, 1, f"{len(steps)} steps stored for a route of "
-                                        f"{len(route) - 1} steps")
+                                        f"{len(plan)} steps")
     inputs = problem.input_values
     for k, step in enumerate(steps):
-        bad_step = _malformed(problem, k, step, route[k], len(inputs))
+        bad_step = _malformed(problem, k, step, plan.cells[k], len(inputs))
         if bad_step is not None:
             return Certificate(False, 0, 1, bad_step[0], (k, bad_step[1]))
     reach = reach if reach is not None else make_reach(problem)
@@ -245,18 +249,11 @@ def certify(problem: Problem, route: np.ndarray, steps: Sequence[StepController]
     bounded = ~periodic
     dims = list(problem.workspace.axes) if cfg.valid_set == "projection" else \
         list(range(len(problem.state)))
-    first = step_box(problem, route[0])
-    if cfg.valid_set == "projection":  # every position of sigma_0 has a valid symbol
-        from .rotation import rotation_bound  # with drift: of sigma_0 eroded by the drift
-
-        rot = rotation_bound(problem)
-        pad = rot.drift if rot is not None else 0.0
-        start_ok = _FloatCoverage(steps[0], dims, periodic, first).covers(first[0] + pad,
-                                                                          first[1] - pad)
-    else:
-        start_ok = bool(steps[0].valid.all())
-    if not start_ok:
-        return Certificate(False, 0, 1, "the valid set does not cover the first cell", (0, 0))
+    uncovered = _uncovered(problem, plan, steps, dims)
+    if uncovered is not None:
+        return Certificate(False, 0, 1, f"the valid set does not cover the {uncovered[1]}",
+                           (uncovered[0], 0))
+    goal = Goal(problem, plan.goal)
     checked = 0
     for k, step in enumerate(steps):
         valid = np.flatnonzero(step.valid)
@@ -266,13 +263,17 @@ def certify(problem: Problem, route: np.ndarray, steps: Sequence[StepController]
                                                        inputs[ctrl])
         else:
             rlo, rhi = reach.reach(step.lower[valid], step.upper[valid], inputs[ctrl])
-        tbox = step_box(problem, route[k + 1])
-        ok = (rlo[:, bounded] >= tbox[0][bounded]).all(axis=1) & \
-             (rhi[:, bounded] <= tbox[1][bounded]).all(axis=1)
+        j = int(plan.target[k])
+        if j < 0:
+            ok = goal.contains(rlo, rhi)
+        else:
+            tbox = step_box(problem, plan.cells[j])
+            ok = (rlo[:, bounded] >= tbox[0][bounded]).all(axis=1) & \
+                 (rhi[:, bounded] <= tbox[1][bounded]).all(axis=1)
         if cfg.intersample:
             ok &= tube_admissible(problem, tlo, thi)
-        if k + 1 < len(steps):
-            cov = _FloatCoverage(steps[k + 1], dims, periodic, tbox)
+        if j >= 0:
+            cov = _FloatCoverage(steps[j], dims, periodic, tbox)
             for i in np.flatnonzero(ok):
                 ok[i] = cov.covers(rlo[i], rhi[i])
         checked += len(valid)
@@ -281,7 +282,7 @@ def certify(problem: Problem, route: np.ndarray, steps: Sequence[StepController]
             return Certificate(False, checked, int((~ok).sum()),
                                f"step {k}, symbol {bad}: the reach box of its input leaves the "
                                f"valid set of the next cell", (k, bad))
-    robust = _robustness_failure(problem, route, steps, reach)
+    robust = _robustness_failure(problem, plan, steps, reach)
     if robust is not None:
         return Certificate(False, checked, 1, robust[1], robust[0])
     recorded = [s.margin for s in steps if np.isfinite(s.margin)]
@@ -290,7 +291,30 @@ def certify(problem: Problem, route: np.ndarray, steps: Sequence[StepController]
                                          f"valid sets{shown}")
 
 
-def _robustness_failure(problem: Problem, route: np.ndarray, steps: Sequence[StepController],
+def _uncovered(problem: Problem, plan: RouteSteps, steps: Sequence[StepController],
+               dims: list[int]) -> tuple[int, str] | None:
+    """The first step of the source region whose cell is not covered by valid places (its
+    cell eroded by the re-orientation drift on the region's boundary), and what it is."""
+    from .rotation import rotation_bound
+
+    rot = rotation_bound(problem)
+    pad = rot.drift if rot is not None else np.zeros(len(problem.state))
+    for k in np.flatnonzero(plan.full).tolist():
+        what = "first cell" if len(plan.source) == 1 else \
+            f"source region's cell {plan.cells[k].tolist()}"
+        if problem.synthesis.valid_set != "projection":
+            if not steps[k].valid.all():
+                return k, what
+            continue
+        box = step_box(problem, plan.cells[k])
+        plo, phi = source_pads(plan, k, pad, problem.workspace.axes)
+        if not _FloatCoverage(steps[k], dims, problem.periodic, box).covers(box[0] + plo,
+                                                                            box[1] - phi):
+            return k, what
+    return None
+
+
+def _robustness_failure(problem: Problem, plan: RouteSteps, steps: Sequence[StepController],
                         reach: Any) -> tuple[tuple[int, int], str] | None:
     """Re-check ``synthesis.margin``, ``measurement_error``, the re-orientation drift and the
     margins recorded per step; the first failure ((step, symbol), message) or None.
@@ -316,9 +340,10 @@ def _robustness_failure(problem: Problem, route: np.ndarray, steps: Sequence[Ste
     bounded = ~problem.periodic
     dims = list(problem.workspace.axes) if problem.synthesis.valid_set == "projection" else \
         list(range(len(problem.state)))
+    goal = Goal(problem, plan.goal)
     for k, step in enumerate(steps):
         valid = np.flatnonzero(step.valid)
-        box = step_box(problem, route[k])
+        box = step_box(problem, plan.cells[k])
         lo = np.where(bounded, np.maximum(step.lower[valid] - error, box[0]),
                       step.lower[valid] - error)
         hi = np.where(bounded, np.minimum(step.upper[valid] + error, box[1]),
@@ -326,13 +351,17 @@ def _robustness_failure(problem: Problem, route: np.ndarray, steps: Sequence[Ste
         rlo, rhi = reach.reach(lo, hi, problem.input_values[step.control[valid]])
         extra = max(recorded[k] - base, 0.0) * (1 - 1e-9) if np.isfinite(recorded[k]) else 0.0
         cell = margin + drift + extra * ws
-        if k + 1 == len(steps) and drift.any():  # the next leg's rotation starts there
+        j = int(plan.target[k])
+        if j < 0 and drift.any():  # the next leg's rotation starts there
             cell = cell + drift + error
-        tbox = step_box(problem, route[k + 1])
-        ok = ((rlo - cell)[:, bounded] >= tbox[0][bounded]).all(axis=1) & \
-             ((rhi + cell)[:, bounded] <= tbox[1][bounded]).all(axis=1)
-        if k + 1 < len(steps):
-            cov = _FloatCoverage(steps[k + 1], dims, periodic=problem.periodic, box=tbox)
+        if j < 0:
+            ok = goal.contains(rlo, rhi, cell)
+        else:
+            tbox = step_box(problem, plan.cells[j])
+            ok = ((rlo - cell)[:, bounded] >= tbox[0][bounded]).all(axis=1) & \
+                 ((rhi + cell)[:, bounded] <= tbox[1][bounded]).all(axis=1)
+        if j >= 0:
+            cov = _FloatCoverage(steps[j], dims, periodic=problem.periodic, box=tbox)
             for i in np.flatnonzero(ok):
                 ok[i] = cov.covers(rlo[i] - cell - error, rhi[i] + cell + error)
         if not ok.all():

@@ -35,13 +35,11 @@ import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
 from ..errors import InputError
 from ..limits import interrupt_requested
-from ..problem import Problem
 from .budget import (
     _CHUNK,
     _nbytes,
@@ -51,10 +49,11 @@ from .budget import (
     rss_bytes,
     symbol_bytes,
 )
+from .context import Layer3, make_reach, pads
 from .coverage import Coverage, tube_admissible
 from .partition import PendingCache, StepController, StepPartition, _boxes, step_box
 from .result import RefinerState, RouteResult
-from .rotation import rotation_bound
+from .steps import Goal, route_steps, source_pads
 
 __all__ = [
     "Layer3",
@@ -86,83 +85,6 @@ class Progress:
     elapsed: float
 
 
-class Layer3:
-    """Everything about a problem that layer 3 needs, built once.
-
-    Parameters
-    ----------
-    problem : Problem
-        The validated problem.
-    reach : object, optional
-        Anything with ``reach(lower, upper, inputs)`` (and ``reach_with_tube``
-        when ``synthesis.intersample`` is on); by default a
-        :class:`hierlt.reach.ReachSystem` built from the problem.
-    """
-
-    def __init__(self, problem: Problem, reach: Any = None) -> None:
-        self.problem = problem
-        cfg = problem.synthesis
-        self.config = cfg
-        self.n = len(problem.state)
-        self.lower = problem.state_lower
-        self.upper = problem.state_upper
-        self.periodic = problem.periodic
-        self.inputs = problem.input_values  # (M, p)
-        self.ws = problem.workspace
-        self.axes = np.array(self.ws.axes)
-        self.is_ws = np.zeros(self.n, dtype=bool)
-        self.is_ws[self.axes] = True
-        split = dict(cfg.initial_split)
-        self.init = np.array([1 if self.is_ws[i] else split.get(s.name, 1)
-                              for i, s in enumerate(problem.state)], dtype=np.int64)
-        self.grid_dims = self.axes if cfg.valid_set == "projection" else np.arange(self.n)
-        self.reach = reach if reach is not None else make_reach(problem)
-        self.free = self.ws.free_mask()
-        #: Dynamics for the point prefilter (None: compute every reach box).
-        self.dynamics = getattr(self.reach, "dynamics", None)
-        self.d_mid = (problem.d_lower + problem.d_upper) / 2
-        self.bounded = ~self.periodic
-        #: Robustness pads, shape (n,): the margin (workspace dimensions), the drift of a
-        #: re-orientation (projection mode, see :mod:`hierlt.synth.rotation`) and the
-        #: measurement error. A reach box padded by ``cell_pad`` must lie in the next cell,
-        #: padded by ``cover_pad`` it must meet only valid places there.
-        self.margin = pads(problem, cfg.margin)
-        self.error = pads(problem, cfg.measurement_error)
-        self.rotation = rotation_bound(problem)
-        drift = self.rotation.drift if self.rotation is not None else np.zeros(self.n)
-        self.cell_pad = self.margin + drift
-        self.cover_pad = self.cell_pad + self.error
-        #: With drift, step 0 must cover its cell eroded by the drift only, and the last step
-        #: lands so far inside sigma_r that the next leg's first rotation, its drift and
-        #: measurement error stay within that eroded cell (see docs/problem-format.md).
-        self.start_pad = drift
-        self.final_pad = self.cell_pad + (drift + self.error if drift.any() else 0.0)
-
-
-def pads(problem: Problem, values: tuple[tuple[str, float], ...]) -> np.ndarray:
-    """A per-variable option (``synthesis.margin``, ``measurement_error``) as an array (n,)."""
-    out = np.zeros(len(problem.state))
-    names = list(problem.state_names)
-    for name, v in values:
-        out[names.index(name)] = v
-    return out
-
-
-def make_reach(problem: Problem) -> Any:
-    """The :class:`hierlt.reach.ReachSystem` of a problem, from its synthesis options."""
-    from ..reach import ReachConfig, ReachSystem
-
-    dyn = problem.vector_field
-    kw: dict[str, Any] = {"tau": problem.tau, "global_bounds": problem.synthesis.global_bounds,
-                          "validated": problem.synthesis.validated}
-    if problem.synthesis.substeps is not None:
-        kw["substeps"] = problem.synthesis.substeps
-    return ReachSystem(dyn, problem.d_lower, problem.d_upper, problem.state_lower,
-                       problem.state_upper, ReachConfig(**kw))
-
-
-
-
 class _Refiner:
     """State of Algorithm 1 on one route."""
 
@@ -172,22 +94,25 @@ class _Refiner:
         self.deadline, self.max_memory = deadline, max_memory
         self.route = np.asarray(route, dtype=np.int64)
         M = len(l3.inputs)
+        self.plan = route_steps(l3.ws, self.route)
         self.steps = []
-        for cell in self.route[:-1]:
+        for cell in self.plan.cells:
             lo, hi = step_box(l3.problem, cell)
-            self.steps.append(StepPartition.initial(cell, lo, hi, l3.init, M))
-        self.final_box = step_box(l3.problem, self.route[-1])
+            self.steps.append(StepPartition.initial(tuple(int(i) for i in cell), lo, hi,
+                                                    l3.init, M))
+        self.goal = Goal(l3.problem, self.plan.goal)
         self._coverage: dict[int, Coverage] = {}
         self.reach_pairs = 0
         self.point_pairs = 0
         self.clock = 0
 
     def coverage(self, k: int) -> Coverage:
-        """Coverage of step ``k`` (the target of step ``k-1``), cached until it changes."""
+        """Coverage of step ``k`` (the target of the steps leading to it), cached until it
+        changes."""
         if k not in self._coverage:
-            step = self.steps[k] if k < len(self.steps) else None
-            lo, hi = (step.box_lower, step.box_upper) if step else self.final_box
-            self._coverage[k] = Coverage(step, self.l3.grid_dims, self.l3.periodic, lo, hi)
+            step = self.steps[k]
+            self._coverage[k] = Coverage(step, self.l3.grid_dims, self.l3.periodic,
+                                         step.box_lower, step.box_upper)
         return self._coverage[k]
 
     def check(self, extra: int = 0) -> None:
@@ -282,26 +207,30 @@ class _Refiner:
         return good + self.l3.margin[self.l3.axes].min()
 
     def target_version(self, k: int) -> int:
-        return self.steps[k + 1].version if k + 1 < len(self.steps) else 0
+        j = int(self.plan.target[k])
+        return self.steps[j].version if j >= 0 else 0
 
     def target_ok(self, k: int, rlo: np.ndarray, rhi: np.ndarray,
                   extra: np.ndarray | None = None) -> np.ndarray:
-        """Validity of reach boxes (K, n) of step ``k`` against step ``k+1``: grown by the
-        cell pad they lie in the next cell, grown by the cover pad they meet only valid
-        places of step k+1; ``extra`` (K,) grows them further along the workspace dimensions."""
+        """Validity of reach boxes (K, n) of step ``k`` against the step it leads to: grown by
+        the cell pad they lie in its cell, grown by the cover pad they meet only valid places
+        there; against the goal, grown by the final pad they lie in the goal's cells.
+        ``extra`` (K,) grows them further along the workspace dimensions."""
         l3 = self.l3
-        tgt = self.steps[k + 1] if k + 1 < len(self.steps) else None
-        tlo, thi = (tgt.box_lower, tgt.box_upper) if tgt else self.final_box
-        cell, cover = (l3.cell_pad, l3.cover_pad) if tgt else (l3.final_pad, l3.cover_pad)
+        j = int(self.plan.target[k])
+        cell, cover = (l3.cell_pad, l3.cover_pad) if j >= 0 else (l3.final_pad, l3.cover_pad)
         if extra is not None:
             grow = extra[:, None] * l3.is_ws
             cell, cover = cell + grow, cover + grow
-        b = l3.bounded
-        ok = ((rlo - cell)[:, b] >= tlo[b]).all(axis=1) & ((rhi + cell)[:, b] <= thi[b]).all(axis=1)
-        if tgt is not None and ok.any():
+        if j < 0:
+            return self.goal.contains(rlo, rhi, cell)
+        tgt, b = self.steps[j], l3.bounded
+        ok = ((rlo - cell)[:, b] >= tgt.box_lower[b]).all(axis=1) & \
+            ((rhi + cell)[:, b] <= tgt.box_upper[b]).all(axis=1)
+        if ok.any():
             if np.ndim(cover) == 2:
                 cover = cover[ok]
-            ok[ok] = self.coverage(k + 1).avoids_invalid(rlo[ok] - cover, rhi[ok] + cover)
+            ok[ok] = self.coverage(j).avoids_invalid(rlo[ok] - cover, rhi[ok] + cover)
         return ok
 
     def valid_set(self, k: int) -> bool:
@@ -399,7 +328,10 @@ class _Refiner:
         return RefinerState(self.route, k, iterations, self.clock, self.reach_pairs, seconds,
                             steps)
 
-    def restore(self, state: RefinerState) -> None:
+    def restore(self, state: RefinerState) -> tuple[int, int]:
+        """Continue from a snapshot of this route; returns its (iterations, step)."""
+        if not np.array_equal(state.route, self.route) or len(state.steps) != len(self.steps):
+            raise InputError("the checkpoint belongs to another route")
         M, n = len(self.l3.inputs), self.l3.n
         for step, saved in zip(self.steps, state.steps, strict=True):
             step.level = np.asarray(saved["level"], dtype=np.int64)
@@ -419,18 +351,20 @@ class _Refiner:
                 ids = step.cache.ids
                 step.cache.live &= ~self.coverage(l).covered(step.level[ids], step.index[ids])
         self.clock, self.reach_pairs = state.clock, state.reach_pairs
+        return state.iterations, state.k
 
     def done(self, k: int) -> bool:
-        """True when step ``k`` is solved: some valid symbol (step 0: the whole cell)."""
+        """True when step ``k`` is solved: some valid symbol (a cell of the source region:
+        the whole cell)."""
         s = self.steps[k]
-        if k > 0:
+        if not self.plan.full[k]:
             return bool(s.valid.any())
-        if self.l3.config.valid_set == "projection":  # V_2D(sigma_0) covers the cell
-            pad = self.l3.start_pad
-            if not pad.any():
-                return self.coverage(0).complete()
-            lo, hi = s.box_lower + pad, s.box_upper - pad
-            return bool(self.coverage(0).avoids_invalid(lo[None], hi[None])[0])
+        if self.l3.config.valid_set == "projection":  # V_2D covers the cell
+            if not self.l3.start_pad.any():
+                return self.coverage(k).complete()
+            plo, phi = source_pads(self.plan, k, self.l3.start_pad, self.l3.axes)
+            lo, hi = s.box_lower + plo, s.box_upper - phi
+            return bool(self.coverage(k).avoids_invalid(lo[None], hi[None])[0])
         return bool(s.valid.all())
 
     def out_of_budget(self, iterations: int, budget: int, deadline: float | None
@@ -457,6 +391,29 @@ class _Refiner:
                 best, key = j, cand
         return best
 
+    def report(self, progress: Callable[[Progress], None] | None, iterations: int, k: int,
+               t0: float) -> None:
+        """Call ``progress`` (if any) with the state of the run."""
+        if progress is not None:
+            progress(Progress(iterations, k, len(self.steps), sum(s.size for s in self.steps),
+                              sum(int(s.valid.sum()) for s in self.steps), self.reach_pairs,
+                              time.perf_counter() - t0))
+
+    def start(self, k: int) -> None:
+        """Begin step ``k`` of the outer loop: mark it touched and compute its valid set."""
+        self.clock += 1
+        self.steps[k].touched = self.clock
+        self.valid_set(k)
+
+    def refine_some(self, k: int) -> tuple[str, str] | None:
+        """Refine the step :meth:`pick` chooses; the status and message when none can be."""
+        j = self.pick(k)
+        if j is None:
+            return "max_depth", (f"every invalid symbol of steps {k}..{len(self.steps) - 1} "
+                                 f"is at synthesis.max_depth")
+        self.refine(j, k)
+        return None
+
     def refine(self, j: int, k: int) -> None:
         """Split the invalid symbols of step ``j``, then update the valid sets of steps
         ``j`` down to ``k`` (the step the outer loop is at) as long as they grow."""
@@ -467,10 +424,10 @@ class _Refiner:
         self.clock += 1
         step.touched = self.clock
         self._coverage.pop(j, None)
-        for l in range(j, k - 1, -1):
-            grew = self.valid_set(l)
-            if not grew and l < j:
-                break  # nothing upstream can change
+        grown = {j}
+        for l in range(j, k - 1, -1):  # a step changes only if the step it leads to grew
+            if (l == j or int(self.plan.target[l]) in grown) and self.valid_set(l) and l < j:
+                grown.add(l)
 
 
 def refine_route(
@@ -516,51 +473,33 @@ def refine_route(
     Returns
     -------
     RouteResult
-        ``success`` is True when ``V(sigma_0) = P_a(sigma_0)``.
+        ``success`` is True when the valid sets cover the source region's cells
+        (:mod:`hierlt.synth.steps`; one-cell regions: ``V(sigma_0) = P_a(sigma_0)``).
     """
-    budget = iteration_budget(l3.config, len(route) - 1) if max_iterations is None \
-        else max_iterations
     R = _Refiner(l3, route, deadline, max_memory)
     r = len(R.steps)
-    iterations, first = 0, r - 1
-    if resume is not None:
-        if not np.array_equal(resume.route, R.route) or len(resume.steps) != r:
-            raise InputError("the checkpoint belongs to another route")
-        R.restore(resume)
-        iterations, first = resume.iterations, resume.k
+    budget = iteration_budget(l3.config, r) if max_iterations is None else max_iterations
+    iterations, first = R.restore(resume) if resume is not None else (0, r - 1)
     t0 = time.perf_counter() - (resume.seconds if resume is not None else 0.0)
     last_save = time.perf_counter()
-    status, message = "solved", "the valid set covers the first cell"
-
-    def report(k: int) -> None:
-        if progress is not None:
-            progress(Progress(iterations, k, r, sum(s.size for s in R.steps),
-                              sum(int(s.valid.sum()) for s in R.steps), R.reach_pairs,
-                              time.perf_counter() - t0))
+    status, message = "solved", ("the valid set covers the first cell" if len(R.plan.source) == 1
+                                 else "the valid set covers the source region")
 
     try:
         for k in range(first, -1, -1):
             if resume is None or k < first:
-                R.clock += 1
-                R.steps[k].touched = R.clock
-                R.valid_set(k)
-                report(k)
+                R.start(k)
+                R.report(progress, iterations, k, t0)
             while not R.done(k):
                 if checkpoint is not None and time.perf_counter() - last_save > checkpoint_every:
                     checkpoint(R.snapshot(k, iterations, time.perf_counter() - t0))
                     last_save = time.perf_counter()
-                stop = R.out_of_budget(iterations, budget, deadline)
+                stop = R.out_of_budget(iterations, budget, deadline) or R.refine_some(k)
                 if stop is not None:
                     status, message = stop
                     break
-                j = R.pick(k)
-                if j is None:
-                    status, message = "max_depth", (f"every invalid symbol of steps "
-                                                    f"{k}..{r - 1} is at synthesis.max_depth")
-                    break
-                R.refine(j, k)
                 iterations += 1
-                report(k)
+                R.report(progress, iterations, k, t0)
             if status != "solved":
                 break
     except _Stop as halt:  # a budget ran out inside an iteration; the partition is consistent
@@ -570,4 +509,3 @@ def refine_route(
     return RouteResult(R.route, [StepController.of(s, m) for s, m in zip(R.steps, margins)],
                        status == "solved",
                        status, message, iterations, R.reach_pairs, time.perf_counter() - t0, empty)
-

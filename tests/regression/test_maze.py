@@ -83,7 +83,7 @@ def test_walls_mark_the_peers_cells(name, count):
 
 
 def test_the_walls_are_the_peers_boxes():
-    """The file's boxes are the peer's, each corner moved 1e-6 m inward."""
+    """The file's boxes are the peer's corners, as the peer writes them."""
     import yaml
 
     for name in CELLS:
@@ -91,8 +91,7 @@ def test_the_walls_are_the_peers_boxes():
         boxes = [[*o["x"], *o["y"]] for o in raw["workspace"]["obstacles"]]
         assert len(boxes) == len(PEER_WALLS)
         for got, peer in zip(boxes, PEER_WALLS, strict=True):
-            inward = np.array(got) - np.array(peer)
-            np.testing.assert_allclose(inward, [1e-6, -1e-6, 1e-6, -1e-6], atol=1e-9)
+            assert got == peer
 
 
 @pytest.mark.parametrize("name", CELLS)
@@ -126,7 +125,7 @@ def test_plan_and_route(name, length):
 @pytest.mark.slow
 @pytest.mark.timeout(1800)
 def test_maze_0_2_synthesizes():
-    from hierlt.synthesis import synthesize_routes
+    from hierlt.synth import synthesize_routes
 
     p = _load("maze_0.2")
     _, rs = _routes("maze_0.2")

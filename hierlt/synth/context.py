@@ -1,0 +1,90 @@
+"""What layer 3 needs of a problem, built once: :class:`Layer3`, the reach system and the pads.
+
+Re-exported by :mod:`hierlt.synth.refine`, where Algorithm 1 uses them.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ..problem import Problem
+from .rotation import rotation_bound
+
+__all__ = ["Layer3", "make_reach", "pads"]
+
+
+class Layer3:
+    """Everything about a problem that layer 3 needs, built once.
+
+    Parameters
+    ----------
+    problem : Problem
+        The validated problem.
+    reach : object, optional
+        Anything with ``reach(lower, upper, inputs)`` (and ``reach_with_tube``
+        when ``synthesis.intersample`` is on); by default a
+        :class:`hierlt.reach.ReachSystem` built from the problem.
+    """
+
+    def __init__(self, problem: Problem, reach: Any = None) -> None:
+        self.problem = problem
+        cfg = problem.synthesis
+        self.config = cfg
+        self.n = len(problem.state)
+        self.lower = problem.state_lower
+        self.upper = problem.state_upper
+        self.periodic = problem.periodic
+        self.inputs = problem.input_values  # (M, p)
+        self.ws = problem.workspace
+        self.axes = np.array(self.ws.axes)
+        self.is_ws = np.zeros(self.n, dtype=bool)
+        self.is_ws[self.axes] = True
+        split = dict(cfg.initial_split)
+        self.init = np.array([1 if self.is_ws[i] else split.get(s.name, 1)
+                              for i, s in enumerate(problem.state)], dtype=np.int64)
+        self.grid_dims = self.axes if cfg.valid_set == "projection" else np.arange(self.n)
+        self.reach = reach if reach is not None else make_reach(problem)
+        self.free = self.ws.free_mask()
+        #: Dynamics for the point prefilter (None: compute every reach box).
+        self.dynamics = getattr(self.reach, "dynamics", None)
+        self.d_mid = (problem.d_lower + problem.d_upper) / 2
+        self.bounded = ~self.periodic
+        #: Robustness pads, shape (n,): the margin (workspace dimensions), the drift of a
+        #: re-orientation (projection mode, see :mod:`hierlt.synth.rotation`) and the
+        #: measurement error. A reach box padded by ``cell_pad`` must lie in the next cell,
+        #: padded by ``cover_pad`` it must meet only valid places there.
+        self.margin = pads(problem, cfg.margin)
+        self.error = pads(problem, cfg.measurement_error)
+        self.rotation = rotation_bound(problem)
+        drift = self.rotation.drift if self.rotation is not None else np.zeros(self.n)
+        self.cell_pad = self.margin + drift
+        self.cover_pad = self.cell_pad + self.error
+        #: With drift, step 0 must cover its cell eroded by the drift only, and the last step
+        #: lands so far inside sigma_r that the next leg's first rotation, its drift and
+        #: measurement error stay within that eroded cell (see docs/problem-format.md).
+        self.start_pad = drift
+        self.final_pad = self.cell_pad + (drift + self.error if drift.any() else 0.0)
+
+
+def pads(problem: Problem, values: tuple[tuple[str, float], ...]) -> np.ndarray:
+    """A per-variable option (``synthesis.margin``, ``measurement_error``) as an array (n,)."""
+    out = np.zeros(len(problem.state))
+    names = list(problem.state_names)
+    for name, v in values:
+        out[names.index(name)] = v
+    return out
+
+
+def make_reach(problem: Problem) -> Any:
+    """The :class:`hierlt.reach.ReachSystem` of a problem, from its synthesis options."""
+    from ..reach import ReachConfig, ReachSystem
+
+    dyn = problem.vector_field
+    kw: dict[str, Any] = {"tau": problem.tau, "global_bounds": problem.synthesis.global_bounds,
+                          "validated": problem.synthesis.validated}
+    if problem.synthesis.substeps is not None:
+        kw["substeps"] = problem.synthesis.substeps
+    return ReachSystem(dyn, problem.d_lower, problem.d_upper, problem.state_lower,
+                       problem.state_upper, ReachConfig(**kw))
