@@ -168,6 +168,19 @@ def _spec(r: Reader, raw: Any, regions: Sequence[str]) -> Spec:
     })
 
 
+def _no_next_with_areas(r: Reader, formula: str, workspace: Any) -> None:
+    """A region of several cells makes the robot repeat its letter a varying number of
+    times: only formulas without X (stutter-invariant) are planned right then."""
+    big = [n for n, area in workspace.areas if len(area) > 1]
+    if big:
+        from ..ltl import parse
+
+        if any(f.op == "X" for f in parse(formula).subformulas()):
+            raise r.fail(("spec", "formula"), f"X (next) is not allowed with a region of "
+                                              f"several cells ({big[0]}): the robot spends a "
+                                              f"varying number of steps in it")
+
+
 def _values(r: Reader, path: tuple[Any, ...], raw: Any, names: Sequence[str]) -> tuple:
     raw = mapping(r, path, raw)
     check_keys(r, path, raw, list(names))
@@ -349,6 +362,7 @@ def parse_problem(text: str, *, file: str | None = None,
         raise r.fail(("tau",), f"the sampling period must be > 0, got {tau:g}")
     workspace = read_workspace(r, raw["workspace"], state, max_memory)
     spec = _spec(r, raw["spec"], workspace.region_names)
+    _no_next_with_areas(r, spec.formula, workspace)
     routing = read_options(r, "routing", raw.get("routing"), {})
     synthesis = _synthesis(r, raw.get("synthesis"), names, workspace.dims)
     simulation = read_options(r, "simulation", raw.get("simulation"), {

@@ -250,3 +250,10 @@ def test_labels_are_the_regions_that_contain_the_state():
     assert geo.labels(z) == [frozenset({"start", "big"}), frozenset({"big"}),
                              frozenset({"start", "big"}), frozenset({"goal"}), frozenset(),
                              frozenset({"big"})]
+
+
+def test_next_is_refused_with_a_region_of_several_cells():
+    with pytest.raises(ProblemFileError, match=r"X \(next\) is not allowed .* \(start\)"):
+        parse_problem(toy().replace('"F goal"', '"F goal & X start"'))
+    parse_problem(toy(LISTS.replace("[[0, 0], [1, 0], [0, 1], [1, 1]]", "[0, 0]").replace(
+        "[[6, 3], [7, 3], [6, 4], [7, 4]]", "[6, 3]")).replace('"F goal"', '"F goal & X start"'))
