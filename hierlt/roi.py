@@ -199,6 +199,25 @@ def _pair_list(pairs: Iterable[Sequence[str]], names: tuple[str, ...], what: str
     return out
 
 
+def _wanted(names: tuple[str, ...], transitions: str | Iterable[Sequence[str]],
+            exclude: Iterable[Sequence[str]], directed: bool) -> list[Pair]:
+    """The pairs of S_Pi the spec asks for, after ``exclude``, in region order."""
+    rank = {r: k for k, r in enumerate(names)}
+    if isinstance(transitions, str):
+        if transitions not in ("all", "auto"):
+            raise InputError(f"transitions must be 'all', 'auto' or a list of pairs, "
+                             f"got {transitions!r}")
+        wanted = [(a, b) for a in names for b in names if a != b]
+    else:
+        wanted = _pair_list(transitions, names, "transitions")
+        if not directed:
+            wanted += [(b, a) for a, b in wanted]
+    cut = set(_pair_list(exclude, names, "exclude"))
+    if not directed:
+        cut |= {(b, a) for a, b in cut}
+    return sorted(set(wanted) - cut, key=lambda p: (rank[p[0]], rank[p[1]]))
+
+
 def build_roi_system(
     regions: Mapping[str, Any] | Sequence[str],
     routes: Mapping[Pair, Route | None],
@@ -212,8 +231,8 @@ def build_roi_system(
 
     Parameters
     ----------
-    regions : mapping of str to Cell, or sequence of str
-        Region names, in order.
+    regions : mapping of str to Cell (or set of cells), or sequence of str
+        Region names, in order (only the names are used).
     routes : mapping of (str, str) to Route or None
         As returned by :func:`hierlt.routing.all_region_routes`; a missing key
         counts as no route.
@@ -246,22 +265,9 @@ def build_roi_system(
         An explicitly listed pair has no route; the message names every such pair.
     """
     names = tuple(regions)
-    rank = {r: k for k, r in enumerate(names)}
     unreachable = tuple((a, b) for a in names for b in names
                         if a != b and routes.get((a, b)) is None)
-    if isinstance(transitions, str):
-        if transitions not in ("all", "auto"):
-            raise InputError(f"transitions must be 'all', 'auto' or a list of pairs, "
-                             f"got {transitions!r}")
-        wanted = [(a, b) for a in names for b in names if a != b]
-    else:
-        wanted = _pair_list(transitions, names, "transitions")
-        if not directed:
-            wanted += [(b, a) for a, b in wanted]
-    cut = set(_pair_list(exclude, names, "exclude"))
-    if not directed:
-        cut |= {(b, a) for a, b in cut}
-    pairs = sorted(set(wanted) - cut, key=lambda p: (rank[p[0]], rank[p[1]]))
+    pairs = _wanted(names, transitions, exclude, directed)
     missing = [p for p in pairs if routes.get(p) is None]
     if missing and not isinstance(transitions, str):
         raise NoRoute("no route for transition " + ", ".join(f"{a} -> {b}" for a, b in missing)

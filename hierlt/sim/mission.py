@@ -202,6 +202,10 @@ def simulate(problem: Problem, plan: Any, routes: Any, synth: Any, *, runs: int 
         problem, runs, seed, cycles, batch, dense_dt, max_reorient, initial)
     tau = problem.tau
     names, prefix_legs = _mission(plan, cycles)
+    several = [r for r in plan.path if len(problem.workspace.region_areas[r]) > 1]
+    if several:  # the steps of such a route vary per run (hierlt.synth.steps); not simulated yet
+        raise InputError(f"simulate: region {several[0]} has several cells; the closed loop "
+                         f"drives routes between one-cell regions only")
     for name in dict.fromkeys(names):
         if name not in routes.routes:
             raise InputError(f"the plan's route {name} is not in the route set")

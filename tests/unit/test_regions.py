@@ -257,3 +257,12 @@ def test_next_is_refused_with_a_region_of_several_cells():
         parse_problem(toy().replace('"F goal"', '"F goal & X start"'))
     parse_problem(toy(LISTS.replace("[[0, 0], [1, 0], [0, 1], [1, 1]]", "[0, 0]").replace(
         "[[6, 3], [7, 3], [6, 4], [7, 4]]", "[6, 3]")).replace('"F goal"', '"F goal & X start"'))
+
+
+def test_simulate_refuses_regions_of_several_cells(solved):
+    from hierlt.errors import InputError
+    from hierlt.sim import simulate
+
+    p, rs, res = solved
+    with pytest.raises(InputError, match="has several cells"):
+        simulate(p, plan(p).plan, rs, res, runs=1)
