@@ -68,9 +68,11 @@ define("hierlt.route.route", "1.0", Layout(
 
 
 def _steps_fit_route(tree: Mapping[str, Any]) -> str | None:
+    # A route out of a region of several cells has a step for each of its cells too
+    # (hierlt.synth.steps): at least one per route step; the certificate checks the count.
     steps = sum(isinstance(v, Mapping) for v in tree["steps"].values())
     r = len(tree["route"]) - 1
-    if steps > r or (tree["success"] and steps != r):
+    if tree["success"] and steps < r:
         return f"{steps} steps for a route of {r} steps"
     return None
 
