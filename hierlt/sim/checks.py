@@ -36,11 +36,7 @@ class _Geometry:
         self.z_lo, self.z_hi = problem.state_lower, problem.state_upper
         self.bounded = ~problem.periodic
         self.z_tol = _TOL * (self.z_hi - self.z_lo)
-        self.regions = []
-        for name, area in ws.areas:  # name -> a mask of its cells
-            mask = np.zeros(ws.cells, dtype=bool)
-            mask[tuple(np.array(sorted(area), dtype=np.int64).reshape(len(area), -1).T)] = True
-            self.regions.append((name, mask))
+        self.regions = [(name, self.region_mask(area)) for name, area in ws.areas]
 
     def in_z(self, z: np.ndarray) -> np.ndarray:
         """(..., n) -> (...,) True inside Z (closed, non-periodic dimensions)."""
@@ -82,6 +78,12 @@ class _Geometry:
             q = np.where(self.ws_periodic, p + d - per * np.round(d / per), q)
         return segment_hits_obstacle(p, q, self.lower, self.size, self.blocked,
                                      periodic=self.ws_periodic)
+
+    def region_mask(self, area: frozenset[tuple[int, ...]]) -> np.ndarray:
+        """A mask of shape ``cells``, True on the cells of ``area``."""
+        mask = np.zeros(tuple(self.cells), dtype=bool)
+        mask[tuple(np.array(sorted(area), dtype=np.int64).reshape(len(area), -1).T)] = True
+        return mask
 
     def in_area(self, z: np.ndarray, mask: np.ndarray) -> np.ndarray:
         """(K, n) -> (K,) True where a closed cell marked in ``mask`` (shape ``cells``)

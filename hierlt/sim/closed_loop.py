@@ -18,6 +18,7 @@ import numpy as np
 from ..errors import InputError
 from ..problem import Problem
 from ..synth.partition import step_box
+from ..synth.steps import route_steps, source_pads
 from .checks import _TOL, _fmt_state, _Geometry, word_violation
 from .disturbance import disturbance_signal
 from .result import RunTrace, Violation, _sample_index
@@ -54,6 +55,15 @@ class _Acc:
 _Word = tuple[tuple[frozenset[str], ...], tuple[frozenset[str], ...]]
 
 
+def _squash(letters: Sequence[frozenset[str]]) -> list[frozenset[str]]:
+    """The letters without repeats of the same letter in a row (the stutter-free word)."""
+    out: list[frozenset[str]] = []
+    for x in letters:
+        if not out or out[-1] != x:
+            out.append(x)
+    return out
+
+
 class _Loop:
     """The closed loop of one problem and mission; :meth:`batch` simulates some runs.
 
@@ -70,13 +80,17 @@ class _Loop:
     prefix_steps, loop_steps, cycles : int
         The lasso of the observed word: samples of the prefix part and of one
         suffix cycle, and the number of cycles.
+    prefix_legs : int
+        Legs of the prefix part (with regions of several cells the samples per
+        leg vary per run: the word is cut at the legs).
     planned : (tuple of frozenset, tuple of frozenset)
         The plan's word (prefix letters, one cycle of loop letters).
     """
 
     def __init__(self, problem: Problem, legs: list[_Leg], substeps: int,
                  max_reorient: float | None,
-                 *, prefix_steps: int, loop_steps: int, cycles: int, planned: _Word) -> None:
+                 *, prefix_steps: int, loop_steps: int, cycles: int, planned: _Word,
+                 prefix_legs: int = 0) -> None:
         self.problem = problem
         self.legs = legs
         self.dyn = problem.vector_field
@@ -117,6 +131,11 @@ class _Loop:
             self.d_val[dnames.index(name)] = value
         self._cols: dict[int, tuple[Any, np.ndarray, np.ndarray, np.ndarray]] = {}
         self.prefix_steps, self.loop_steps, self.cycles = prefix_steps, loop_steps, cycles
+        self.plans = [route_steps(problem.workspace, leg.route) for leg in legs]
+        #: One-cell regions: every run takes the same steps (the paper's layout of samples).
+        self.fixed = all(len(pl.source) == 1 and len(pl.goal) == 1 for pl in self.plans)
+        self.prefix_legs = prefix_legs
+        self.goals = [self.geo.region_mask(plan.goal) for plan in self.plans]
         self.planned = planned
         if max_reorient is None:  # the proven duration, plus one integration step
             self.max_reorient = (self.rotation.duration + self.h if self.rotation is not None
@@ -190,16 +209,12 @@ class _Loop:
         return idx if idx is not None else np.arange(len(step.valid))
 
     # -- one batch --------------------------------------------------------------
-    def batch(self, run_ids: Sequence[int], initial: np.ndarray | None,
-              seed: int) -> tuple[list[RunTrace], list[Violation], dict[str, int]]:
-        B, n = len(run_ids), self.n
-        gens = [np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(int(r),)))
-                for r in run_ids]
-        self.noise_gens = [np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(
-            int(r), 1))) for r in run_ids]
-        first = self.legs[0].route[0]
-        z = np.empty((B, n))
-        box_lo, box_hi = step_box(self.problem, first)
+    def _initial(self, gens: list[np.random.Generator], initial: np.ndarray | None
+                 ) -> np.ndarray:
+        """Start states, shape (B, n): uniform in the first cell (a region of several cells:
+        in a random cell of it), inside by the pads of the first rotation with drift."""
+        plan = self.plans[0]
+        pad = np.zeros(self.n)
         if self.rotation is not None and self.rotation.drift.any():
             # start where every leg starts: far enough inside for the first rotation's drift
             from ..synth.refine import pads
@@ -207,10 +222,34 @@ class _Loop:
             cfg = self.problem.synthesis
             pad = pads(self.problem, cfg.margin) + 2 * self.rotation.drift + pads(
                 self.problem, cfg.measurement_error)
-            box_lo, box_hi = box_lo + pad, box_hi - pad
+        z = np.empty((len(gens), self.n))
+        full = np.flatnonzero(plan.full)
         for b, g in enumerate(gens):
-            z[b] = initial[b] if initial is not None else box_lo + (box_hi - box_lo) * g.random(n)
-        z = self.wrap(z)
+            if initial is not None:
+                z[b] = initial[b]
+                continue
+            k = int(full[0]) if len(full) == 1 else int(full[g.integers(len(full))])
+            lo, hi = step_box(self.problem, plan.cells[k])
+            plo, phi = source_pads(plan, k, pad, self.geo.axes) if len(full) > 1 else (pad, pad)
+            lo, hi = lo + plo, hi - phi
+            z[b] = lo + (hi - lo) * g.random(self.n)
+        return self.wrap(z)
+
+    def _entry(self, plan: Any, z: np.ndarray) -> int:
+        """The step of a route whose (closed) cell of the source region holds ``z``; -1: none."""
+        for k in np.flatnonzero(plan.full).tolist():
+            if self.geo.in_cell(z, plan.cells[k]):
+                return int(k)
+        return -1
+
+    def batch(self, run_ids: Sequence[int], initial: np.ndarray | None,
+              seed: int) -> tuple[list[RunTrace], list[Violation], dict[str, int]]:
+        B, n = len(run_ids), self.n
+        gens = [np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(int(r),)))
+                for r in run_ids]
+        self.noise_gens = [np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(
+            int(r), 1))) for r in run_ids]
+        z = self._initial(gens, initial)
         t = np.zeros(B)
         alive = np.ones(B, dtype=bool)
         ok = np.ones(B, dtype=bool)
@@ -221,6 +260,10 @@ class _Loop:
         acc = _Acc([[np.zeros(1)] for _ in range(B)], [[z[b:b + 1].copy()] for b in range(B)],
                    [[] for _ in range(B)], np.zeros(B, dtype=bool))
         names = self.problem.state_names
+        jb = np.zeros(B, dtype=np.int64)  # each run's sample index
+        self.where = np.zeros((B, len(self.legs) + 1), dtype=np.int64)  # sample of a leg start
+        self.sample_step = np.zeros((B, K + 1), dtype=np.int64)
+        self.sample_leg = np.full((B, K + 1), len(self.legs) - 1, dtype=np.int64)
 
         def violate(b: int, kind: str, li: int, k: int, why: str) -> None:
             leg = self.legs[li]
@@ -232,46 +275,71 @@ class _Loop:
             if kind in _STOPPING:
                 alive[b] = False
 
-        def measure(j: int, li: int, k: int) -> None:
-            cell = self.legs[li].route[k]
-            for b in np.flatnonzero(alive).tolist():
-                samples[b, j], sample_t[b, j] = z[b], t[b]
+        def measure(runs: np.ndarray, li: int, k: int) -> None:
+            plan = self.plans[li]
+            for b in runs[alive[runs]].tolist():
+                samples[b, jb[b]], sample_t[b, jb[b]] = z[b], t[b]
+                self.sample_leg[b, jb[b]], self.sample_step[b, jb[b]] = li, k
                 acc.samples_checked += 1
                 if not self.geo.in_z(z[b]):
                     violate(b, "left_state_space", li, k, "is outside the state space Z")
                 elif self.geo.in_obstacle(z[b]):
                     violate(b, "obstacle", li, k, "is inside an obstacle")
-                elif not self.geo.in_cell(z[b], cell):
-                    violate(b, "left_cell", li, k, f"is not in cell {list(map(int, cell))} "
-                                                   f"(sigma_{k} of the route)")
+                elif k < len(plan) and not self.geo.in_cell(z[b], plan.cells[k]):
+                    violate(b, "left_cell", li, k, f"is not in cell {plan.cells[k].tolist()} "
+                                                   f"(the cell of step {k} of the route)")
+                elif k == len(plan) and not self.geo.in_area(z[b][None], self.goals[li])[0]:
+                    violate(b, "left_cell", li, k, "is not in the target region of the route")
 
-        j = 0
-        for li, leg in enumerate(self.legs):
-            for k, step in enumerate(leg.steps):
-                measure(j, li, k)
-                slo, shi = step_box(self.problem, leg.route[k])
-                zm = z.copy()
-                live = np.flatnonzero(alive)
-                zm[live] = self.measured(z, live, self.noise_gens, slo, shi)
-                self._box = (slo, shi)
-                ctrl, rot = self._lookup(step, zm, alive, violate, li, k)
-                acc.contact[:] = False
-                if rot:
-                    self._reorient(rot, step, z, zm, t, ctrl, gens, acc, j, li, k, violate)
-                act = np.flatnonzero(alive & (ctrl >= 0))
-                controls[act, j] = ctrl[act]
-                if len(act):
-                    self._control(act, ctrl[act], z, t, gens, acc)
-                acc.steps += len(act)
-                j += 1
-                for b in np.flatnonzero(acc.contact).tolist():
-                    acc.contacts += 1
-                    if self.intersample:
-                        acc.intersample_violations += 1
-                        violate(b, "intersample", li, k, "ends a step whose trajectory entered "
-                                                         "an obstacle or left Z between samples")
-        measure(K, len(self.legs) - 1, len(self.legs[-1].steps))
+        for li, plan in enumerate(self.plans):
+            cur = np.array([self._entry(plan, z[b]) if alive[b] else -1 for b in range(B)])
+            for b in np.flatnonzero(alive & (cur < 0)).tolist():
+                violate(b, "left_cell", li, 0, "is not in the source region of the route")
+            self.where[:, li] = jb
+            while True:
+                todo = np.flatnonzero(alive & (cur >= 0))
+                if not len(todo):
+                    break
+                k = int(cur[todo].min())  # steps lead to larger indices: each run once per step
+                runs = todo[cur[todo] == k]
+                self._one_step(runs, li, k, z, t, jb, gens, acc, controls, alive, measure,
+                               violate)
+                cur[runs] = plan.target[k]
+        self.where[:, -1] = jb
+        last = len(self.legs) - 1
+        measure(np.arange(B), last, len(self.plans[last]))
         return self._finish(run_ids, ok, alive, samples, sample_t, controls, acc)
+
+    def _one_step(self, runs: np.ndarray, li: int, k: int, z: np.ndarray, t: np.ndarray,
+                  jb: np.ndarray, gens: list[np.random.Generator], acc: _Acc,
+                  controls: np.ndarray, alive: np.ndarray, measure: Callable[..., None],
+                  violate: Callable[..., None]) -> None:
+        """One sampling period of the runs ``runs``, all at step ``k`` of leg ``li``."""
+        step = self.legs[li].steps[k]
+        measure(runs, li, k)
+        slo, shi = step_box(self.problem, self.plans[li].cells[k])
+        here = np.zeros(len(z), dtype=bool)
+        here[runs] = alive[runs]
+        zm = z.copy()
+        live = np.flatnonzero(here)
+        zm[live] = self.measured(z, live, self.noise_gens, slo, shi)
+        self._box = (slo, shi)
+        ctrl, rot = self._lookup(step, zm, here, violate, li, k)
+        acc.contact[:] = False
+        if rot:
+            self._reorient(rot, step, z, zm, t, ctrl, gens, acc, jb, li, k, violate)
+        act = np.flatnonzero(here & alive & (ctrl >= 0))
+        controls[act, jb[act]] = ctrl[act]
+        if len(act):
+            self._control(act, ctrl[act], z, t, gens, acc)
+        acc.steps += len(act)
+        jb[runs] += 1
+        for b in np.flatnonzero(acc.contact).tolist():
+            acc.contacts += 1
+            if self.intersample:
+                acc.intersample_violations += 1
+                violate(b, "intersample", li, k, "ends a step whose trajectory entered "
+                                                 "an obstacle or left Z between samples")
 
     def _lookup(self, step: Any, z: np.ndarray, alive: np.ndarray,
                 violate: Callable[..., None], li: int, k: int
@@ -425,7 +493,7 @@ class _Loop:
 
     def _reorient(self, rot: list[tuple[int, np.ndarray]], step: Any, z: np.ndarray,
                   zm: np.ndarray, t: np.ndarray, ctrl: np.ndarray, gens: list[np.random.Generator], acc: _Acc,
-                  j: int, li: int, k: int, violate: Callable[..., None]) -> None:
+                  jb: np.ndarray, li: int, k: int, violate: Callable[..., None]) -> None:
         o = self.other
         aimed = self._aim_all(rot, step, zm, lambda b: violate(
             b, "reorient_failed", li, k, "cannot be re-oriented toward a valid symbol with the "
@@ -501,10 +569,35 @@ class _Loop:
                 violate(b, "reorient_failed", li, k, "ended the rotation in no valid symbol")
                 continue
             ctrl[b] = step.control[good[0]]
-            acc.reorient[b].append((j, float(start_t[i]), float(done_at[i]), start_z[i],
+            acc.reorient[b].append((int(jb[b]), float(start_t[i]), float(done_at[i]), start_z[i],
                                     z[b].copy(), int(u_a[i])))
 
     # -- results ------------------------------------------------------------------
+    def _word_check(self, letters: list[frozenset[str]], where: np.ndarray
+                    ) -> tuple[str | None, bool]:
+        """Why the word of one completed run violates the formula (None: it holds), and whether
+        it is the plan's word. With regions of several cells the robot repeats a region's
+        letter a varying number of times: the word is checked without its stutter (the
+        reader refuses formulas with X then), with ``where`` (the first sample of each leg)."""
+        if self.fixed:
+            pre, loop = self.prefix_steps, self.loop_steps
+            planned = (tuple(letters[:pre]) == self.planned[0]
+                       and tuple(letters[pre:pre + loop]) == self.planned[1])
+            return word_violation(self.problem.spec.formula, letters, pre, loop,
+                                  self.cycles), planned
+        first, per = self.prefix_legs, (len(self.legs) - self.prefix_legs) // self.cycles
+        pre = _squash(letters[:where[first]])
+        laps = [_squash(letters[where[first + c * per]:where[first + (c + 1) * per]])
+                for c in range(self.cycles)]
+        planned = (pre == _squash(self.planned[0])
+                   and laps[0] == _squash(self.planned[1]))
+        if any(lap != laps[0] for lap in laps):
+            c = next(c for c, lap in enumerate(laps) if lap != laps[0])
+            return f"cycle: cycle {c + 1} differs from cycle 1 (without repeated letters)", False
+        word = pre + [x for lap in laps for x in lap] + letters[-1:]
+        return word_violation(self.problem.spec.formula, word, len(pre), len(laps[0]),
+                              self.cycles), planned
+
     def _finish(self, run_ids: Sequence[int], ok: np.ndarray, alive: np.ndarray,
                 samples: np.ndarray, sample_t: np.ndarray, controls: np.ndarray, acc: _Acc
                 ) -> tuple[list[RunTrace], list[Violation], dict[str, int]]:
@@ -515,20 +608,19 @@ class _Loop:
         stats = {"word_differs": 0, "formula_checked": 0}
         for b, run in enumerate(run_ids):
             letters: list[frozenset[str]] | None = None
+            if not self.fixed:  # steps vary per run: its own sample layout
+                sleg, sstep = self.sample_leg[b], self.sample_step[b]
             if alive[b]:
-                letters = self.geo.labels(samples[b])
+                letters = self.geo.labels(samples[b, :self.where[b, -1] + 1])
                 stats["formula_checked"] += 1
-                why = word_violation(self.problem.spec.formula, letters, self.prefix_steps,
-                                     self.loop_steps, self.cycles)
+                why, planned = self._word_check(letters, self.where[b])
                 if why is not None:
                     kind = "cycle_mismatch" if why.startswith("cycle") else "formula"
                     acc.violations.append(Violation(int(run), kind, -1, "", -1,
                                                     float(sample_t[b, -1]), samples[b, -1].copy(),
                                                     f"run {run}: {why.split(': ', 1)[1]}"))
                     ok[b] = False
-                if (tuple(letters[:self.prefix_steps]) != self.planned[0]
-                        or tuple(letters[self.prefix_steps:self.prefix_steps + self.loop_steps])
-                        != self.planned[1]):
+                if not planned:
                     stats["word_differs"] += 1
             if letters is None:  # stopped: label the samples it reached, '?' after
                 reached = ~np.isnan(samples[b]).any(axis=1)

@@ -67,17 +67,23 @@ def _options(problem: Problem, runs: Any, seed: Any, cycles: Any, batch: Any, de
     return runs, seed, cycles, substeps, max_reorient, initial
 
 
-def _legs(names: list[str], synth: Any) -> list[_Leg]:
-    """The legs of the mission from the synthesized routes; checks that they chain."""
+def _legs(problem: Problem, names: list[str], synth: Any) -> list[_Leg]:
+    """The legs of the mission from the synthesized routes; checks that they chain (a route
+    ends in the region the next one starts from)."""
+    from ..synth.steps import route_steps
+
     legs = []
+    ws = problem.workspace
     for name in names:
         res = synth.routes[name]
         legs.append(_Leg(name, np.asarray(res.route, dtype=np.int64), list(res.steps)))
-        if len(res.steps) != len(res.route) - 1:
+        want = len(route_steps(ws, legs[-1].route))
+        if len(res.steps) != want:
             raise InputError(f"route {name}: {len(res.steps)} step controllers for "
-                             f"{len(res.route) - 1} steps")
+                             f"{want} steps")
     for a, b in zip(legs, legs[1:]):
-        if not np.array_equal(a.route[-1], b.route[0]):
+        end, start = ws.region_of(a.route[-1]), ws.region_of(b.route[0])
+        if not np.array_equal(a.route[-1], b.route[0]) and (end is None or end != start):
             raise InputError(f"routes {a.name} and {b.name} do not chain: {a.route[-1].tolist()} "
                              f"!= {b.route[0].tolist()}")
     return legs
@@ -202,10 +208,6 @@ def simulate(problem: Problem, plan: Any, routes: Any, synth: Any, *, runs: int 
         problem, runs, seed, cycles, batch, dense_dt, max_reorient, initial)
     tau = problem.tau
     names, prefix_legs = _mission(plan, cycles)
-    several = [r for r in plan.path if len(problem.workspace.region_areas[r]) > 1]
-    if several:  # the steps of such a route vary per run (hierlt.synth.steps); not simulated yet
-        raise InputError(f"simulate: region {several[0]} has several cells; the closed loop "
-                         f"drives routes between one-cell regions only")
     for name in dict.fromkeys(names):
         if name not in routes.routes:
             raise InputError(f"the plan's route {name} is not in the route set")
@@ -224,7 +226,7 @@ def simulate(problem: Problem, plan: Any, routes: Any, synth: Any, *, runs: int 
         return SimulationResult(False, "no_controller", msg, SimulationCounts(runs=0), (), (),
                                 leg_steps=tuple(len(synth.routes[x].steps) for x in names),
                                 seconds=time.perf_counter() - t0, **common)
-    legs = _legs(names, synth)
+    legs = _legs(problem, names, synth)
     loop = _loop(problem, plan, synth, legs, substeps, max_reorient, prefix_legs, cycles)
     leg_steps = tuple(len(leg.steps) for leg in legs)
     log.info("simulating %d runs of %d legs (%d steps, %d substeps per step)", runs, len(legs),
@@ -250,4 +252,4 @@ def _loop(problem: Problem, plan: Any, synth: Any, legs: list[_Leg], substeps: i
     return _Loop(problem, legs, substeps, max_reorient,
                  prefix_steps=int(sum(leg_steps[:prefix_legs])),
                  loop_steps=int(sum(leg_steps[prefix_legs:prefix_legs + len(plan.suffix)])),
-                 cycles=int(cycles), planned=planned)
+                 cycles=int(cycles), planned=planned, prefix_legs=prefix_legs)

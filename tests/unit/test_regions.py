@@ -259,10 +259,14 @@ def test_next_is_refused_with_a_region_of_several_cells():
         "[[6, 3], [7, 3], [6, 4], [7, 4]]", "[6, 3]")).replace('"F goal"', '"F goal & X start"'))
 
 
-def test_simulate_refuses_regions_of_several_cells(solved):
-    from hierlt.errors import InputError
+def test_the_closed_loop_starts_anywhere_in_the_source_region(solved):
     from hierlt.sim import simulate
 
     p, rs, res = solved
-    with pytest.raises(InputError, match="has several cells"):
-        simulate(p, plan(p).plan, rs, res, runs=1)
+    sim = simulate(p, plan(p).plan, rs, res, runs=12, cycles=2)
+    assert sim.success, sim.message
+    assert sim.counts.formula_checked == 12 and sim.counts.runs_ok == 12
+    starts = {tuple(p.workspace.cell_of(tr.samples[:1])[0]) for tr in sim.runs}
+    assert len(starts) >= 3 and starts <= SOURCE  # runs start in several cells of the region
+    lengths = {int((~np.isnan(tr.samples[:, 0])).sum()) for tr in sim.runs}
+    assert len(lengths) >= 2  # from a farther cell the route takes more steps
