@@ -162,7 +162,7 @@ class Goal:
         return ok
 
 
-def source_pads(steps: RouteSteps, k: int, pad: np.ndarray, axes: Sequence[int]
+def source_pads(steps: RouteSteps, k: int, pad: np.ndarray, axes: Sequence[int] | np.ndarray
                 ) -> tuple[np.ndarray, np.ndarray]:
     """How far inside its cell a full step's valid places must start, low and high sides, (n,).
 
@@ -171,7 +171,7 @@ def source_pads(steps: RouteSteps, k: int, pad: np.ndarray, axes: Sequence[int]
     """
     lo, hi = np.array(pad, dtype=float).copy(), np.array(pad, dtype=float).copy()
     cell = tuple(int(i) for i in steps.cells[k])
-    for i, a in enumerate(axes):
+    for i, a in enumerate(np.asarray(axes).tolist()):
         below = (*cell[:i], cell[i] - 1, *cell[i + 1:])
         above = (*cell[:i], cell[i] + 1, *cell[i + 1:])
         lo[a] = 0.0 if below in steps.source else lo[a]
