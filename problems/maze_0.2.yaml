@@ -37,12 +37,13 @@ workspace:
     - {x: [9.3, 10], y: [4.7, 4.9]}
     - {x: [8.4, 9.3], y: [3.5, 3.7]}
     - {x: [9.3, 10], y: [2.3, 2.5]}
-  # One-cell regions (a region is one cell today): the start cell has the peer's start
-  # point (0.6, 0.6) as its lower-left corner; the target cell holds the centre of the
-  # peer's target box [9, 9.51] x [0, 0.51].
+  # The peer's target box, as the peer writes it: the cells it overlaps with positive area
+  # (a box region; x from 9 to 9.6 and y from 0 to 0.6: 3 x 3 cells). The peer starts at the
+  # point (0.6, 0.6), a corner of four cells: the start region is the one cell that has it
+  # as its lower-left corner.
   regions:
-    start: [3, 3]              # 0.6 <= x <= 0.8, 0.6 <= y <= 0.8
-    target: [46, 1]            # 9.2 <= x <= 9.4, 0.2 <= y <= 0.4
+    start: [3, 3]        # 0.6 <= x <= 0.8, 0.6 <= y <= 0.8
+    target: {x: [9, 9.5], y: [0, 0.5]}
 spec:
   # Reach the target and stay there. 'transitions: all' would plan the round trip
   # start (target start)^w today (issue 14), so the edges are listed: the one route

@@ -2,9 +2,9 @@
 
 Fast checks: both files load, their walls mark exactly the cells that overlap
 the peer's 15 boxes with positive area (counted here with exact rationals from
-the peer's box list, not from the file), the regions sit on the peer's start
-point and inside its target box, and the plan and the route exist, with a
-route of at least 500 cells at 0.1 m. Synthesis is slow (minutes): marked slow.
+the peer's box list, not from the file), the start cell has the peer's start
+point, the target region is the cells of the target box, and the plan and the
+route exist, with a route of at least 500 cells at 0.1 m. Synthesis is slow (minutes): marked slow.
 """
 
 from __future__ import annotations
@@ -102,19 +102,28 @@ def test_regions_on_the_peers_start_and_target(name):
     eps = 1e-9  # cell_box rounds: 3 * 0.2 = 0.6000000000000001
     lo, hi = ws.cell_box(cells["start"])
     assert (lo - eps <= PEER_START).all() and (np.array(PEER_START) <= hi + eps).all()
-    lo, hi = ws.cell_box(cells["target"])
+    assert ws.region_areas["start"] == {cells["start"]}
+    # the target box [9, 9.5] x [0, 0.5]: the cells it overlaps with positive area (exact)
+    h = Fraction(10, CELLS[name])
+    xs = range(math.floor(9 / h), math.ceil(Fraction("9.5") / h))
+    ys = range(0, math.ceil(Fraction("0.5") / h))
+    assert ws.region_areas["target"] == {(i, j) for i in xs for j in ys}
+    assert len(ws.region_areas["target"]) == {"maze_0.2": 9, "maze_0.1": 25}[name]
     (x0, x1), (y0, y1) = PEER_TARGET
-    assert x0 - eps <= lo[0] and hi[0] <= x1 + eps and y0 - eps <= lo[1] and hi[1] <= y1 + eps
+    for c in ws.region_areas["target"]:  # every cell meets the peer's target box
+        lo, hi = ws.cell_box(c)
+        assert lo[0] < x1 and hi[0] > x0 and lo[1] < y1 and hi[1] > y0
 
 
-@pytest.mark.parametrize(("name", "length"), [("maze_0.2", 304), ("maze_0.1", 581)])
+@pytest.mark.parametrize(("name", "length"), [("maze_0.2", 302), ("maze_0.1", 579)])
 def test_plan_and_route(name, length):
     p = _load(name)
     lasso, rs = _routes(name)
     assert lasso.plan.prefix == ("start",) and lasso.plan.suffix == ("target",)
     assert set(rs.routes) == {"start->target", "target->target"}
     long = rs.routes["start->target"]
-    assert len(long) == length
+    assert len(long) == length  # to the nearest cell of the target box
+    assert tuple(long[-1]) in p.workspace.region_areas["target"]
     assert name != "maze_0.1" or len(long) >= 500  # the target of issue 12
     steps = len(long) - 1
     assert p.synthesis.max_iterations >= 4 * steps  # about 3 per step were needed

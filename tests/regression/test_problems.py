@@ -61,15 +61,16 @@ def test_plan_and_route(path):
     assert lasso.plan.prefix[0] == p.spec.start and lasso.plan.suffix
     assert set(rs.routes) == {f"{a}->{b}" for a, b in lasso.plan.pairs}
     ws = p.workspace
-    regions = ws.region_cells
+    areas = ws.region_areas  # a region's cells (the mazes' target is a box of cells)
+    regions = {c: n for n, area in areas.items() for c in area}
     for name, cells in rs.routes.items():
         a, b = name.split("->")
-        assert tuple(cells[0]) == regions[a] and tuple(cells[-1]) == regions[b]
+        assert regions[tuple(cells[0])] == a and regions[tuple(cells[-1])] == b
         moves = np.abs(np.diff(cells, axis=0)).sum(axis=1)
         stay = a == b and len(cells) == 2 and not moves.any()
         assert stay or (moves == 1).all()  # a stay (c, c), or facet neighbours
         assert not {tuple(c) for c in cells} & ws.obstacles
-        assert not {tuple(c) for c in cells[1:-1]} & set(regions.values())
+        assert not {tuple(c) for c in cells[1:-1]} & set(regions)
     prefix, loop = observed_word(lasso.plan, rs.pair_routes())
     assert holds(parse(p.spec.formula), prefix, loop)
 
