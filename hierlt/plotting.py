@@ -85,13 +85,15 @@ def _draw_map(ax: Axes, problem: Problem) -> None:
         lo, hi = _cell_boxes(problem, obstacles)
         ax.add_collection(PatchCollection(_rects(lo, hi), facecolor=_OBSTACLE, edgecolor=_OBSTACLE,
                                           linewidths=0.3, zorder=3, gid="obstacles"))
-    names = [n for n, _ in ws.regions]
-    lo, hi = _cell_boxes(problem, [c for _, c in ws.regions])
+    cells = [c for _, area in ws.areas for c in sorted(area)]  # every cell of every region
+    lo, hi = _cell_boxes(problem, cells)
     ax.add_collection(PatchCollection(_rects(lo, hi), facecolor=_REGION, edgecolor="none",
                                       alpha=0.85, zorder=1, gid="regions"))
-    for name, a, b in zip(names, lo, hi):
-        ax.text((a[0] + b[0]) / 2, (a[1] + b[1]) / 2, name, ha="center", va="center",
-                color="white", fontsize=11, fontweight="bold", zorder=6)
+    for name, area in ws.areas:  # the name at the centre of the region's bounding box
+        a, b = _cell_boxes(problem, sorted(area))
+        ax.text((a[:, 0].min() + b[:, 0].max()) / 2, (a[:, 1].min() + b[:, 1].max()) / 2, name,
+                ha="center", va="center", color="white", fontsize=11, fontweight="bold",
+                zorder=6)
     ax.set_xlim(x0, x1)
     ax.set_ylim(y0, y1)
     ax.set_aspect("equal")
