@@ -133,7 +133,7 @@ def _read_map(r: Reader, path: tuple[Any, ...], text: Any, cells: Cell,
     for region, area in regions.items():
         apart = _apart(area)
         if apart is not None:
-            first = cells[1] - max(area)[1]  # the top row of the region
+            first = cells[1] - max(c[1] for c in area)  # the region's top row
             raise r.fail(path, f"region {region} is defined twice in the map (rows {first} and "
                                f"{cells[1] - apart[1]}): the cells of a region must be "
                                f"connected", line=r.block_line(path, leading + cells[1] - 1

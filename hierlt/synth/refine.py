@@ -11,7 +11,9 @@ for some input ``u`` (the first in U_a order, as in the paper), the reach box
 and meets only valid places of step ``k+1`` -- valid symbols in ``full``
 mode, valid positions (some valid symbol over them, any value of the other
 dimensions) in ``projection`` mode (the paper's V_2D). Step ``r`` is valid
-everywhere.
+everywhere. Between regions of several cells the steps are those of
+:mod:`hierlt.synth.steps`: each step leads to a later one or to any cell of the
+target region, and every cell of the source region must be covered.
 
 Beyond the paper, three things keep the work small without changing the
 answer:
