@@ -1,7 +1,7 @@
 """Benchmark of the reach-avoid maze (problems/maze_0.2.yaml, maze_0.1.yaml): prints tables.
 
 The maze of the SCOTS v0.2 vehicle example, 15 thin walls in 10 x 10 m, one
-route from the start to the target (304 cells at 0.2 m, 581 at 0.1 m), then a
+route from the start to the target (303 cells at 0.2 m, 577 at 0.1 m), then a
 stay. Each maze runs as a user would run it, through the CLI, in a fresh
 output folder:
 

@@ -37,27 +37,20 @@ workspace:
     - {x: [9.3, 10], y: [4.7, 4.9]}
     - {x: [8.4, 9.3], y: [3.5, 3.7]}
     - {x: [9.3, 10], y: [2.3, 2.5]}
-  # The peer's target box, as the peer writes it: the cells it overlaps with positive area
-  # (a box region; x from 9 to 9.5 and y from 0 to 0.5: 5 x 5 cells). The peer starts at the
-  # point (0.6, 0.6), a corner of four cells: the start region is the one cell that has it
-  # as its lower-left corner.
+  # The peer's start point (0.6, 0.6) and target box [9, 9.51] x [0, 0.51], as regions of
+  # cells. A box region takes every cell it overlaps beyond the obstacle tolerance, so the
+  # target is written on cell facets: the cells inside the peer's box, as SCOTS counts its
+  # target. The start is the box of cells around the peer's start point: the controller
+  # must work from anywhere in it.
   regions:
-    start: [6, 6]        # 0.6 <= x <= 0.7, 0.6 <= y <= 0.7
-    target: {x: [9, 9.5], y: [0, 0.5]}
+    start: {x: [0.4, 0.8], y: [0.4, 0.8]}     # 4 x 4 cells
+    target: {x: [9, 9.5], y: [0, 0.5]}   # 5 x 5 cells
 spec:
-  # Reach the target and stay there. 'transitions: all' would plan the round trip
-  # start (target start)^w today (issue 14), so the edges are listed: the one route
-  # start -> target, then a stay at the target.
-  formula: "F target"
+  formula: "F target"          # plans start (target)^w: the terminal stay keeps the robot there
   start: start
-  transitions: [[start, target], [target, target]]
-  directed: true
 synthesis:
   initial_split: {theta: 4}
   split: all
   valid_set: projection
   reorient: {input: {v: 0}, disturbance: {d1: 0, d2: 0}}
-  max_iterations: 3000              # about 3 per route step here; the default 500 is too small
-  routes_per_pair: 1              # the route only: plan revision off (its k-shortest
-                                  # paths take minutes on a route this long)
 simulation: {seed: 0, cycles: 1, runs: 20}

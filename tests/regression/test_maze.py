@@ -13,11 +13,10 @@ import math
 from fractions import Fraction
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 import hierlt
-from hierlt.pipeline import plan, revision_routes, route
+from hierlt.pipeline import plan, route
 
 PROBLEMS = Path(__file__).resolve().parents[2] / "problems"
 CELLS = {"maze_0.2": 50, "maze_0.1": 100}
@@ -99,23 +98,25 @@ def test_regions_on_the_peers_start_and_target(name):
     ws = _load(name).workspace
     cells = ws.region_cells
     assert set(cells) == {"start", "target"}
-    eps = 1e-9  # cell_box rounds: 3 * 0.2 = 0.6000000000000001
-    lo, hi = ws.cell_box(cells["start"])
-    assert (lo - eps <= PEER_START).all() and (np.array(PEER_START) <= hi + eps).all()
-    assert ws.region_areas["start"] == {cells["start"]}
-    # the target box [9, 9.5] x [0, 0.5]: the cells it overlaps with positive area (exact)
     h = Fraction(10, CELLS[name])
-    xs = range(math.floor(9 / h), math.ceil(Fraction("9.5") / h))
-    ys = range(0, math.ceil(Fraction("0.5") / h))
-    assert ws.region_areas["target"] == {(i, j) for i in xs for j in ys}
-    assert len(ws.region_areas["target"]) == {"maze_0.2": 9, "maze_0.1": 25}[name]
+    # the start: every cell inside the box [0.4, 0.8]^2 around the peer's start point
+    starts = range(math.floor(Fraction("0.4") / h), math.ceil(Fraction("0.8") / h))
+    assert ws.region_areas["start"] == {(i, j) for i in starts for j in starts}
+    assert any((ws.cell_box(c)[0] <= PEER_START).all() and (PEER_START <= ws.cell_box(c)[1]).all()
+               for c in ws.region_areas["start"])
+    # the target: the cells inside the peer's box [9, 9.51] x [0, 0.51], as SCOTS counts it
     (x0, x1), (y0, y1) = PEER_TARGET
-    for c in ws.region_areas["target"]:  # every cell meets the peer's target box
+    xs = range(math.ceil(Fraction(x0) / h), math.floor(Fraction(str(x1)) / h))
+    ys = range(math.ceil(Fraction(y0) / h), math.floor(Fraction(str(y1)) / h))
+    assert ws.region_areas["target"] == {(i, j) for i in xs for j in ys}
+    assert len(ws.region_areas["target"]) == {"maze_0.2": 4, "maze_0.1": 25}[name]
+    eps = 1e-9  # cell_box rounds: 3 * 0.2 = 0.6000000000000001
+    for c in ws.region_areas["target"]:  # every cell lies inside the peer's target box
         lo, hi = ws.cell_box(c)
-        assert lo[0] < x1 and hi[0] > x0 and lo[1] < y1 and hi[1] > y0
+        assert lo[0] >= x0 - eps and hi[0] <= x1 and lo[1] >= y0 - eps and hi[1] <= y1
 
 
-@pytest.mark.parametrize(("name", "length"), [("maze_0.2", 302), ("maze_0.1", 579)])
+@pytest.mark.parametrize(("name", "length"), [("maze_0.2", 303), ("maze_0.1", 577)])
 def test_plan_and_route(name, length):
     p = _load(name)
     lasso, rs = _routes(name)
@@ -125,10 +126,8 @@ def test_plan_and_route(name, length):
     assert len(long) == length  # to the nearest cell of the target box
     assert tuple(long[-1]) in p.workspace.region_areas["target"]
     assert name != "maze_0.1" or len(long) >= 500  # the target of issue 12
-    steps = len(long) - 1
-    assert p.synthesis.max_iterations >= 4 * steps  # about 3 per step were needed
-    assert p.synthesis.routes_per_pair == 1
-    assert revision_routes(p, rs) == {}  # no k-shortest paths on a long route
+    # the default budget scales with the route: about 3 iterations per step are needed
+    assert p.synthesis.max_iterations is None and p.synthesis.max_iterations_per_step >= 4
 
 
 @pytest.mark.slow
