@@ -28,13 +28,10 @@ from .routing import Grid, all_region_routes
 from .synth import (
     Certificate,
     Progress,
-    RouteResult,
     SynthesisResult,
     certify,
     make_reach,
-    route_from_tree,
     route_name,
-    route_tree,
     synthesize_routes,
 )
 
@@ -49,9 +46,6 @@ __all__ = [
     "RevisionRoutes",
     "Run",
     "STAGES",
-    "plan_payload",
-    "synth_payload",
-    "read_synth",
 ]
 
 STAGES = ("plan", "route", "synth", "sim")
@@ -256,100 +250,6 @@ def simulate(problem: Problem, planned: PlanResult | Plan, routes: RouteSet,
 
 
 # ---------------------------------------------------------------------------
-# Payloads
-# ---------------------------------------------------------------------------
-
-def _strs(values: Any) -> np.ndarray:
-    return np.array([str(v) for v in values], dtype=object)
-
-
-def plan_payload(res: PlanResult, problem: Problem) -> dict[str, Any]:
-    """The ``plan.h5`` tree (see docs/artifacts.md)."""
-    p = res.plan
-    tree: dict[str, Any] = {
-        "plan": {"encoding-type": "hierlt.plan.lasso", "formula": problem.spec.formula,
-                 "start": problem.spec.start, "beta": problem.spec.beta, "cost": p.cost,
-                 "prefix_cost": p.prefix_cost, "suffix_cost": p.suffix_cost,
-                 "seconds": res.seconds,
-                 "prefix": _strs(p.prefix), "suffix": _strs(p.suffix),
-                 "pairs": _strs([x for ab in p.pairs for x in ab]).reshape(-1, 2)},
-        "automaton": {"encoding-type": "hierlt.plan.automaton", "backend": res.backend,
-                      "states": res.automaton_states, "hoa": res.hoa},
-        "product": {"encoding-type": "hierlt.plan.product", "states": p.product_states,
-                    "edges": p.product_edges},
-    }
-    if res.roi is not None:
-        e = res.roi.edges
-        tree["roi"] = {"encoding-type": "hierlt.plan.roi",
-                       "src": _strs([x.src for x in e]), "dst": _strs([x.dst for x in e]),
-                       "weight": np.array([x.weight for x in e], dtype=float),
-                       "gap": np.array([x.gap for x in e], dtype=np.int64),
-                       "dropped": [list(x) for x in res.roi.dropped],
-                       "unreachable": [list(x) for x in res.roi.unreachable]}
-    return tree
-
-
-def _plan_from(tree: Mapping[str, Any]) -> PlanResult:
-    p = tree["plan"]
-    pairs = tuple((str(a), str(b)) for a, b in np.asarray(p["pairs"]).reshape(-1, 2))
-    lasso = Plan(tuple(map(str, p["prefix"])), tuple(map(str, p["suffix"])), float(p["cost"]),
-                 float(p["prefix_cost"]), float(p["suffix_cost"]), pairs,
-                 int(tree["product"]["states"]), int(tree["product"]["edges"]))
-    a = tree["automaton"]
-    return PlanResult(lasso, str(a["backend"]), str(a["hoa"]), int(a["states"]), None,
-                      float(p.get("seconds", 0.0)))
-
-
-def _route_payload(rs: RouteSet, problem: Problem) -> dict[str, Any]:
-    return {"routes": {"encoding-type": "hierlt.route.set",
-                       "dims": list(problem.workspace.dims),
-                       **{name: {"encoding-type": "hierlt.route.route", "cells": cells,
-                                 "src": name.split("->")[0], "dst": name.split("->")[1],
-                                 "cost": rs.costs.get(name, float(len(cells) - 1))}
-                          for name, cells in rs.routes.items()}},
-            "seconds": rs.seconds}
-
-
-def _routes_from(tree: Mapping[str, Any]) -> RouteSet:
-    groups = {k: v for k, v in tree["routes"].items() if isinstance(v, Mapping)}
-    return RouteSet({k: np.asarray(v["cells"], dtype=np.int64) for k, v in groups.items()},
-                    {k: float(v["cost"]) for k, v in groups.items()},
-                    float(tree.get("seconds", 0.0)))
-
-
-def synth_payload(res: SynthesisResult, problem: Problem) -> dict[str, Any]:
-    """The ``synth.h5`` tree (see docs/artifacts.md)."""
-    routes: dict[str, Any] = {"encoding-type": "hierlt.synth.routes"}
-    for name, r in res.routes.items():
-        routes[name] = route_tree(r, res.certificates.get(name))
-    cfg = problem.synthesis
-    return {
-        "inputs": {"encoding-type": "hierlt.synth.inputs", "names": list(problem.input_names),
-                   "values": problem.input_values},
-        "state": {"encoding-type": "hierlt.synth.state", "names": list(problem.state_names),
-                  "lower": problem.state_lower, "upper": problem.state_upper,
-                  "periodic": problem.periodic.astype(np.bool_)},
-        "config": {"encoding-type": "hierlt.synth.config", "valid_set": cfg.valid_set,
-                   "split": cfg.split, "workspace_dims": list(problem.workspace.dims),
-                   "tau": problem.tau, "intersample": cfg.intersample},
-        "routes": routes,
-        "seconds": float(res.seconds),
-    }
-
-
-def read_synth(tree: Mapping[str, Any]) -> SynthesisResult:
-    """Rebuild a :class:`SynthesisResult` from a ``synth.h5`` payload tree."""
-    routes: dict[str, RouteResult] = {}
-    certs: dict[str, Certificate] = {}
-    for name, g in tree["routes"].items():
-        if isinstance(g, Mapping):
-            routes[name], cert = route_from_tree(g)
-            if cert is not None:
-                certs[name] = cert
-    return SynthesisResult(routes, certs, float(tree.get("seconds", 0.0)))
-
-
-# ---------------------------------------------------------------------------
 # Run: artifacts, staleness and reruns
 # ---------------------------------------------------------------------------
 
@@ -420,8 +320,11 @@ class Run:
             return None
         return entry[0], entry[1]
 
-    def _load_or(self, stage: str, compute: Callable[[], Any], to_tree: Callable[[Any], dict],
-                 from_tree: Callable[[Mapping[str, Any]], Any], force: bool) -> Any:
+    def _load_or(self, stage: str, compute: Callable[[], Any], force: bool) -> Any:
+        """The stage's result: cached, read from its fresh artifact, or computed and saved.
+
+        The artifact is decoded by the codecs registered for its group types
+        (:mod:`hierlt.artifacts.kinds`)."""
         cached = self._cached(stage)
         if cached is not None and not force:
             return cached[0]
@@ -436,7 +339,7 @@ class Run:
                 state = "stale: its content does not match its content-sha256"
             else:
                 self.notify(f"using {path}")
-                value = from_tree(art.payload)
+                value = artifacts.decode(art)
                 self._remember(stage, value, art.content_sha256)
                 return value
         if not (force or self.force) and artifacts.is_newer(path):
@@ -446,7 +349,7 @@ class Run:
             verb = "running" if state == "missing" else "rerunning"
             self.notify(f"{self.FILES[stage]} is {state}; {verb} {stage}")
         value = compute()
-        self.save(stage, value, to_tree)
+        self.save(stage, value)
         return value
 
     def _remember(self, stage: str, value: Any, content_sha256: str) -> None:
@@ -461,12 +364,12 @@ class Run:
         finally:
             self._depth -= 1
 
-    def save(self, stage: str, value: Any, to_tree: Callable[[Any], dict]) -> Path:
-        """Write a stage's artifact atomically and remember its content hash."""
+    def save(self, stage: str, value: Any) -> Path:
+        """Write a stage's result atomically as its artifact and remember its content hash."""
         up = _UPSTREAM[stage]
         cached = self._cached(up) if up is not None else None
         upstream = cached[1] if cached is not None else ""
-        tree = to_tree(value)
+        tree = artifacts.encode(f"hierlt.{stage}", (value, self.problem))
         meta = artifacts.Meta(stage, self.problem.stage_hash(stage), upstream, self.problem.name)
         path = artifacts.write(self.path(stage), tree, meta)
         self._remember(stage, value, artifacts.content_hash(tree))
@@ -477,7 +380,6 @@ class Run:
         """Layer 1, loaded from ``plan.h5`` when fresh."""
         with self._stage():
             return self._load_or("plan", lambda: plan(self.problem, backend=backend),
-                                 lambda v: plan_payload(v, self.problem), _plan_from,
                                  self.force if force is None else force)
 
     def route(self, *, force: bool | None = None) -> RouteSet:
@@ -485,7 +387,6 @@ class Run:
         with self._stage():
             planned = self.plan(force=False)
             return self._load_or("route", lambda: route(self.problem, planned),
-                                 lambda v: _route_payload(v, self.problem), _routes_from,
                                  self.force if force is None else force)
 
     @property
@@ -519,8 +420,7 @@ class Run:
                                   resume=resume, checkpoint_every=checkpoint_every,
                                   notify=self.notify)
 
-            res = self._load_or("synth", compute, lambda v: synth_payload(v, self.problem),
-                                read_synth, self.force if force is None else force)
+            res = self._load_or("synth", compute, self.force if force is None else force)
             shutil.rmtree(self.checkpoint_dir, ignore_errors=True)
             return res
 
@@ -536,8 +436,6 @@ class Run:
         always reruns. ``max_memory`` is the budget of a synthesis this reruns.
         """
         with self._stage():
-            from .sim import SimulationResult
-
             planned = self.plan(force=False)
             routes = self.route(force=False)
             synth = self.synthesize(force=False, max_memory=max_memory)
@@ -549,14 +447,11 @@ class Run:
             res = view._load_or(
                 "sim", lambda: simulate(problem, planned, routes, synth, initial=initial,
                                         progress=progress),
-                lambda v: v.to_payload(), SimulationResult.from_payload,
                 (self.force if force is None else force) or initial is not None)
             return res
 
     def simulation_on_disk(self) -> Any:
         """``sim.h5`` if it was made from the current controllers (whatever its run options)."""
-        from .sim import SimulationResult
-
         self.synthesize(force=False)
         try:
             art = artifacts.read(self.path("sim"), "sim")
@@ -564,7 +459,7 @@ class Run:
             return None
         if art.meta.upstream_sha256 != self._cache["synth"][1]:
             return None
-        return SimulationResult.from_payload(art.payload)
+        return artifacts.decode(art)
 
     def _view(self, problem: Problem) -> Run:
         """The same folder and cache, seen with other problem options."""
@@ -605,7 +500,7 @@ class Run:
         if artifacts.content_hash(art.payload) != art.content_sha256:
             raise VerificationFailed(f"{path}: its content does not match its content-sha256 "
                                      f"(edited after it was written)")
-        res = read_synth(art.payload)
+        res = artifacts.decode(art)
         reach = make_reach(self.problem)
         return {name: certify(self.problem, r.route, r.steps, reach=reach) if r.success else
                 Certificate(False, 0, 1, f"no controller ({r.status}: {r.message})")

@@ -6,14 +6,16 @@
   reader that dispatches on each group's ``encoding-type`` and checks its
   declared layout before reading data;
 - :mod:`~hierlt.artifacts.layouts`: the layout of every group type of
-  ``plan.h5``, ``route.h5``, ``synth.h5``, ``sim.h5`` and the checkpoints.
+  ``plan.h5``, ``route.h5``, ``synth.h5``, ``sim.h5`` and the checkpoints;
+- :mod:`~hierlt.artifacts.kinds`: their encoders and decoders (:func:`encode`
+  a stage's result, :func:`decode` an artifact read back).
 
 ``docs/artifacts.md`` documents the files.
 """
 
 from . import kinds as _kinds  # noqa: F401  (registers the encoders and decoders)
 from . import layouts as _layouts  # noqa: F401  (declares the layouts)
-from .codec import register
+from .codec import decode_tree, encode, register
 from .store import (
     ENCODING_VERSIONS,
     MAX_READ_BYTES,
@@ -22,6 +24,7 @@ from .store import (
     Artifact,
     Meta,
     content_hash,
+    decode,
     file_content_hash,
     is_newer,
     load,
@@ -35,4 +38,5 @@ from .store import (
 
 __all__ = ["SCHEMA_VERSION", "ENCODING_VERSIONS", "VOLATILE", "MAX_READ_BYTES", "Meta", "Artifact",
            "write", "read", "read_head", "read_meta", "load", "is_newer", "summary",
-           "content_hash", "file_content_hash", "verify_content", "register"]
+           "content_hash", "file_content_hash", "verify_content", "register", "encode", "decode",
+           "decode_tree"]

@@ -5,24 +5,118 @@ the conversions between those groups and the objects of the stages, so that
 the file format has one owner. The object classes are imported inside the
 functions: the stages import this package, not the other way round.
 
-Registered so far: ``hierlt.synth.step`` (a
-:class:`~hierlt.synth.StepController`) and ``hierlt.synth.route`` (a
-:class:`~hierlt.synth.RouteResult` with its
-:class:`~hierlt.synth.Certificate`), which ``synth.h5`` and the checkpoints
-share.
+The root codecs of the four stage files encode a ``(result, problem)`` pair
+(the problem supplies the settings a file records; ``sim.h5`` needs none) and
+decode to the result:
+
+==========================  =====================================================
+``hierlt.plan``             :class:`~hierlt.pipeline.PlanResult` (``plan.h5``)
+``hierlt.route``            :class:`~hierlt.pipeline.RouteSet` (``route.h5``)
+``hierlt.synth``            :class:`~hierlt.synth.SynthesisResult` (``synth.h5``)
+``hierlt.sim``              :class:`~hierlt.sim.SimulationResult` (``sim.h5``)
+==========================  =====================================================
+
+Inner codecs, shared by ``synth.h5`` and the checkpoints: ``hierlt.synth.step``
+(a :class:`~hierlt.synth.StepController`), ``hierlt.synth.route`` (a
+``(RouteResult, Certificate or None)`` pair), ``hierlt.synth.routes`` (a dict of
+those) and ``hierlt.checkpoint.state`` (a :class:`~hierlt.synth.RefinerState`).
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
 
-from .codec import define
+from .codec import ENCODING_VERSIONS, TYPE_PREFIX, define
 
 __all__ = ["route_tree", "route_from_tree", "step_tree", "step_from_tree"]
 
+
+def _strs(values: Any) -> np.ndarray:
+    return np.array([str(v) for v in values], dtype=object)
+
+
+def _groups(tree: Mapping[str, Any]) -> dict[str, Any]:
+    """The child groups of a read group (decoded or not): its members that are neither
+    attributes nor datasets."""
+    return {k: v for k, v in tree.items()
+            if not isinstance(v, str | int | float | bool | list | np.ndarray)}
+
+
+def _codec(encoding_type: str, encode: Callable[[Any], dict[str, Any]],
+           decode: Callable[[Mapping[str, Any]], Any]) -> None:
+    kind = encoding_type.removeprefix(TYPE_PREFIX)
+    codec = define(encoding_type, ENCODING_VERSIONS.get(kind, "1.0"))
+    codec.encode, codec.decode = encode, decode
+
+
+# -- plan.h5 ---------------------------------------------------------------
+
+def _plan_tree(value: tuple[Any, Any]) -> dict[str, Any]:
+    res, problem = value
+    p = res.plan
+    tree: dict[str, Any] = {
+        "plan": {"encoding-type": "hierlt.plan.lasso", "formula": problem.spec.formula,
+                 "start": problem.spec.start, "beta": problem.spec.beta, "cost": p.cost,
+                 "prefix_cost": p.prefix_cost, "suffix_cost": p.suffix_cost,
+                 "seconds": res.seconds,
+                 "prefix": _strs(p.prefix), "suffix": _strs(p.suffix),
+                 "pairs": _strs([x for ab in p.pairs for x in ab]).reshape(-1, 2)},
+        "automaton": {"encoding-type": "hierlt.plan.automaton", "backend": res.backend,
+                      "states": res.automaton_states, "hoa": res.hoa},
+        "product": {"encoding-type": "hierlt.plan.product", "states": p.product_states,
+                    "edges": p.product_edges},
+    }
+    if res.roi is not None:
+        e = res.roi.edges
+        tree["roi"] = {"encoding-type": "hierlt.plan.roi",
+                       "src": _strs([x.src for x in e]), "dst": _strs([x.dst for x in e]),
+                       "weight": np.array([x.weight for x in e], dtype=float),
+                       "gap": np.array([x.gap for x in e], dtype=np.int64),
+                       "dropped": [list(x) for x in res.roi.dropped],
+                       "unreachable": [list(x) for x in res.roi.unreachable]}
+    return tree
+
+
+def _plan_from(tree: Mapping[str, Any]) -> Any:
+    from ..pipeline import PlanResult
+    from ..planning import Plan
+
+    p = tree["plan"]
+    pairs = tuple((str(a), str(b)) for a, b in np.asarray(p["pairs"]).reshape(-1, 2))
+    lasso = Plan(tuple(map(str, p["prefix"])), tuple(map(str, p["suffix"])), float(p["cost"]),
+                 float(p["prefix_cost"]), float(p["suffix_cost"]), pairs,
+                 int(tree["product"]["states"]), int(tree["product"]["edges"]))
+    a = tree["automaton"]
+    return PlanResult(lasso, str(a["backend"]), str(a["hoa"]), int(a["states"]), None,
+                      float(p.get("seconds", 0.0)))
+
+
+# -- route.h5 --------------------------------------------------------------
+
+def _route_set_tree(value: tuple[Any, Any]) -> dict[str, Any]:
+    rs, problem = value
+    return {"routes": {"encoding-type": "hierlt.route.set",
+                       "dims": list(problem.workspace.dims),
+                       **{name: {"encoding-type": "hierlt.route.route", "cells": cells,
+                                 "src": name.split("->")[0], "dst": name.split("->")[1],
+                                 "cost": rs.costs.get(name, float(len(cells) - 1))}
+                          for name, cells in rs.routes.items()}},
+            "seconds": rs.seconds}
+
+
+def _route_set_from(tree: Mapping[str, Any]) -> Any:
+    from ..pipeline import RouteSet
+
+    groups = _groups(tree["routes"])
+    return RouteSet({k: np.asarray(v["cells"], dtype=np.int64) for k, v in groups.items()},
+                    {k: float(v["cost"]) for k, v in groups.items()},
+                    float(tree.get("seconds", 0.0)))
+
+
+# -- synth.h5 and the checkpoints ------------------------------------------
 
 def step_tree(s: Any) -> dict[str, Any]:
     """The ``hierlt.synth.step`` group of a step controller (see docs/artifacts.md)."""
@@ -69,8 +163,7 @@ def route_from_tree(g: Mapping[str, Any]) -> tuple[Any, Any]:
     from ..synth.certificate import Certificate
     from ..synth.refine import RouteResult
 
-    steps = [step_from_tree(v) for _, v in sorted(g["steps"].items())
-             if isinstance(v, Mapping) or hasattr(v, "cell")]
+    steps = [step_from_tree(v) for _, v in sorted(_groups(g["steps"]).items())]
     res = RouteResult(np.asarray(g["route"], np.int64), steps, bool(g["success"]),
                       str(g["status"]), str(g["message"]), int(g["iterations"]),
                       int(g["reach_pairs"]), float(g["seconds"]),
@@ -83,8 +176,169 @@ def route_from_tree(g: Mapping[str, Any]) -> tuple[Any, Any]:
     return res, cert
 
 
-_step = define("hierlt.synth.step", "1.0")
-_step.encode, _step.decode = step_tree, step_from_tree
-_route = define("hierlt.synth.route", "1.0")
-_route.encode = lambda value: route_tree(*value)
-_route.decode = route_from_tree
+def _routes_tree(res: Any) -> dict[str, Any]:
+    return {"encoding-type": "hierlt.synth.routes",
+            **{name: route_tree(r, res.certificates.get(name)) for name, r in res.routes.items()}}
+
+
+def _routes_from(tree: Mapping[str, Any]) -> dict[str, tuple[Any, Any]]:
+    return _groups(tree)     # the route groups, decoded already
+
+
+def _synth_tree(value: tuple[Any, Any]) -> dict[str, Any]:
+    res, problem = value
+    cfg = problem.synthesis
+    return {
+        "inputs": {"encoding-type": "hierlt.synth.inputs", "names": list(problem.input_names),
+                   "values": problem.input_values},
+        "state": {"encoding-type": "hierlt.synth.state", "names": list(problem.state_names),
+                  "lower": problem.state_lower, "upper": problem.state_upper,
+                  "periodic": problem.periodic.astype(np.bool_)},
+        "config": {"encoding-type": "hierlt.synth.config", "valid_set": cfg.valid_set,
+                   "split": cfg.split, "workspace_dims": list(problem.workspace.dims),
+                   "tau": problem.tau, "intersample": cfg.intersample},
+        "routes": _routes_tree(res),
+        "seconds": float(res.seconds),
+    }
+
+
+def _synth_from(tree: Mapping[str, Any]) -> Any:
+    from ..synth.parallel import SynthesisResult
+
+    routes = tree["routes"]
+    return SynthesisResult({name: r for name, (r, _) in routes.items()},
+                           {name: c for name, (_, c) in routes.items() if c is not None},
+                           float(tree.get("seconds", 0.0)))
+
+
+#: The per-step arrays and counters of a checkpointed :class:`~hierlt.synth.RefinerState`.
+_STATE_KEYS = ("level", "index", "depth", "valid", "control", "refinements", "touched", "version")
+_STATE_STEPS = "hierlt.checkpoint.state.steps"
+
+
+def _state_tree(state: Any) -> dict[str, Any]:
+    steps = {f"{i:04d}": {"encoding-type": f"{_STATE_STEPS}.{i:04d}", **st}
+             for i, st in enumerate(state.steps)}
+    return {"route": state.route, "k": state.k, "iterations": state.iterations,
+            "clock": state.clock, "reach_pairs": state.reach_pairs, "seconds": state.seconds,
+            "steps": {"encoding-type": _STATE_STEPS, **steps}}
+
+
+def _state_from(tree: Mapping[str, Any]) -> Any:
+    from ..synth.result import RefinerState
+
+    steps = _groups(tree["steps"])
+    return RefinerState(np.asarray(tree["route"]), int(tree["k"]), int(tree["iterations"]),
+                        int(tree["clock"]), int(tree["reach_pairs"]), float(tree["seconds"]),
+                        [{key: steps[i][key] for key in _STATE_KEYS} for i in sorted(steps)])
+
+
+# -- sim.h5 ----------------------------------------------------------------
+
+def _sim_tree(value: tuple[Any, Any]) -> dict[str, Any]:
+    res = value[0]
+    n = len(res.state_names)
+    v = res.violations
+    tree: dict[str, Any] = {
+        "simulation": {
+            "encoding-type": "hierlt.sim.summary", "success": bool(res.success),
+            "status": res.status, "message": res.message, "formula": res.formula,
+            "seed": int(res.seed), "cycles": int(res.cycles), "runs": len(res.runs),
+            "tau": float(res.tau), "dense_dt": float(res.dense_dt),
+            "valid_set": res.valid_set, "intersample": bool(res.intersample),
+            "state_names": list(res.state_names), "input_names": list(res.input_names),
+            "seconds": float(res.seconds),
+        },
+        "mission": {
+            "encoding-type": "hierlt.sim.mission",
+            "routes": _strs(res.mission),
+            "leg_steps": np.array(res.leg_steps, dtype=np.int64),
+            "prefix_legs": int(res.prefix_legs),
+            "prefix": list(res.prefix), "suffix": list(res.suffix),
+            "sample_leg": res.sample_leg, "sample_step": res.sample_step,
+        },
+        "counts": {"encoding-type": "hierlt.sim.counts", **res.counts.as_dict()},
+        "violations": {
+            "encoding-type": "hierlt.sim.violations",
+            "run": np.array([x.run for x in v], dtype=np.int64),
+            "kind": _strs(x.kind for x in v),
+            "leg": np.array([x.leg for x in v], dtype=np.int64),
+            "route": _strs(x.route for x in v),
+            "step": np.array([x.step for x in v], dtype=np.int64),
+            "time": np.array([x.time for x in v], dtype=float),
+            "state": np.array([x.state for x in v], dtype=float).reshape(len(v), n),
+            "message": _strs(x.message for x in v),
+        },
+        "runs": {"encoding-type": "hierlt.sim.runs",
+                 **{f"{r.run:04d}": _run_tree(r) for r in res.runs}},
+    }
+    return tree
+
+
+def _run_tree(r: Any) -> dict[str, Any]:
+    return {
+        "encoding-type": "hierlt.sim.run", "run": int(r.run), "ok": bool(r.ok),
+        "completed": bool(r.completed),
+        "times": r.times, "states": r.states,
+        "sample_times": r.sample_times, "samples": r.samples,
+        "controls": r.controls.astype(np.int64), "inputs": r.inputs,
+        "leg": r.leg.astype(np.int64), "step": r.step.astype(np.int64),
+        "labels": _strs(r.labels),
+        "reorient": {
+            "encoding-type": "hierlt.sim.reorient",
+            "sample": r.reorient_sample.astype(np.int64), "time": r.reorient_time,
+            "duration": r.reorient_duration, "before": r.reorient_before,
+            "after": r.reorient_after, "input": r.reorient_input.astype(np.int64),
+        },
+    }
+
+
+def _run_from(g: Mapping[str, Any], n: int) -> Any:
+    from ..sim.result import RunTrace
+
+    ro = g["reorient"]
+    return RunTrace(
+        int(g["run"]), bool(g["ok"]), bool(g["completed"]),
+        np.asarray(g["times"], float), np.asarray(g["states"], float).reshape(-1, n),
+        np.asarray(g["sample_times"], float), np.asarray(g["samples"], float).reshape(-1, n),
+        np.asarray(g["controls"], np.int64),
+        np.asarray(g["inputs"], float).reshape(len(g["controls"]), -1),
+        np.asarray(g["leg"], np.int64), np.asarray(g["step"], np.int64),
+        tuple(str(x) for x in g["labels"]),
+        np.asarray(ro["sample"], np.int64), np.asarray(ro["time"], float),
+        np.asarray(ro["duration"], float), np.asarray(ro["before"], float).reshape(-1, n),
+        np.asarray(ro["after"], float).reshape(-1, n), np.asarray(ro["input"], np.int64))
+
+
+def _sim_from(tree: Mapping[str, Any]) -> Any:
+    from ..sim.result import SimulationCounts, SimulationResult, Violation
+
+    s, m = tree["simulation"], tree["mission"]
+    n = len(s["state_names"])
+    names = SimulationCounts().as_dict()
+    counts = SimulationCounts(**{k: int(v) for k, v in tree["counts"].items() if k in names})
+    vt = tree["violations"]
+    states = np.asarray(vt["state"], float).reshape(-1, n)
+    violations = tuple(
+        Violation(int(vt["run"][i]), str(vt["kind"][i]), int(vt["leg"][i]), str(vt["route"][i]),
+                  int(vt["step"][i]), float(vt["time"][i]), states[i], str(vt["message"][i]))
+        for i in range(len(vt["run"])))
+    runs = _groups(tree["runs"])
+    return SimulationResult(
+        bool(s["success"]), str(s["status"]), str(s["message"]), counts,
+        tuple(_run_from(runs[key], n) for key in sorted(runs)), violations,
+        tuple(str(x) for x in m["routes"]), tuple(int(x) for x in m["leg_steps"]),
+        int(m["prefix_legs"]), tuple(m["prefix"]), tuple(m["suffix"]), str(s["formula"]),
+        int(s["seed"]), int(s["cycles"]), float(s["tau"]), float(s["dense_dt"]),
+        str(s["valid_set"]), bool(s["intersample"]), tuple(s["state_names"]),
+        tuple(s["input_names"]), float(s.get("seconds", 0.0)))
+
+
+_codec("hierlt.plan", _plan_tree, _plan_from)
+_codec("hierlt.route", _route_set_tree, _route_set_from)
+_codec("hierlt.synth", _synth_tree, _synth_from)
+_codec("hierlt.sim", _sim_tree, _sim_from)
+_codec("hierlt.synth.routes", _routes_tree, _routes_from)
+_codec("hierlt.synth.route", lambda value: route_tree(*value), route_from_tree)
+_codec("hierlt.synth.step", step_tree, step_from_tree)
+_codec("hierlt.checkpoint.state", _state_tree, _state_from)

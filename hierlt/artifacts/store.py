@@ -46,7 +46,7 @@ from ..errors import ArtifactError
 from . import codec
 
 __all__ = ["SCHEMA_VERSION", "ENCODING_VERSIONS", "VOLATILE", "MAX_READ_BYTES", "Meta", "Artifact",
-           "write", "read", "read_head", "read_meta", "load", "is_newer", "summary",
+           "write", "read", "read_head", "read_meta", "load", "decode", "is_newer", "summary",
            "content_hash", "file_content_hash", "verify_content"]
 
 #: Version of the overall artifact schema (root attr ``schema-version``).
@@ -487,7 +487,12 @@ def load(path: str | Path, kind: str) -> Any:
     ``encoding-type`` (:func:`hierlt.artifacts.codec.register`), from the
     leaves up; without one, a group stays a payload tree.
     """
-    art = read(path, kind)
+    return decode(read(path, kind))
+
+
+def decode(art: Artifact) -> Any:
+    """The object an artifact read back holds: its payload decoded from the leaves up by the
+    ``decode`` registered for each group's ``encoding-type``, the root by its kind's."""
     return codec.decode_tree(art.payload, f"{_TYPE_PREFIX}{art.meta.kind}")
 
 

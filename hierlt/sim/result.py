@@ -1,4 +1,5 @@
-"""Results of the closed-loop simulation and their ``sim.h5`` payload encoding.
+"""Results of the closed-loop simulation (their ``sim.h5`` codec is in
+:mod:`hierlt.artifacts.kinds`).
 
 :class:`SimulationResult` holds one :class:`RunTrace` per run, the failed
 checks as :class:`Violation` records and the :class:`SimulationCounts` over
@@ -12,6 +13,8 @@ from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
+
+from .. import artifacts
 
 __all__ = ["VIOLATION_KINDS", "Violation", "SimulationCounts", "RunTrace", "SimulationResult"]
 
@@ -227,102 +230,14 @@ class SimulationResult:
         return _sample_index(self.leg_steps)[1]
 
     def to_payload(self) -> dict[str, Any]:
-        """The ``sim.h5`` tree (see the layout in docs/artifacts.md)."""
-        n = len(self.state_names)
-        v = self.violations
-        tree: dict[str, Any] = {
-            "simulation": {
-                "encoding-type": "hierlt.sim.summary", "success": bool(self.success),
-                "status": self.status, "message": self.message, "formula": self.formula,
-                "seed": int(self.seed), "cycles": int(self.cycles), "runs": len(self.runs),
-                "tau": float(self.tau), "dense_dt": float(self.dense_dt),
-                "valid_set": self.valid_set, "intersample": bool(self.intersample),
-                "state_names": list(self.state_names), "input_names": list(self.input_names),
-                "seconds": float(self.seconds),
-            },
-            "mission": {
-                "encoding-type": "hierlt.sim.mission",
-                "routes": _strs(self.mission),
-                "leg_steps": np.array(self.leg_steps, dtype=np.int64),
-                "prefix_legs": int(self.prefix_legs),
-                "prefix": list(self.prefix), "suffix": list(self.suffix),
-                "sample_leg": self.sample_leg, "sample_step": self.sample_step,
-            },
-            "counts": {"encoding-type": "hierlt.sim.counts", **self.counts.as_dict()},
-            "violations": {
-                "encoding-type": "hierlt.sim.violations",
-                "run": np.array([x.run for x in v], dtype=np.int64),
-                "kind": _strs(x.kind for x in v),
-                "leg": np.array([x.leg for x in v], dtype=np.int64),
-                "route": _strs(x.route for x in v),
-                "step": np.array([x.step for x in v], dtype=np.int64),
-                "time": np.array([x.time for x in v], dtype=float),
-                "state": np.array([x.state for x in v], dtype=float).reshape(len(v), n),
-                "message": _strs(x.message for x in v),
-            },
-            "runs": {"encoding-type": "hierlt.sim.runs"},
-        }
-        for r in self.runs:
-            tree["runs"][f"{r.run:04d}"] = {
-                "encoding-type": "hierlt.sim.run", "run": int(r.run), "ok": bool(r.ok),
-                "completed": bool(r.completed),
-                "times": r.times, "states": r.states,
-                "sample_times": r.sample_times, "samples": r.samples,
-                "controls": r.controls.astype(np.int64), "inputs": r.inputs,
-                "leg": r.leg.astype(np.int64), "step": r.step.astype(np.int64),
-                "labels": _strs(r.labels),
-                "reorient": {
-                    "encoding-type": "hierlt.sim.reorient",
-                    "sample": r.reorient_sample.astype(np.int64), "time": r.reorient_time,
-                    "duration": r.reorient_duration, "before": r.reorient_before,
-                    "after": r.reorient_after, "input": r.reorient_input.astype(np.int64),
-                },
-            }
-        return tree
+        """The ``sim.h5`` tree (its codec is in :mod:`hierlt.artifacts.kinds`)."""
+        return artifacts.encode("hierlt.sim", (self, None))
 
     @classmethod
     def from_payload(cls, tree: Mapping[str, Any]) -> SimulationResult:
         """Rebuild a result from a ``sim.h5`` payload tree."""
-        s, m = tree["simulation"], tree["mission"]
-        n = len(s["state_names"])
-        names = {f.name for f in fields(SimulationCounts)}
-        counts = SimulationCounts(**{k: int(v) for k, v in tree["counts"].items() if k in names})
-        vt = tree["violations"]
-        states = np.asarray(vt["state"], float).reshape(-1, n)
-        violations = tuple(
-            Violation(int(vt["run"][i]), str(vt["kind"][i]), int(vt["leg"][i]),
-                      str(vt["route"][i]), int(vt["step"][i]), float(vt["time"][i]),
-                      states[i], str(vt["message"][i]))
-            for i in range(len(vt["run"])))
-        runs = []
-        for key in sorted(k for k, g in tree["runs"].items() if isinstance(g, Mapping)):
-            g = tree["runs"][key]
-            ro = g["reorient"]
-            runs.append(RunTrace(
-                int(g["run"]), bool(g["ok"]), bool(g["completed"]),
-                np.asarray(g["times"], float), np.asarray(g["states"], float).reshape(-1, n),
-                np.asarray(g["sample_times"], float),
-                np.asarray(g["samples"], float).reshape(-1, n),
-                np.asarray(g["controls"], np.int64),
-                np.asarray(g["inputs"], float).reshape(len(g["controls"]), -1),
-                np.asarray(g["leg"], np.int64), np.asarray(g["step"], np.int64),
-                tuple(str(x) for x in g["labels"]),
-                np.asarray(ro["sample"], np.int64), np.asarray(ro["time"], float),
-                np.asarray(ro["duration"], float),
-                np.asarray(ro["before"], float).reshape(-1, n),
-                np.asarray(ro["after"], float).reshape(-1, n),
-                np.asarray(ro["input"], np.int64)))
-        return cls(bool(s["success"]), str(s["status"]), str(s["message"]), counts, tuple(runs),
-                   violations, tuple(str(x) for x in m["routes"]),
-                   tuple(int(x) for x in m["leg_steps"]), int(m["prefix_legs"]),
-                   tuple(m["prefix"]), tuple(m["suffix"]), str(s["formula"]), int(s["seed"]),
-                   int(s["cycles"]), float(s["tau"]), float(s["dense_dt"]), str(s["valid_set"]),
-                   bool(s["intersample"]), tuple(s["state_names"]), tuple(s["input_names"]),
-                   float(s.get("seconds", 0.0)))
-
-
-def _strs(values: Any) -> np.ndarray:
-    return np.array([str(v) for v in values], dtype=object)
+        result: SimulationResult = artifacts.decode_tree(tree, "hierlt.sim")
+        return result
 
 
 def _sample_index(leg_steps: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:

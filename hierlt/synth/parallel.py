@@ -84,15 +84,19 @@ class _Checkpoints:
         return artifacts.Meta("checkpoint", self.key, problem=self.problem, route_sha256=digest)
 
     def save_done(self, name: str, res: RouteResult, cert: Certificate | None) -> None:
-        artifacts.write(self._path(name, "done"), {"route": route_tree(res, cert)},
+        artifacts.write(self._path(name, "done"),
+                        {"route": artifacts.encode("hierlt.synth.route", (res, cert))},
                         self._meta(res.route))
         self._path(name, "partial").unlink(missing_ok=True)
 
     def save_partial(self, name: str, state: RefinerState) -> None:
-        artifacts.write(self._path(name, "partial"), {"state": state.to_payload()},
+        artifacts.write(self._path(name, "partial"),
+                        {"state": artifacts.encode("hierlt.checkpoint.state", state)},
                         self._meta(state.route))
 
-    def _load(self, name: str, kind: str, route: np.ndarray) -> dict[str, Any] | None:
+    def _load(self, name: str, kind: str, route: np.ndarray) -> Any:
+        """The decoded checkpoint (``{"route": (res, cert)}`` or ``{"state": state}``), if
+        it is one of this problem and route."""
         path = self._path(name, kind)
         if not path.exists():
             return None
@@ -104,16 +108,16 @@ class _Checkpoints:
         if (art.meta.inputs_sha256, art.meta.route_sha256) != (want.inputs_sha256,
                                                                want.route_sha256):
             return None
-        return art.payload
+        return artifacts.decode(art)
 
     def load_done(self, name: str, route: np.ndarray
                   ) -> tuple[RouteResult, Certificate | None] | None:
         tree = self._load(name, "done", route)
-        return route_from_tree(tree["route"]) if tree else None
+        return tree.get("route") if tree else None
 
     def load_partial(self, name: str, route: np.ndarray) -> RefinerState | None:
         tree = self._load(name, "partial", np.asarray(route, dtype=np.int64))
-        return RefinerState.from_payload(tree["state"]) if tree else None
+        return tree.get("state") if tree else None
 
 
 _WORKER_L3: dict[str, Layer3] = {}

@@ -8,13 +8,10 @@ from typing import Any
 
 import numpy as np
 
+from .. import artifacts
 from .partition import StepController
 
 __all__ = ["RefinerState", "RouteResult"]
-
-#: The per-step arrays of a snapshot.
-_STATE_KEYS = ("level", "index", "depth", "valid", "control", "refinements", "touched", "version")
-
 
 @dataclass(frozen=True)
 class RouteResult:
@@ -98,14 +95,11 @@ class RefinerState:
     steps: list[dict[str, Any]]
 
     def to_payload(self) -> dict[str, Any]:
-        return {"route": self.route, "k": self.k, "iterations": self.iterations,
-                "clock": self.clock, "reach_pairs": self.reach_pairs, "seconds": self.seconds,
-                "steps": {f"{i:04d}": dict(st) for i, st in enumerate(self.steps)}}
+        """The ``hierlt.checkpoint.state`` group (codec in :mod:`hierlt.artifacts.kinds`)."""
+        return artifacts.encode("hierlt.checkpoint.state", self)
 
     @classmethod
     def from_payload(cls, tree: dict[str, Any]) -> RefinerState:
-        steps = [tree["steps"][key] for key in sorted(tree["steps"])
-                 if isinstance(tree["steps"][key], dict)]
-        return cls(np.asarray(tree["route"]), int(tree["k"]), int(tree["iterations"]),
-                   int(tree["clock"]), int(tree["reach_pairs"]), float(tree["seconds"]),
-                   [{key: st[key] for key in _STATE_KEYS} for st in steps])
+        """Inverse of :meth:`to_payload`."""
+        state: RefinerState = artifacts.decode_tree(tree, "hierlt.checkpoint.state")
+        return state

@@ -256,6 +256,7 @@ def test_registered_codec_round_trip(registry, tmp_path: Path) -> None:
     registry.define("hierlt.test.point", "1.0", codec.Layout(
         attrs={"name": codec.Attr("str")}, datasets={"xy": codec.Data("f", ("n",))}))
     registry.define("hierlt.plan", "1.0", codec.Layout(children="hierlt.test.*"))
+    registry.lookup("hierlt.plan").decode = None       # a root of test groups, not a plan
 
     @registry.register("hierlt.test.point", "1.0")
     class Point:

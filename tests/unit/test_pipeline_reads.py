@@ -155,12 +155,23 @@ def test_a_resumed_synthesis_has_the_content_hash_of_a_clean_one(made: Path, tmp
 
 
 def test_load_decodes_the_groups_by_their_type(made: Path) -> None:
-    """The registered codecs (hierlt.artifacts.kinds) turn a route group into its result and
-    certificate, and each step group into its controller."""
-    from hierlt.synth import Certificate, RouteResult, StepController
+    """The registered codecs (hierlt.artifacts.kinds) turn synth.h5 into its result, each
+    route group into its result and certificate, and each step group into its controller."""
+    from hierlt.synth import RouteResult, StepController, SynthesisResult
 
-    tree = artifacts.load(made / "synth.h5", "synth")
-    for group in (g for k, g in tree["routes"].items() if not k.startswith("encoding")):
-        res, cert = group
-        assert isinstance(res, RouteResult) and isinstance(cert, Certificate) and cert.ok
-        assert res.steps and all(isinstance(s, StepController) for s in res.steps)
+    res = artifacts.load(made / "synth.h5", "synth")
+    assert isinstance(res, SynthesisResult) and res.routes.keys() == res.certificates.keys()
+    assert all(c.ok for c in res.certificates.values())
+    for r in res.routes.values():
+        assert isinstance(r, RouteResult)
+        assert r.steps and all(isinstance(s, StepController) for s in r.steps)
+
+
+@pytest.mark.parametrize("stage", ["route", "synth", "sim"])
+def test_a_decoded_artifact_encodes_to_its_content_hash(made: Path, toy2d_path: Path,
+                                                       stage: str) -> None:
+    """Decoding then encoding a file gives the same content (plan.h5 keeps S_Pi, which its
+    decoded result does not)."""
+    art = artifacts.read(made / f"{stage}.h5", stage)
+    tree = artifacts.encode(f"hierlt.{stage}", (artifacts.decode(art), load_problem(toy2d_path)))
+    assert artifacts.content_hash(tree) == art.content_sha256
