@@ -94,29 +94,11 @@ from typing import Any, Protocol
 
 from .errors import InputError, Unsatisfiable
 from .ltl.automaton import strongly_connected_components
-from .roi import (
-    EMPTY,
-    Letter,
-    Pair,
-    Plan,
-    RoiEdge,
-    RoiSystem,
-    build_roi_system,
-    observed_cells,
-    observed_word,
-)
+from .roi import *  # noqa: F403  (S_Pi, re-exported: its names are those of hierlt.roi)
+from .roi import EMPTY, Pair, Plan, RoiSystem
+from .roi import __all__ as _roi_names
 
-__all__ = [
-    "Letter",
-    "EMPTY",
-    "RoiEdge",
-    "RoiSystem",
-    "Plan",
-    "build_roi_system",
-    "plan",
-    "observed_word",
-    "observed_cells",
-]
+__all__ = ["plan", *_roi_names]
 
 
 class _Automaton(Protocol):  # what plan() needs of hierlt.ltl.Buchi
@@ -304,47 +286,11 @@ def _solve(buchi: _Automaton, roi: RoiSystem, start: str, beta: float
     n, base = len(p.names), p.base
 
     stems = _lex_stems(p)
-    # cheapest cycle through v and a flagged edge x -> y: d(v, x) + w + d(y, v)
-    flagged = [(i, j, w) for i in range(n) for j, w, f in p.adj[i] if f]
-    radj: list[list[tuple[int, int, bool]]] = [[] for _ in range(n)]
-    for i in range(n):
-        for j, w, f in p.adj[i]:
-            radj[j].append((i, w, f))
-    to_x = {x: _dijkstra(radj, x) for x in sorted({x for x, _, _ in flagged})}
-    from_y = {y: _dijkstra(p.adj, y) for y in sorted({y for _, y, _ in flagged})}
-    cyc: list[tuple[int, int, int] | None] = [None] * n      # (encoded cost, x, y)
-    for x, y, w in flagged:
-        dx, dy = to_x[x][0], from_y[y][0]
-        for v in range(n):
-            a, c = dx[v], dy[v]
-            if a is not None and c is not None and v in stems:
-                if (old := cyc[v]) is None or a + w + c < old[0]:
-                    cyc[v] = (a + w + c, x, y)
+    loops = _candidate_loops(p, roi, stems, wint)
 
     def cost(seq: tuple[str, ...]) -> int:
-        return sum(wint[ab] for ab in zip(seq, seq[1:], strict=False))
+        return _cost(wint, seq)
 
-    # The cheapest accepting cycle through each loop entry v is a region walk
-    # w^k with w primitive; these walks (up to rotation) are the candidate loops.
-    loops: dict[tuple[str, ...], int] = {}
-    for v in range(n):
-        if (cv := cyc[v]) is None:
-            continue
-        enc, x, y = cv
-        nodes = [v]
-        while nodes[-1] != x:
-            nodes.append(to_x[x][1][nodes[-1]])
-        back = [v]
-        while back[-1] != y:
-            back.append(from_y[y][1][back[-1]])
-        walk = tuple(p.names[i] for i in nodes + back[::-1])    # closed: walk[-1] == walk[0]
-        _, root = _canonical(walk[:1], walk[:-1])
-        root = min(root[i:] + root[:i] for i in range(len(root)))
-        loops[root] = cost(root + root[:1])
-    for walk in _region_cycles(roi, wint):     # loops the automaton may close in several laps
-        _, root = _canonical(walk[:1], walk[:-1])
-        root = min(root[i:] + root[:i] for i in range(len(root)))
-        loops.setdefault(root, cost(root + root[:1]))
     def candidate(prefix: tuple[str, ...], suffix: tuple[str, ...]) -> _Candidate:
         prefix, suffix = _canonical(prefix, suffix)
         pc, sc = cost(prefix + suffix[:1]), cost(suffix + suffix[:1])
@@ -366,11 +312,67 @@ def _solve(buchi: _Automaton, roi: RoiSystem, start: str, beta: float
         low = min(entries)[0]
         for d, x, pos in entries:
             if d == low:
-                c = candidate(stems[x][1][:-1], loop[pos:] + loop[:pos])
-                best = c if best is None or c.key < best.key else best
+                cand = candidate(stems[x][1][:-1], loop[pos:] + loop[:pos])
+                best = cand if best is None or cand.key < best.key else best
     if best is None:
         raise Unsatisfiable(f"no accepting lasso from {start}")
     return best, n, sum(map(len, p.adj))
+
+
+def _cost(wint: dict[Pair, int], seq: tuple[str, ...]) -> int:
+    """Encoded cost of a region walk."""
+    return sum(wint[ab] for ab in zip(seq, seq[1:], strict=False))
+
+
+def _primitive_loop(walk: tuple[str, ...]) -> tuple[str, ...]:
+    """The primitive root ``w`` of a closed walk ``w^k`` (``walk[-1] == walk[0]``), in its
+    least rotation."""
+    _, root = _canonical(walk[:1], walk[:-1])
+    return min(root[i:] + root[:i] for i in range(len(root)))
+
+
+def _candidate_loops(p: _Product, roi: RoiSystem, stems: dict, wint: dict[Pair, int]
+                     ) -> dict[tuple[str, ...], int]:
+    """The candidate loops of a plan and their encoded costs.
+
+    The cheapest accepting cycle through each loop entry v (through a flagged
+    edge x -> y: d(v, x) + w + d(y, v)) is a region walk w^k with w primitive;
+    these walks (up to rotation) are the candidates, with the region cycles
+    the automaton may close in several laps.
+    """
+    n = len(p.names)
+    flagged = [(i, j, w) for i in range(n) for j, w, f in p.adj[i] if f]
+    radj: list[list[tuple[int, int, bool]]] = [[] for _ in range(n)]
+    for i in range(n):
+        for j, w, f in p.adj[i]:
+            radj[j].append((i, w, f))
+    to_x = {x: _dijkstra(radj, x) for x in sorted({x for x, _, _ in flagged})}
+    from_y = {y: _dijkstra(p.adj, y) for y in sorted({y for _, y, _ in flagged})}
+    cyc: list[tuple[int, int, int] | None] = [None] * n      # (encoded cost, x, y)
+    for x, y, w in flagged:
+        dx, dy = to_x[x][0], from_y[y][0]
+        for v in range(n):
+            a, c = dx[v], dy[v]
+            if a is not None and c is not None and v in stems:
+                if (old := cyc[v]) is None or a + w + c < old[0]:
+                    cyc[v] = (a + w + c, x, y)
+    loops: dict[tuple[str, ...], int] = {}
+    for v in range(n):
+        if (cv := cyc[v]) is None:
+            continue
+        _, x, y = cv
+        nodes = [v]
+        while nodes[-1] != x:
+            nodes.append(to_x[x][1][nodes[-1]])
+        back = [v]
+        while back[-1] != y:
+            back.append(from_y[y][1][back[-1]])
+        root = _primitive_loop(tuple(p.names[i] for i in nodes + back[::-1]))
+        loops[root] = _cost(wint, root + root[:1])
+    for walk in _region_cycles(roi, wint):
+        root = _primitive_loop(walk)
+        loops.setdefault(root, _cost(wint, root + root[:1]))
+    return loops
 
 
 def _weights(roi: RoiSystem) -> dict[Pair, Fraction]:
