@@ -15,11 +15,12 @@ The translation has five steps.
    by another term (weaker cube, fewer obligations and promises) are
    dropped, and so are conjuncts of a state that do not change its terms.
    The result is a transition-based generalized Büchi automaton.
-3. **Degeneralization.** SCC by SCC: states that cannot reach an accepting
-   cycle are removed, acceptance sets trivially met inside an SCC are
-   ignored there, and the usual counter (level) construction yields
-   state-based Büchi acceptance; levels are only tracked inside accepting
-   SCCs (two choices of entry level are tried, the smaller result is kept).
+3. **Degeneralization** (:mod:`hierlt.ltl.degeneralize`). SCC by SCC:
+   states that cannot reach an accepting cycle are removed, acceptance sets
+   trivially met inside an SCC are ignored there, and the usual counter
+   (level) construction yields state-based Büchi acceptance; levels are only
+   tracked inside accepting SCCs (two choices of entry level are tried, the
+   smaller result is kept).
 4. **Reduction.** Guards are handled as truth tables; states equivalent
    under direct or reverse simulation are merged, edges to "little
    brothers" are removed and parallel edges are merged, until nothing
@@ -44,8 +45,9 @@ from collections import deque
 from collections.abc import Iterable
 
 from hierlt.errors import InputError
-from hierlt.ltl.automaton import Buchi, Guard, strongly_connected_components
+from hierlt.ltl.automaton import Buchi, Guard
 from hierlt.ltl.budget import Meter, TranslationBudget
+from hierlt.ltl.degeneralize import GEdge, Generalized
 from hierlt.ltl.reduction import MAX_SIMULATION_STATES, _prune, _reduce_sba, _restrict, _Table, _wdba
 from hierlt.ltl.syntax import Formula, parse
 
@@ -145,6 +147,11 @@ MAX_STATE_CONJUNCTS = 64
 """States with more conjuncts skip the (quadratic) removal of redundant conjuncts."""
 
 
+#: F and G rewrite dually: per operator, its dual, the operator whose right operand it
+#: keeps, and the operator it joins with ``conj`` (F) or ``disj`` (G).
+_EVENTUALLY_ALWAYS = {"F": ("G", "U", "M", "conj"), "G": ("F", "R", "W", "disj")}
+
+
 class _Builder:
     """Node factory (with rewriting) and tableau expansion for one translation."""
 
@@ -206,27 +213,18 @@ class _Builder:
         return self._nary("|", items)
 
     def unary(self, op: str, a: _Node) -> _Node:
-        t, f = self.true, self.false
-        if a is t or a is f:
+        if a is self.true or a is self.false:
             return a
-        if op == "F":
-            if a.op == "F" or (a.op == "G" and a.args[0].op == "F"):
-                return a  # F F x = F x;  F G F x = G F x
-            if a.op == "U":
-                return self.unary("F", a.args[1])
-            if a.op == "M":
-                return self.unary("F", self.conj(a.args))
+        if op in _EVENTUALLY_ALWAYS:
+            dual, keeps_right, joins, join = _EVENTUALLY_ALWAYS[op]
+            if a.op == op or (a.op == dual and a.args[0].op == op):
+                return a  # F F x = F x;  F G F x = G F x;  G G x = G x;  G F G x = F G x
+            if a.op == keeps_right:
+                return self.unary(op, a.args[1])  # F(x U y) = F y;  G(x R y) = G y
+            if a.op == joins:
+                return self.unary(op, getattr(self, join)(a.args))  # F(x M y) = F(x & y)
             if a.op == "X":
-                return self.unary("X", self.unary("F", a.args[0]))
-        elif op == "G":
-            if a.op == "G" or (a.op == "F" and a.args[0].op == "G"):
-                return a  # G G x = G x;  G F G x = F G x
-            if a.op == "R":
-                return self.unary("G", a.args[1])
-            if a.op == "W":
-                return self.unary("G", self.disj(a.args))
-            if a.op == "X":
-                return self.unary("X", self.unary("G", a.args[0]))
+                return self.unary("X", self.unary(op, a.args[0]))
         return self._mk(op, (a,))
 
     def binary(self, op: str, a: _Node, b: _Node) -> _Node:
@@ -395,11 +393,7 @@ class _Builder:
 # Automaton construction
 # ----------------------------------------------------------------------------
 
-# An edge of the generalized automaton: (src, pos, neg, dst, marks bitmask).
-_GEdge = tuple[int, frozenset[str], frozenset[str], int, int]
-
-
-def _tableau(builder: _Builder, root: _Node) -> tuple[int, list[_GEdge], int]:
+def _tableau(builder: _Builder, root: _Node) -> tuple[int, list[GEdge], int]:
     """Explore the tableau from ``root``.
 
     Returns the state count, the edges with acceptance marks, and the mask of
@@ -433,86 +427,6 @@ def _tableau(builder: _Builder, root: _Node) -> tuple[int, list[_GEdge], int]:
     return len(index), edges, all_marks
 
 
-class _Generalized:
-    """The tableau's generalized Büchi automaton with its SCC analysis."""
-
-    def __init__(self, n: int, edges: list[_GEdge], all_marks: int, meter: Meter) -> None:
-        self.meter = meter
-        self.out: list[list[_GEdge]] = [[] for _ in range(n)]
-        for e in edges:
-            self.out[e[0]].append(e)
-        comps = strongly_connected_components([0], lambda q: [e[3] for e in self.out[q]])
-        self.scc = {q: i for i, comp in enumerate(comps) for q in comp}
-        # For each accepting SCC, the marks that matter inside it (the marks
-        # that are not on every internal edge), in level order.
-        self.relevant: dict[int, list[int]] = {}
-        for i, comp in enumerate(comps):
-            inner = [e[4] for q in comp for e in self.out[q] if self.scc.get(e[3]) == i]
-            if not inner:
-                continue
-            union, common = 0, all_marks
-            for m in inner:
-                union |= m
-                common &= m
-            if union == all_marks:
-                rest = all_marks & ~common
-                self.relevant[i] = [1 << b for b in range(rest.bit_length()) if rest >> b & 1]
-        # The states that can reach an accepting SCC (SCCs come sinks first).
-        self.useful: set[int] = set()
-        for i, comp in enumerate(comps):
-            if i in self.relevant or any(e[3] in self.useful for q in comp for e in self.out[q]):
-                self.useful.update(comp)
-
-    def has_levels(self) -> bool:
-        """Return whether some accepting SCC needs a level counter."""
-        return any(self.relevant.values())
-
-    def degeneralize(self, enter_top: bool) -> tuple[int, list[tuple[int, int, int, int]], set[int]]:
-        """Return a state-based Büchi automaton ``(n, edges, accepting)``; 0 is initial.
-
-        States are ``(state, level)``; inside an accepting SCC with ``k``
-        relevant marks the level counts the marks seen in order and level
-        ``k`` is accepting. An SCC is entered at level ``k`` if ``enter_top``,
-        else at level 0 (either is correct: entering edges lie on no cycle).
-        Edges are ``(src, edge index in the tableau state, dst, tableau src)``.
-        """
-        scc, relevant = self.scc, self.relevant
-
-        def entry(q: int) -> int:
-            order = relevant.get(scc[q])
-            return len(order) if order is not None and enter_top else 0
-
-        start = (0, entry(0))
-        ids: dict[tuple[int, int], int] = {start: 0}
-        queue = deque([start])
-        edges: list[tuple[int, int, int, int]] = []
-        accepting: set[int] = set()
-        while queue:
-            q, level = queue.popleft()
-            src = ids[(q, level)]
-            self.meter.states(len(ids), "degeneralized automaton")
-            order = relevant.get(scc[q])
-            if order is not None and level == len(order):
-                accepting.add(src)
-            for k, (_, _, _, d, marks) in enumerate(self.out[q]):
-                if d not in self.useful:
-                    continue
-                if scc[d] != scc[q]:
-                    new_level = entry(d)
-                elif order is None:
-                    new_level = 0
-                else:
-                    new_level = 0 if level == len(order) else level
-                    while new_level < len(order) and marks & order[new_level]:
-                        new_level += 1
-                key = (d, new_level)
-                if key not in ids:
-                    ids[key] = len(ids)
-                    queue.append(key)
-                edges.append((src, k, ids[key], q))
-        return len(ids), edges, accepting
-
-
 def _empty(aps: tuple[str, ...]) -> Buchi:
     return Buchi(aps, 1, 0, frozenset(), (), backend="builtin")
 
@@ -527,12 +441,12 @@ MAX_WDBA_APS = 10
 
 def _nba(
     builder: _Builder, f: Formula, aps: tuple[str, ...], reduce: bool = True
-) -> tuple[_Table, set[int]] | _Generalized | None:
+) -> tuple[_Table, set[int]] | Generalized | None:
     """Translate (and reduce); ``None`` if empty, the raw TGBA if there are too many APs."""
     root = builder.convert(f)
     if root is builder.false:
         return None
-    tgba = _Generalized(*_tableau(builder, root), builder.meter)
+    tgba = Generalized(*_tableau(builder, root), builder.meter)
     if 0 not in tgba.useful:
         return None
     if len(aps) > MAX_SIMULATION_APS:
@@ -591,14 +505,14 @@ def translate_builtin(formula: Formula | str, *, budget: TranslationBudget | Non
     nba = _nba(builder, f, aps)
     if nba is None:
         return _empty(aps)
-    if isinstance(nba, _Generalized):
+    if isinstance(nba, Generalized):
         return _from_cubes(aps, nba)
     out, acc = nba
     if len(out) > 1 and len(aps) <= MAX_WDBA_APS:
 
         def negation() -> tuple[_Table, set[int]] | None:
             neg = _nba(builder, Formula("!", (f,)), aps, reduce=False)
-            assert not isinstance(neg, _Generalized)  # few propositions
+            assert not isinstance(neg, Generalized)  # few propositions
             return neg
 
         weak = _wdba(out, acc, len(aps), negation, builder.meter)
@@ -611,7 +525,7 @@ def translate_builtin(formula: Formula | str, *, budget: TranslationBudget | Non
     return Buchi(aps, len(out), 0, frozenset(acc), table_edges, backend="builtin")
 
 
-def _from_cubes(aps: tuple[str, ...], tgba: _Generalized) -> Buchi:
+def _from_cubes(aps: tuple[str, ...], tgba: Generalized) -> Buchi:
     """Assemble the automaton from cube guards, without reduction (many propositions)."""
     n, edges, acc = tgba.degeneralize(True)
     merged: dict[tuple[int, int], list[tuple[frozenset[str], frozenset[str]]]] = {}

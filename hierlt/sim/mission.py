@@ -11,7 +11,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
@@ -191,35 +191,19 @@ def simulate(problem: Problem, plan: Any, routes: Any, synth: Any, *, runs: int 
     t0 = time.perf_counter()
     plan = getattr(plan, "plan", plan)
     if measurement_noise is not None:
-        bad = [k for k, v in measurement_noise.items() if k not in problem.state_names
-               or not (isinstance(v, int | float) and math.isfinite(v) and v >= 0)]
-        if bad:
-            raise InputError(f"measurement_noise: {bad[0]!r} is not a state variable with a "
-                             f"bound >= 0")
-        problem = problem.with_changes("simulation", measurement_noise=tuple(
-            (k, float(v)) for k, v in measurement_noise.items()))
+        problem = _with_noise(problem, measurement_noise)
     runs, seed, cycles, substeps, max_reorient, initial = _options(
         problem, runs, seed, cycles, batch, dense_dt, max_reorient, initial)
-    tau = problem.tau
     names, prefix_legs = _mission(plan, cycles)
     for name in dict.fromkeys(names):
-        if name not in routes.routes:
-            raise InputError(f"the plan's route {name} is not in the route set")
-        if name not in synth.routes:
-            raise InputError(f"the plan's route {name} has no synthesis result")
-    common: dict[str, Any] = dict(
-        mission=tuple(names), prefix_legs=prefix_legs, prefix=tuple(plan.prefix),
-        suffix=tuple(plan.suffix), formula=problem.spec.formula, seed=int(seed),
-        cycles=int(cycles), tau=tau, dense_dt=tau / substeps,
-        valid_set=problem.synthesis.valid_set, intersample=problem.synthesis.intersample,
-        state_names=problem.state_names, input_names=problem.input_names)
+        if name not in routes.routes or name not in synth.routes:
+            missing = "is not in the route set" if name not in routes.routes else \
+                "has no synthesis result"
+            raise InputError(f"the plan's route {name} {missing}")
+    common = _settings(problem, plan, names, prefix_legs, seed, cycles, substeps)
     failed = [name for name in dict.fromkeys(names) if not synth.routes[name].success]
     if failed:
-        msg = (f"no controller for route {', '.join(failed)} "
-               f"({synth.routes[failed[0]].status}: {synth.routes[failed[0]].message})")
-        return SimulationResult(False, "no_controller", msg, SimulationCounts(runs=0), (), (),
-                                leg_steps=tuple(len(synth.routes[x].steps) for x in names),
-                                seconds=time.perf_counter() - t0, **common)
+        return _no_controller(failed, synth, common, time.perf_counter() - t0)
     legs = _legs(names, synth)
     loop = _loop(problem, plan, synth, legs, substeps, max_reorient, prefix_legs, cycles)
     leg_steps = tuple(len(leg.steps) for leg in legs)
@@ -232,6 +216,38 @@ def simulate(problem: Problem, plan: Any, routes: Any, synth: Any, *, runs: int 
     log.info(msg)
     return SimulationResult(not violations, status, msg, counts, tuple(traces), tuple(violations),
                             leg_steps=leg_steps, seconds=time.perf_counter() - t0, **common)
+
+
+def _settings(problem: Problem, plan: Any, names: list[str], prefix_legs: int, seed: int,
+              cycles: int, substeps: int) -> dict[str, Any]:
+    """The fields of a :class:`SimulationResult` that describe the mission and its settings."""
+    return dict(
+        mission=tuple(names), prefix_legs=prefix_legs, prefix=tuple(plan.prefix),
+        suffix=tuple(plan.suffix), formula=problem.spec.formula, seed=int(seed),
+        cycles=int(cycles), tau=problem.tau, dense_dt=problem.tau / substeps,
+        valid_set=problem.synthesis.valid_set, intersample=problem.synthesis.intersample,
+        state_names=problem.state_names, input_names=problem.input_names)
+
+
+def _no_controller(failed: list[str], synth: Any, common: dict[str, Any], seconds: float
+                   ) -> SimulationResult:
+    """The result of a mission with routes that have no controller (nothing simulated)."""
+    first = synth.routes[failed[0]]
+    msg = f"no controller for route {', '.join(failed)} ({first.status}: {first.message})"
+    return SimulationResult(False, "no_controller", msg, SimulationCounts(runs=0), (), (),
+                            leg_steps=tuple(len(synth.routes[x].steps) for x in common["mission"]),
+                            seconds=seconds, **common)
+
+
+def _with_noise(problem: Problem, noise: Mapping[str, float]) -> Problem:
+    """The problem with ``simulation.measurement_noise`` set to ``noise`` (checked)."""
+    bad = [k for k, v in noise.items() if k not in problem.state_names
+           or not (isinstance(v, int | float) and math.isfinite(v) and v >= 0)]
+    if bad:
+        raise InputError(f"measurement_noise: {bad[0]!r} is not a state variable with a "
+                         f"bound >= 0")
+    return problem.with_changes("simulation", measurement_noise=tuple(
+        (k, float(v)) for k, v in noise.items()))
 
 
 def _loop(problem: Problem, plan: Any, synth: Any, legs: list[_Leg], substeps: int,
