@@ -28,6 +28,7 @@ import time
 import numpy as np
 
 from hierlt.dynamics import Dynamics
+from hierlt.dynamics.reference import rk4_flow as reference_flow
 
 __all__ = ["main", "reference_flow", "unicycle"]
 
@@ -40,19 +41,6 @@ OFFICE = {"x": "v*cos(theta) + d1", "y": "v*sin(theta) + d2", "theta": "omega + 
 
 def unicycle() -> Dynamics:
     return Dynamics.from_expressions(["x", "y", "theta"], ["v", "omega"], ["d1", "d2", "d3"], OFFICE)
-
-
-def reference_flow(dynamics: Dynamics, z, u, d, t: float, steps: int = 8) -> np.ndarray:
-    """The numpy reference (the former body of ``hierlt.reach.flow``)."""
-    h = t / steps
-    z = np.array(z, dtype=float)
-    for _ in range(steps):
-        k1 = dynamics.f(z, u, d)
-        k2 = dynamics.f(z + 0.5 * h * k1, u, d)
-        k3 = dynamics.f(z + 0.5 * h * k2, u, d)
-        k4 = dynamics.f(z + h * k3, u, d)
-        z += (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-    return z
 
 
 def points(N: int, seed: int = 0):

@@ -23,7 +23,7 @@ from .output import err, esc
 try:                                        # typer >= 0.22 ships its own copy of click
     from typer._click.exceptions import ClickException
 except ImportError:                         # pragma: no cover
-    from click.exceptions import ClickException  # type: ignore[no-redef]
+    from click.exceptions import ClickException  # type: ignore[assignment]
 
 __all__ = ["OneLineErrors", "guard", "sigterm_interrupts"]
 

@@ -13,10 +13,9 @@ a true singularity stays in every box around it.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-
 import numpy as np
 import sympy as sp
+from numpy.typing import ArrayLike
 
 from hierlt.dynamics.intervals import compile_interval_many
 from hierlt.dynamics.model import Dynamics
@@ -64,8 +63,8 @@ def _bad(fn, lo: np.ndarray, hi: np.ndarray, u_lo: np.ndarray, u_hi: np.ndarray,
     return np.asarray(bad.reshape(b, m, -1).any(axis=1))
 
 
-def check_domain(dyn: Dynamics, z_lower: Sequence[float], z_upper: Sequence[float],
-                 inputs: np.ndarray, d_lower: Sequence[float], d_upper: Sequence[float], *,
+def check_domain(dyn: Dynamics, z_lower: ArrayLike, z_upper: ArrayLike,
+                 inputs: np.ndarray, d_lower: ArrayLike, d_upper: ArrayLike, *,
                  depth: int = 30, max_boxes: int = 512) -> None:
     """Raise :class:`DomainError` if f or its Jacobian is unbounded somewhere on Z.
 
@@ -73,11 +72,11 @@ def check_domain(dyn: Dynamics, z_lower: Sequence[float], z_upper: Sequence[floa
     ----------
     dyn : Dynamics
         The vector field.
-    z_lower, z_upper : sequence of float, length n
+    z_lower, z_upper : array_like, shape (n,)
         The state space Z.
     inputs : ndarray, shape (M, p)
         The input values U_a.
-    d_lower, d_upper : sequence of float, length q
+    d_lower, d_upper : array_like, shape (q,)
         The disturbance box D.
     depth : int
         Bisections of a box where a bound is not finite before it is reported.

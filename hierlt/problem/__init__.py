@@ -20,29 +20,8 @@ Example
 (20, 12)
 """
 
-from .model import (
-    STAGE_SECTIONS,
-    Cell,
-    Problem,
-    RoutingConfig,
-    SimulationConfig,
-    Spec,
-    StateVar,
-    SynthesisConfig,
-    Workspace,
-)
+from .model import *  # noqa: F403  (the data model: its names are those of problem.model)
+from .model import __all__ as _model_names
 from .reader import load_problem, parse_problem
 
-__all__ = [
-    "Cell",
-    "StateVar",
-    "Workspace",
-    "Spec",
-    "RoutingConfig",
-    "SynthesisConfig",
-    "SimulationConfig",
-    "Problem",
-    "load_problem",
-    "parse_problem",
-    "STAGE_SECTIONS",
-]
+__all__ = [*_model_names, "load_problem", "parse_problem"]

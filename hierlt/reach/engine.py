@@ -27,7 +27,9 @@ The method, per (sub)step ``[0, h]`` and fully vectorized over the batch:
    plus a margin and the step is redone (a few times, then the step is
    halved).
 5. **Integration error**: fixed-step Dormand-Prince 5, error estimated by
-   step doubling and padded outward, see :class:`ReachConfig`.
+   step doubling and padded outward (:mod:`hierlt.reach.integrator`), see
+   :class:`ReachConfig`. :mod:`hierlt.reach.validated` replaces this step
+   (the hook :meth:`ReachSystem._solve`) by a proven enclosure.
 
 Deviation from the paper: for a *diagonal* entry ``df_i/dz_i`` Kamke's
 condition puts no sign requirement, so the own variable ``z_i`` is always used
@@ -53,6 +55,7 @@ from hierlt.dynamics.intervals import IntervalFunction, compile_interval_many
 from hierlt.dynamics.model import Dynamics
 from hierlt.errors import DomainError, InputError
 from hierlt.reach.config import ReachConfig, check_batch
+from hierlt.reach.integrator import integrate
 
 __all__ = ["ReachSystem"]
 
@@ -69,17 +72,6 @@ _VALIDITY_ROUNDS = 4  # widenings of that region before a step is halved
 _VALIDITY_MARGIN = 0.1  # relative margin of a widening
 _ROUND_REL = 64 * _EPS  # rounding of the RK arithmetic, relative to |y|
 
-# Dormand-Prince 5(4), fifth-order weights (the embedded pair is not used:
-# the error is estimated by step doubling, which also captures propagation).
-_DP_A = (
-    (),
-    (1 / 5,),
-    (3 / 40, 9 / 40),
-    (44 / 45, -56 / 15, 32 / 9),
-    (19372 / 6561, -25360 / 2187, 64448 / 6561, -212 / 729),
-    (9017 / 3168, -355 / 33, 46732 / 5247, 49 / 176, -5103 / 18656),
-)
-_DP_B = (35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84)
 
 
 class _Context:
@@ -247,7 +239,6 @@ class ReachSystem:
         N, n = lower.shape
         out = [np.empty((N, n)) for _ in range(4)]
         cfg = self.config
-        h = cfg.tau / cfg.substeps
         for start in range(0, N, cfg.chunk):
             sl = slice(start, min(N, start + cfg.chunk))
             lo = np.ascontiguousarray(lower[sl].T)
@@ -255,7 +246,7 @@ class ReachSystem:
             u = np.ascontiguousarray(inputs[sl].T)
             tlo, thi = lo.copy(), hi.copy()
             for _ in range(cfg.substeps):
-                lo, hi, blo, bhi = self._advance(lo, hi, u, h, 0)
+                lo, hi, blo, bhi = self._advance(lo, hi, u, cfg.substeps, 0)
                 np.minimum(tlo, blo, out=tlo)
                 np.maximum(thi, bhi, out=thi)
             for o, v in zip(out, (lo, hi, tlo, thi)):
@@ -293,20 +284,24 @@ class ReachSystem:
         return check_batch(lower, upper, inputs, self.n, self.p)
 
     # ---------------------------------------------------------- one (sub)step
-    def _advance(self, lo: Array, hi: Array, u: Array, h: float, depth: int):
-        """One step of length ``h`` for M boxes, rows first: arrays (n, M), u (p, M).
+    def _advance(self, lo: Array, hi: Array, u: Array, parts: int, depth: int
+                 ) -> tuple[Array, Array, Array, Array]:
+        """One step of length ``tau / parts`` for M boxes, rows first: arrays (n, M), u (p, M).
 
-        Returns ``(lower, upper, tube_lower, tube_upper)``, each (n, M).
+        Steps 1-4 of the module docstring; the integration of step 5 is the
+        hook :meth:`_solve`, and :meth:`_length` the step length the a priori
+        enclosure covers. Returns ``(lower, upper, tube_lower, tube_upper)``,
+        each (n, M).
         """
         n, M = self.n, lo.shape[1]
-        rows, rows2 = self._jac_idx, [n + j for j in self._jac_idx]
+        rows = self._jac_idx
         rlo, rhi = np.full((n, M), -np.inf), np.full((n, M), np.inf)
         tlo, thi = rlo.copy(), rhi.copy()
         done = np.zeros(M, dtype=bool)
         finite = np.all(np.isfinite(lo) & np.isfinite(hi), axis=0)
         act = _narrow(slice(None), finite)  # columns still in work: a slice or indices
         if finite.any():
-            ok, elo, ehi = self._enclose(lo[:, act], hi[:, act], u[:, act], h)
+            ok, elo, ehi = self._enclose(lo[:, act], hi[:, act], u[:, act], self._length(parts))
             act, elo, ehi = _narrow(act, ok), _cols(elo, ok), _cols(ehi, ok)
             tlo[:, act], thi[:, act] = elo, ehi
             jlo, jhi = self._region(elo, ehi)
@@ -315,17 +310,9 @@ class ReachSystem:
                 if not y0.shape[1]:
                     break
                 ctx, bad = self._context(jlo, jhi, u[:, act])
-                y, delta, hull_lo, hull_hi, conv = self._integrate(ctx, y0, h)
-                pad = delta + self.config.atol
-                pad += _ROUND_REL * np.abs(y)
-                ylo, yhi = y[:n] - pad[:n], y[n:] + pad[n:]
-                slack = np.maximum(delta[rows], delta[rows2])
-                slack += _ROUND_REL * (np.abs(hull_lo) + np.abs(hull_hi))
-                hull_lo -= slack
-                hull_hi += slack
+                ylo, yhi, hull_lo, hull_hi, conv = self._solve(ctx, y0, parts)
                 inside = np.all((hull_lo >= jlo[rows]) & (hull_hi <= jhi[rows]), axis=0)
-                fin = np.all(np.isfinite(ylo) & np.isfinite(yhi), axis=0)
-                sound = conv & fin & ~bad
+                sound = conv & ~bad & np.all(np.isfinite(ylo) & np.isfinite(yhi), axis=0)
                 good = inside & sound
                 g = _narrow(act, good)
                 rlo[:, g], rhi[:, g] = _cols(ylo, good), _cols(yhi, good)
@@ -346,13 +333,37 @@ class ReachSystem:
             hopeless = self._singular(flo, fhi, fu)
             if depth < self.config.max_splits and not hopeless.all():
                 keep, s = failed[~hopeless], ~hopeless
-                alo, ahi, blo, bhi = self._advance(flo[:, s], fhi[:, s], fu[:, s], h / 2, depth + 1)
-                clo, chi, dlo, dhi = self._advance(alo, ahi, fu[:, s], h / 2, depth + 1)
+                alo, ahi, blo, bhi = self._advance(flo[:, s], fhi[:, s], fu[:, s], 2 * parts, depth + 1)
+                clo, chi, dlo, dhi = self._advance(alo, ahi, fu[:, s], 2 * parts, depth + 1)
                 rlo[:, keep], rhi[:, keep] = clo, chi
                 tlo[:, keep], thi[:, keep] = np.minimum(blo, dlo), np.maximum(bhi, dhi)
             if depth == 0:
                 log.debug("%d of %d boxes needed a halved step or have no enclosure", failed.size, M)
         return rlo, rhi, tlo, thi
+
+    def _length(self, parts: int) -> float:
+        """The length ``tau / parts`` of a step (an upper bound of it)."""
+        return self.config.tau / parts
+
+    def _solve(self, ctx: _Context, y0: Array, parts: int
+               ) -> tuple[Array, Array, Array, Array, BoolArray]:
+        """Step 5: the duplicated system from y0 (2n, M) over a step of ``tau / parts``.
+
+        Returns ``(lower, upper, hull_lo, hull_hi, ok)``: bounds (n, M) of the
+        lower and of the upper half at the end of the step, the hull (r, M)
+        of both halves along the step in the r states the Jacobian bounds
+        depend on, and a (M,) mask of the boxes whose bounds hold. Here: the
+        step-doubling estimate (:func:`hierlt.reach.integrator.integrate`),
+        padded outward.
+        """
+        n, rows = self.n, self._jac_idx
+        y, delta, hull_lo, hull_hi, conv = integrate(self._field, ctx, y0, self._length(parts),
+                                                     self.config, rows)
+        pad = delta + self.config.atol
+        pad += _ROUND_REL * np.abs(y)
+        slack = np.maximum(delta[rows], delta[[n + j for j in rows]])
+        slack += _ROUND_REL * (np.abs(hull_lo) + np.abs(hull_hi))
+        return y[:n] - pad[:n], y[n:] + pad[n:], hull_lo - slack, hull_hi + slack, conv
 
     def _singular(self, lo: Array, hi: Array, u: Array) -> BoolArray:
         """Boxes whose Jacobian bounds are not finite already on the initial box.
@@ -530,93 +541,3 @@ class ReachSystem:
                 s = s + a * width[j]
             np.subtract(flo, s, out=out[i])
             np.add(fhi, s, out=out[n + i])
-
-    # ------------------------------------------------------------ integrator
-    def _rk(self, ctx: _Context, y0: Array, k0: Array, h: float, m: int, hull: bool):
-        """``m`` Dormand-Prince 5 steps of size ``h/m`` from y0 (2n, M), ``k0 = h(y0)``.
-
-        Returns ``(y, hull_lo, hull_hi)``: the hull (r, M) of both halves over
-        all stage points in the r states the Jacobian bounds depend on (None
-        if not asked).
-        """
-        n = self.n
-        dt = h / m
-        y = y0.copy()
-        K = [np.empty_like(y) for _ in _DP_B]
-        tmp, scr = np.empty_like(y), np.empty_like(y)
-        rows = self._jac_idx if hull else ()
-        hlo = np.empty((len(rows), y.shape[1]))
-        hhi = np.empty_like(hlo)
-        for r, j in enumerate(rows):
-            np.minimum(y[j], y[n + j], out=hlo[r])
-            np.maximum(y[j], y[n + j], out=hhi[r])
-
-        def track(x: Array) -> None:
-            for r, j in enumerate(rows):
-                np.minimum(hlo[r], np.minimum(x[j], x[n + j]), out=hlo[r])
-                np.maximum(hhi[r], np.maximum(x[j], x[n + j]), out=hhi[r])
-
-        def combine(coefs, out: Array) -> None:  # out = sum_j dt coefs_j K_j
-            np.multiply(K[0], dt * coefs[0], out=out)
-            for c, k in zip(coefs[1:], K[1:]):
-                if c:
-                    np.multiply(k, dt * c, out=scr)
-                    out += scr
-
-        for step in range(m):
-            if step:
-                self._field(y, ctx, K[0])
-            else:
-                K[0][...] = k0
-            for s in range(1, len(_DP_A)):
-                combine(_DP_A[s], tmp)
-                tmp += y
-                track(tmp)
-                self._field(tmp, ctx, K[s])
-            combine(_DP_B, tmp)
-            y += tmp
-            track(y)
-        return y, hlo, hhi
-
-    def _integrate(self, ctx: _Context, y0: Array, h: float):
-        """Step-doubling integration of the duplicated system.
-
-        Returns ``(y, delta, hull_lo, hull_hi, converged)``: the finer
-        solution (2n, M), ``|fine - coarse|`` (2n, M), the stage-point hull
-        (n, M) and a (M,) mask of boxes meeting the tolerance.
-        """
-        cfg, n = self.config, self.n
-        m = cfg.steps
-        k0 = np.empty_like(y0)
-        self._field(y0, ctx, k0)
-        coarse, _, _ = self._rk(ctx, y0, k0, h, m, hull=False)
-        out = None  # (y, delta, hull_lo, hull_hi, conv), filled when some boxes need more steps
-        idx = np.arange(0)
-        while True:
-            fine, hl, hh = self._rk(ctx, y0, k0, h, 2 * m, hull=True)
-            d = np.abs(fine - coarse, out=coarse)
-            width = np.abs(fine[n:] - fine[:n])
-            width *= cfg.rtol
-            width += cfg.atol
-            ok = np.all((d[:n] <= width) & (d[n:] <= width), axis=0)
-            last = 4 * m > cfg.max_steps
-            if out is None and (last or ok.all()):
-                return fine, d, hl, hh, ok
-            if out is None:
-                M = y0.shape[1]
-                out = (
-                    np.empty_like(y0), np.empty_like(y0), np.empty((len(hl), M)),
-                    np.empty((len(hh), M)), np.zeros(M, dtype=bool),
-                )
-                idx = np.arange(M)
-            keep = np.ones(ok.shape, dtype=bool) if last else ok
-            k = idx[keep]
-            for dst, src in zip(out[:4], (fine, d, hl, hh), strict=True):
-                dst[:, k] = src[:, keep]
-            out[4][k] = ok[keep]
-            if last or ok.all():
-                return out
-            rest = ~ok
-            idx, coarse, ctx = idx[rest], fine[:, rest], ctx.take(rest)
-            y0, k0 = y0[:, rest], k0[:, rest]
-            m *= 2

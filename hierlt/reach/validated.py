@@ -33,6 +33,8 @@ Per (sub)step ``[0, H]`` and box (vectorized over the batch, arrays (n, M)):
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -40,13 +42,7 @@ from hierlt.dynamics.intervals import _add, _Domain, _down, _mul, _up
 from hierlt.dynamics.model import Dynamics
 from hierlt.reach._series import ZERO, SeriesFunction, s_add, s_mul, s_sub, series_const
 from hierlt.reach.config import ReachConfig
-from hierlt.reach.engine import (
-    _VALIDITY_MARGIN,
-    _VALIDITY_ROUNDS,
-    ReachSystem,
-    _cols,
-    _narrow,
-)
+from hierlt.reach.engine import ReachSystem
 
 __all__ = ["ORDER", "ValidatedReachSystem"]
 
@@ -84,69 +80,27 @@ class ValidatedReachSystem(ReachSystem):
         self._series = SeriesFunction(dynamics.exprs, dynamics.symbols)
         self._dom = _Domain(strict=False)
 
-    def reach_with_tube(self, lower: Array, upper: Array, inputs: Array):
+    def reach_with_tube(self, lower: Array, upper: Array, inputs: Array
+                        ) -> tuple[Array, Array, Array, Array]:
         """:meth:`reach` and the tube (hull of the a priori enclosures) in one pass.
 
         Returns ``(lower, upper, tube_lower, tube_upper)``, each (N, n).
         """
-        lower, upper, inputs = self._check(lower, upper, inputs)
-        lo, hi, u = lower.T.copy(), upper.T.copy(), inputs.T.copy()
-        tlo, thi = lo.copy(), hi.copy()
         with np.errstate(all="ignore"):
-            for _ in range(self.config.substeps):
-                lo, hi, blo, bhi = self._advance(lo, hi, u, self.config.substeps, 0)
-                np.minimum(tlo, blo, out=tlo)
-                np.maximum(thi, bhi, out=thi)
-        return lo.T.copy(), hi.T.copy(), tlo.T.copy(), thi.T.copy()
+            return super().reach_with_tube(lower, upper, inputs)
 
     # ---------------------------------------------------------- one (sub)step
-    def _advance(self, lo: Array, hi: Array, u: Array, parts: int, depth: int):
-        """One step of exact length ``tau / parts`` for M boxes: arrays (n, M), u (p, M)."""
-        n, M = self.n, lo.shape[1]
-        rows = self._jac_idx
-        rlo, rhi = np.full((n, M), -np.inf), np.full((n, M), np.inf)
-        tlo, thi = rlo.copy(), rhi.copy()
-        done = np.zeros(M, dtype=bool)
-        finite = np.all(np.isfinite(lo) & np.isfinite(hi), axis=0)
-        act = _narrow(slice(None), finite)
-        if finite.any():
-            ok, elo, ehi = self._enclose(lo[:, act], hi[:, act], u[:, act], _time(self.config.tau, parts)[1])
-            act, elo, ehi = _narrow(act, ok), _cols(elo, ok), _cols(ehi, ok)
-            tlo[:, act], thi[:, act] = elo, ehi
-            jlo, jhi = self._region(elo, ehi)
-            y0 = np.concatenate([lo[:, act], hi[:, act]])
-            for _ in range(_VALIDITY_ROUNDS):
-                if not y0.shape[1]:
-                    break
-                ctx, bad = self._context(jlo, jhi, u[:, act])
-                ylo, yhi, hull_lo, hull_hi, proven = self._integrate_validated(ctx, y0, parts)
-                inside = np.all((hull_lo >= jlo[rows]) & (hull_hi <= jhi[rows]), axis=0)
-                sound = proven & ~bad & np.all(np.isfinite(ylo) & np.isfinite(yhi), axis=0)
-                good = inside & sound
-                g = _narrow(act, good)
-                rlo[:, g], rhi[:, g] = _cols(ylo[:n], good), _cols(yhi[n:], good)
-                done[g] = True
-                retry = ~inside & sound
-                if not retry.any():
-                    break
-                act, y0 = _narrow(act, retry), y0[:, retry]
-                hull_lo, hull_hi = hull_lo[:, retry], hull_hi[:, retry]
-                jlo, jhi = jlo[:, retry], jhi[:, retry]
-                margin = _VALIDITY_MARGIN * (hull_hi - hull_lo)
-                margin += 1e-9 * (1.0 + np.abs(hull_lo) + np.abs(hull_hi))
-                jlo[rows] = np.where(hull_lo < jlo[rows], hull_lo - margin, jlo[rows])
-                jhi[rows] = np.where(hull_hi > jhi[rows], hull_hi + margin, jhi[rows])
-        failed = np.flatnonzero(finite & ~done)
-        if failed.size:
-            flo, fhi, fu = lo[:, failed], hi[:, failed], u[:, failed]
-            hopeless = self._singular(flo, fhi, fu)
-            if depth < self.config.max_splits and not hopeless.all():
-                keep, s = failed[~hopeless], ~hopeless
-                alo, ahi, blo, bhi = self._advance(flo[:, s], fhi[:, s], fu[:, s], 2 * parts, depth + 1)
-                clo, chi, dlo, dhi = self._advance(alo, ahi, fu[:, s], 2 * parts, depth + 1)
-                rlo[:, keep], rhi[:, keep] = clo, chi
-                tlo[:, keep], thi[:, keep] = np.minimum(blo, dlo), np.maximum(bhi, dhi)
-        return rlo, rhi, tlo, thi
+    def _length(self, parts: int) -> float:
+        """An upper bound of the exact real ``tau / parts``."""
+        return _time(self.config.tau, parts)[1]
+
+    def _solve(self, ctx: Any, y0: Array, parts: int
+               ) -> tuple[Array, Array, Array, Array, NDArray[np.bool_]]:
+        """Step 5 proven: the enclosure of the duplicated solution (steps 3-5 above)."""
+        n = self.n
+        ylo, yhi, hull_lo, hull_hi, proven = self._integrate_validated(ctx, y0, parts)
+        finite = np.all(np.isfinite(ylo) & np.isfinite(yhi), axis=0)
+        return ylo[:n], yhi[n:], hull_lo, hull_hi, proven & finite
 
     # ------------------------------------------------------------ integrator
     def _integrate_validated(self, ctx, y0: Array, parts: int):
@@ -187,7 +141,7 @@ class ValidatedReachSystem(ReachSystem):
         hull_lo = np.full((len(rows), y0.shape[1]), np.inf)
         hull_hi = -hull_lo
         proven = np.ones(y0.shape[1], dtype=bool)
-        powers = [(1.0, 1.0), dt]
+        powers: list[tuple[Any, Any]] = [(1.0, 1.0), dt]
         for _ in range(ORDER):
             powers.append(_mul(powers[-1], dt))
         for _ in range(m):

@@ -92,7 +92,6 @@ class _Loop:
         cfg = problem.synthesis
         self.projection = cfg.valid_set == "projection"
         self.intersample = cfg.intersample
-        self.max_reorient = max_reorient
         self.other = np.array([i for i in range(self.n) if i not in problem.workspace.axes],
                               dtype=np.int64)
         # re-orientation: candidate inputs and fixed disturbance components
@@ -118,9 +117,9 @@ class _Loop:
         self._cols: dict[int, tuple[Any, np.ndarray, np.ndarray, np.ndarray]] = {}
         self.prefix_steps, self.loop_steps, self.cycles = prefix_steps, loop_steps, cycles
         self.planned = planned
-        if max_reorient is None:  # the proven duration, plus one integration step
-            self.max_reorient = (self.rotation.duration + self.h if self.rotation is not None
-                                 else 10 * problem.tau)
+        # by default the proven duration, plus one integration step
+        self.max_reorient: float = max_reorient if max_reorient is not None else (
+            self.rotation.duration + self.h if self.rotation is not None else 10 * problem.tau)
         if self.projection and len(self.other) and len(self.rot_inputs) == 0:
             raise InputError("synthesis.reorient.input matches no input of U_a; the "
                              "re-orientation needs one")

@@ -15,34 +15,13 @@ import sympy as sp
 
 from hierlt.dynamics import Dynamics
 from hierlt.dynamics.codegen import PARALLEL_MIN_ROWS, cache_dir, load_module, point_kernels, point_source
+from hierlt.dynamics.reference import rk4_flow as reference_flow
+from hierlt.dynamics.reference import rk4_step as reference_rk4
 from hierlt.errors import InputError
 from hierlt.problem import load_problem
 
 ROOT = Path(__file__).resolve().parents[2]
 RTOL = 1e-12
-
-
-def reference_flow(dynamics, z, u, d, t, steps=8):
-    """The numpy reference: the body of ``hierlt.reach.flow`` before the compiled kernels."""
-    h = t / steps
-    z = np.array(z, dtype=float)
-    for _ in range(steps):
-        k1 = dynamics.f(z, u, d)
-        k2 = dynamics.f(z + 0.5 * h * k1, u, d)
-        k3 = dynamics.f(z + 0.5 * h * k2, u, d)
-        k4 = dynamics.f(z + h * k3, u, d)
-        z += (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-    return z
-
-
-def reference_rk4(dynamics, z, u, d, h):
-    """The numpy reference of the closed loop: ``hierlt.simulation._Loop.rk4``."""
-    f = dynamics.f
-    k1 = f(z, u, d)
-    k2 = f(z + 0.5 * h * k1, u, d)
-    k3 = f(z + 0.5 * h * k2, u, d)
-    k4 = f(z + h * k3, u, d)
-    return z + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
 def _problem_model(path: Path) -> tuple:
