@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import re
+import shutil
 from collections.abc import Callable
 from dataclasses import dataclass
 from dataclasses import field as dc_field
@@ -122,6 +123,26 @@ def toy2d_path() -> Path:
     if not TOY2D.exists():
         pytest.skip("problems/toy2d.yaml does not exist yet")
     return TOY2D
+
+
+@pytest.fixture(scope="session")
+def toy2d_made(tmp_path_factory: pytest.TempPathFactory, toy2d_path: Path) -> Path:
+    """A toy2d output folder with every stage's artifact (sim.h5 of 2 runs), made once per
+    session: read it, do not change it (copy it with ``toy2d_folder``)."""
+    from hierlt.pipeline import Run
+    from hierlt.problem import load_problem
+
+    out = tmp_path_factory.mktemp("toy2d")
+    Run(load_problem(toy2d_path), out).simulate(runs=2)
+    return out
+
+
+@pytest.fixture()
+def toy2d_folder(toy2d_made: Path, tmp_path: Path) -> Path:
+    """A copy of ``toy2d_made`` for this test to edit."""
+    out = tmp_path / "out"
+    shutil.copytree(toy2d_made, out)
+    return out
 
 
 @pytest.fixture(name="write_problem")

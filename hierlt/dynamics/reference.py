@@ -18,18 +18,8 @@ __all__ = ["rk4_step", "rk4_flow"]
 
 def rk4_step(dynamics: Dynamics, z: np.ndarray, u: np.ndarray, d: np.ndarray, h: Any
              ) -> np.ndarray:
-    """One classical RK4 step of length ``h`` (a float, or one per row, shape (N, 1)).
-
-    Parameters
-    ----------
-    z : ndarray, shape (N, n)
-    u : ndarray, shape (N, p)
-    d : ndarray, shape (N, q)
-
-    Returns
-    -------
-    ndarray, shape (N, n)
-    """
+    """One classical RK4 step of length ``h`` (a float, or one per row, shape (N, 1)) from the
+    points ``z`` (N, n) under the inputs ``u`` (N, p) and disturbances ``d`` (N, q)."""
     f = dynamics.f
     k1 = f(z, u, d)
     k2 = f(z + 0.5 * h * k1, u, d)

@@ -231,34 +231,22 @@ class _Builder:
         t, f = self.true, self.false
         if a is b:
             return a
-        if op == "U":
-            if b is t or b is f or a is f:
+        if op in ("U", "R"):  # dual: U with (f, t, F) is R with (t, f, G)
+            stop, go, eventual = (f, t, "F") if op == "U" else (t, f, "G")
+            if b is t or b is f or a is stop:
                 return b
-            if a is t:
-                return self.unary("F", b)
-            if b.op == "F":
-                return b  # a U F b = F b
-        elif op == "R":
-            if b is t or b is f or a is t:
+            if a is go:
+                return self.unary(eventual, b)
+            if b.op == eventual:
+                return b  # a U F b = F b;  a R G b = G b
+        elif op in ("W", "M"):  # dual: W with (t, f, G) is M with (f, t, F)
+            top, bottom, eventual = (t, f, "G") if op == "W" else (f, t, "F")
+            if b is top or a is top:
+                return top
+            if a is bottom:
                 return b
-            if a is f:
-                return self.unary("G", b)
-            if b.op == "G":
-                return b  # a R G b = G b
-        elif op == "W":
-            if b is t or a is t:
-                return t
-            if a is f:
-                return b
-            if b is f:
-                return self.unary("G", a)
-        elif op == "M":
-            if b is f or a is f:
-                return f
-            if a is t:
-                return b
-            if b is t:
-                return self.unary("F", a)
+            if b is bottom:
+                return self.unary(eventual, a)
         return self._mk(op, (a, b))
 
     # -- conversion from the public AST --------------------------------------

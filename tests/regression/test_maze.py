@@ -13,11 +13,12 @@ import math
 from fractions import Fraction
 from pathlib import Path
 
+import helpers
 import numpy as np
 import pytest
 
 import hierlt
-from hierlt.pipeline import plan, revision_routes, route
+from hierlt.pipeline import revision_routes
 
 PROBLEMS = Path(__file__).resolve().parents[2] / "problems"
 CELLS = {"maze_0.2": 50, "maze_0.1": 100}
@@ -31,22 +32,12 @@ PEER_WALLS = [[1, 1.2, 0, 9], [2.2, 2.4, 0, 5], [2.2, 2.4, 6, 10], [3.4, 3.6, 0,
 PEER_START = (0.6, 0.6)
 PEER_TARGET = ((9, 9.51), (0, 0.51))
 
-_cache: dict[str, object] = {}
-
-
 def _load(name: str):
-    if name not in _cache:
-        _cache[name] = hierlt.load_problem(PROBLEMS / f"{name}.yaml")
-    return _cache[name]
+    return helpers.cached_problem(PROBLEMS / f"{name}.yaml")
 
 
 def _routes(name: str):
-    key = f"{name}:routes"
-    if key not in _cache:
-        p = _load(name)
-        lasso = plan(p)
-        _cache[key] = (lasso, route(p, lasso))
-    return _cache[key]
+    return helpers.cached_routes(PROBLEMS / f"{name}.yaml")
 
 
 def wall_cells(n: int) -> set[tuple[int, int]]:

@@ -10,12 +10,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import helpers
 import numpy as np
 import pytest
 
 import hierlt
 from hierlt.ltl import holds, parse
-from hierlt.pipeline import plan, route
 from hierlt.planning import observed_word
 from hierlt.synth import synthesize_routes
 
@@ -23,22 +23,7 @@ PROBLEMS = Path(__file__).resolve().parents[2] / "problems"
 FILES = sorted(PROBLEMS.glob("*.yaml"))
 TEMPORAL = {"X", "F", "G", "U", "R", "W", "M"}
 
-_cache: dict[str, object] = {}
-
-
-def _load(path: Path):
-    if path.name not in _cache:
-        _cache[path.name] = hierlt.load_problem(path)
-    return _cache[path.name]
-
-
-def _routes(path: Path):
-    key = f"{path.name}:routes"
-    if key not in _cache:
-        p = _load(path)
-        lasso = plan(p)
-        _cache[key] = (lasso, route(p, lasso))
-    return _cache[key]
+_load, _routes = helpers.cached_problem, helpers.cached_routes
 
 
 def test_the_problem_files_are_there():

@@ -16,34 +16,13 @@ import sys
 import time
 from pathlib import Path
 
+import helpers
 import numpy as np
 import pytest
 
-SLOW = """\
-name: slow
-state:
-  x: {range: [0, 4]}
-  z: {range: [0, 1]}
-input:
-  u: [-1.3, -1.2, -1.1, -1.0, -0.9, -0.8, -0.7, 0.7, 0.8, 0.9, 1.0, 1.1, 1.2, 1.3]
-disturbance:
-  d: [-0.2, 0.2]
-dynamics:
-  x: u + d
-  z: 0
-tau: 1.0
-workspace:
-  dims: [x]
-  cells: [4]
-  regions: {p1: [0], p2: [3]}
-spec:
-  formula: "G F p1 & G F p2"
-  start: p1
-synthesis:
-  valid_set: full
-  routes_per_pair: 1
-  initial_split: {z: SPLIT}
-"""
+SLOW = helpers.corridor_text(4, name="slow", state="  z: {range: [0, 1]}\n", dynamics="  z: 0\n",
+                              synthesis=("valid_set: full", "routes_per_pair: 1",
+                                         "initial_split: {z: SPLIT}"))
 
 HOPELESS = """\
 name: hopeless
@@ -74,29 +53,6 @@ synthesis:
   routes_per_pair: 1
 """
 
-#: 1D corridor whose steps need 2 refinements each (quarters of a cell).
-CORRIDOR = """\
-name: corridor
-state:
-  x: {range: [0, CELLS]}
-input:
-  u: [-1.3, -1.2, -1.1, -1.0, -0.9, -0.8, -0.7, 0.7, 0.8, 0.9, 1.0, 1.1, 1.2, 1.3]
-disturbance:
-  d: [-0.2, 0.2]
-dynamics:
-  x: u + d
-tau: 1.0
-workspace:
-  dims: [x]
-  cells: [CELLS]
-  regions: {p1: [0], p2: [LAST]}
-spec:
-  formula: "G F p1 & G F p2"
-  start: p1
-synthesis:
-  valid_set: full
-  routes_per_pair: 1
-"""
 
 CLI = [sys.executable, "-c", "from hierltl_cli.main import main; main()"]
 
@@ -105,14 +61,6 @@ def _problem(tmp_path: Path, text: str, name: str = "problem.yaml") -> Path:
     path = tmp_path / name
     path.write_text(text)
     return path
-
-
-def _plan_and_routes(path: Path):
-    from hierlt.pipeline import plan, route
-    from hierlt.problem import load_problem
-
-    problem = load_problem(path)
-    return problem, route(problem, plan(problem))
 
 
 @pytest.mark.timeout(120)
@@ -126,7 +74,7 @@ def test_time_limit_holds_inside_an_iteration(tmp_path: Path, jobs: int) -> None
     import hierlt
     from hierlt.synth.parallel import GRACE
 
-    problem, routes = _plan_and_routes(_problem(tmp_path, SLOW.replace("SPLIT", "200000")))
+    problem, routes = helpers.plan_and_routes(_problem(tmp_path, SLOW.replace("SPLIT", "200000")))
     assert len(routes.routes) == 2
     t0 = time.monotonic()
     res = hierlt.synthesize(problem, routes, jobs=jobs, time_limit=2.0)
@@ -175,7 +123,7 @@ def test_max_memory_from_the_library_is_checked_before_a_split(tmp_path: Path) -
     from hierlt.synth import Layer3, refine_route
     from hierlt.synth.refine import pending_bytes, rss_bytes, symbol_bytes
 
-    problem, routes = _plan_and_routes(_problem(tmp_path, HOPELESS))
+    problem, routes = helpers.plan_and_routes(_problem(tmp_path, HOPELESS))
     l3 = Layer3(problem)
     route = next(iter(routes.routes.values()))
     extra = 20 * 2**20
@@ -188,7 +136,7 @@ def test_max_memory_from_the_library_is_checked_before_a_split(tmp_path: Path) -
 def _corridor(tmp_path: Path, cells: int):
     from hierlt.problem import load_problem
 
-    text = CORRIDOR.replace("CELLS", str(cells)).replace("LAST", str(cells - 1))
+    text = helpers.corridor_text(cells, synthesis=("valid_set: full", "routes_per_pair: 1"))
     return load_problem(_problem(tmp_path, text))
 
 

@@ -1,6 +1,6 @@
 """`verify` checks synth.h5 against the problem and route.h5, not only against itself.
 
-A real toy2d output folder is made once per module; each test copies it, edits
+A real toy2d output folder is made once per session (``toy2d_made``); each test copies it, edits
 synth.h5 with h5py, and (unless it tests the hash) stamps the edited file with
 its new content hash, as a careless tool or an attacker would, so that only the
 check under test can catch the edit. Each edit must end `hierltl verify` with
@@ -9,7 +9,6 @@ exit 1 (verification failed) or 2 (malformed), one line naming the HDF5 key.
 
 from __future__ import annotations
 
-import shutil
 from collections.abc import Callable
 from pathlib import Path
 
@@ -27,20 +26,6 @@ pytestmark = pytest.mark.timeout(120)
 
 ROUTE = "p1->p2"
 STEP = f"routes/{ROUTE}/steps/0000"
-
-
-@pytest.fixture(scope="module")
-def made(tmp_path_factory: pytest.TempPathFactory, toy2d_path: Path) -> Path:
-    out = tmp_path_factory.mktemp("toy2d")
-    Run(load_problem(toy2d_path), out).simulate(runs=2)
-    return out
-
-
-@pytest.fixture()
-def folder(made: Path, tmp_path: Path) -> Path:
-    out = tmp_path / "out"
-    shutil.copytree(made, out)
-    return out
 
 
 def _edit(path: Path, change: Callable[[h5py.File], None], stamp: bool = True) -> None:
@@ -94,8 +79,8 @@ def one_line_error(result, code: int, *says: str) -> str:
     return lines[0]
 
 
-def test_the_intact_folder_verifies(folder: Path, toy2d_path: Path) -> None:
-    result = verify_cli(toy2d_path, folder)
+def test_the_intact_folder_verifies(toy2d_folder: Path, toy2d_path: Path) -> None:
+    result = verify_cli(toy2d_path, toy2d_folder)
     assert result.exit_code == 0, result.stderr
 
 
@@ -130,28 +115,28 @@ CASES = {
 
 
 @pytest.mark.parametrize("case", list(CASES), ids=list(CASES))
-def test_tampered_synth_fails_verify(folder: Path, toy2d_path: Path, case: str) -> None:
+def test_tampered_synth_fails_verify(toy2d_folder: Path, toy2d_path: Path, case: str) -> None:
     change, code, *says = CASES[case]
-    _edit(folder / "synth.h5", change)
-    line = one_line_error(verify_cli(toy2d_path, folder), code, *says)
+    _edit(toy2d_folder / "synth.h5", change)
+    line = one_line_error(verify_cli(toy2d_path, toy2d_folder), code, *says)
     assert "synth.h5" in line
 
 
-def test_an_edit_without_a_new_hash_fails_verify(folder: Path, toy2d_path: Path) -> None:
-    _edit(folder / "synth.h5", lambda f: f[f"routes/{ROUTE}"].attrs.__setitem__("message", "x"),
+def test_an_edit_without_a_new_hash_fails_verify(toy2d_folder: Path, toy2d_path: Path) -> None:
+    _edit(toy2d_folder / "synth.h5", lambda f: f[f"routes/{ROUTE}"].attrs.__setitem__("message", "x"),
           stamp=False)
-    one_line_error(verify_cli(toy2d_path, folder), 1, "does not match its content-sha256")
+    one_line_error(verify_cli(toy2d_path, toy2d_folder), 1, "does not match its content-sha256")
 
 
-def test_simulate_refuses_a_malformed_synth(folder: Path, toy2d_path: Path) -> None:
+def test_simulate_refuses_a_malformed_synth(toy2d_folder: Path, toy2d_path: Path) -> None:
     """A control index of 9999: simulate ends with exit 2 naming the key, not an IndexError."""
-    _edit(folder / "synth.h5", _set_control(9999))
-    result = CliRunner().invoke(app, ["simulate", str(toy2d_path), "-o", str(folder), "-q",
+    _edit(toy2d_folder / "synth.h5", _set_control(9999))
+    result = CliRunner().invoke(app, ["simulate", str(toy2d_path), "-o", str(toy2d_folder), "-q",
                                       "--runs", "1"])
     one_line_error(result, 2, f"synth.h5:/{STEP}/control: value 9999 above")
 
 
-def test_verify_builds_the_dynamics_once(folder: Path, toy2d_path: Path, monkeypatch) -> None:
+def test_verify_builds_the_dynamics_once(toy2d_folder: Path, toy2d_path: Path, monkeypatch) -> None:
     from hierlt.dynamics import Dynamics
     from hierlt.problem.model import build_dynamics
 
@@ -160,15 +145,15 @@ def test_verify_builds_the_dynamics_once(folder: Path, toy2d_path: Path, monkeyp
     monkeypatch.setattr(Dynamics, "from_expressions",
                         classmethod(lambda cls, *a, **k: calls.append(1) or real(cls, *a, **k)))
     build_dynamics.cache_clear()
-    certs = Run(load_problem(toy2d_path), folder).verify()
+    certs = Run(load_problem(toy2d_path), toy2d_folder).verify()
     assert len(certs) >= 2 and all(c.ok for c in certs.values())
     assert len(calls) == 1
 
 
-def test_verify_refuses_a_file_of_other_problem_settings(folder: Path, toy2d_path: Path) -> None:
+def test_verify_refuses_a_file_of_other_problem_settings(toy2d_folder: Path, toy2d_path: Path) -> None:
     from hierlt.errors import InputError
 
     problem = load_problem(toy2d_path).with_changes("synthesis", max_iterations=7)
     with pytest.raises(InputError, match="made for other problem settings") as info:
-        Run(problem, folder).verify()
+        Run(problem, toy2d_folder).verify()
     assert info.value.exit_code == 2

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import helpers
 import numpy as np
 import pytest
 
@@ -19,17 +20,7 @@ from hierlt.problem import parse_problem
 from hierlt.synth import StepController, certify
 from hierlt.synth.certificate import _overlap
 
-LINE = """
-name: line
-state: {x: {range: [0, 4]}}
-input: {u: [0.5, 1.0, 1.5]}
-disturbance: {d: [-0.05, 0.05]}
-dynamics: {x: u + d}
-tau: 1
-workspace: {dims: [x], cells: [4], regions: {a: [0], b: [3]}}
-spec: {formula: "F b", start: a}
-synthesis: {valid_set: full}
-"""
+LINE = helpers.line_text()
 
 #: The same line with a second, periodic, non-workspace dimension y in [0, 1], which stays put during a
 #: step (w = 0) and is turned by w = +-1, which does not move x (no drift under the d = 0 opt-in).

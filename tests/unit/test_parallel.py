@@ -8,44 +8,21 @@ import subprocess
 import sys
 from pathlib import Path
 
+import helpers
 import numpy as np
 import pytest
 
 from hierlt.synth.parallel import _worth_trying
 from hierlt.synth.refine import RouteResult
 
-CORRIDOR = """\
-name: corridor
-state:
-  x: {range: [0, 5]}
-input:
-  u: [-1.3, -1.2, -1.1, -1.0, -0.9, -0.8, -0.7, 0.7, 0.8, 0.9, 1.0, 1.1, 1.2, 1.3]
-disturbance:
-  d: [-0.2, 0.2]
-dynamics:
-  x: u + d
-tau: 1.0
-workspace:
-  dims: [x]
-  cells: [5]
-  regions: {p1: [0], p2: [4]}
-spec:
-  formula: "G F p1 & G F p2"
-  start: p1
-synthesis:
-  valid_set: full
-"""
+CORRIDOR = helpers.corridor_text(5)
 
 
 @pytest.fixture
 def corridor(tmp_path: Path):
-    from hierlt.pipeline import plan, route
-    from hierlt.problem import load_problem
-
     path = tmp_path / "corridor.yaml"
     path.write_text(CORRIDOR)
-    problem = load_problem(path)
-    return path, problem, route(problem, plan(problem))
+    return (path, *helpers.plan_and_routes(path))
 
 
 def _failed(status: str, cells: int) -> RouteResult:

@@ -1,13 +1,13 @@
 """How `Run` reads its artifacts: metadata for staleness, each file at most once, its hash
 checked on use; newer files kept; a resumed synthesis equal to a clean one.
 
-A toy2d output folder is made once per module and copied per test.
+A toy2d output folder is made once per session (``toy2d_made``) and copied per test
+(``toy2d_folder``).
 """
 
 from __future__ import annotations
 
 import collections
-import shutil
 from pathlib import Path
 
 import h5py
@@ -22,20 +22,6 @@ from hierlt.problem import load_problem
 from hierltl_cli.main import app
 
 pytestmark = pytest.mark.timeout(180)
-
-
-@pytest.fixture(scope="module")
-def made(tmp_path_factory: pytest.TempPathFactory, toy2d_path: Path) -> Path:
-    out = tmp_path_factory.mktemp("toy2d")
-    Run(load_problem(toy2d_path), out).simulate(runs=2)
-    return out
-
-
-@pytest.fixture()
-def folder(made: Path, tmp_path: Path) -> Path:
-    out = tmp_path / "out"
-    shutil.copytree(made, out)
-    return out
 
 
 @pytest.fixture()
@@ -58,27 +44,27 @@ def reads(monkeypatch) -> collections.Counter:
     return counts
 
 
-def test_simulate_reads_each_artifact_once(folder: Path, toy2d_path: Path, reads) -> None:
+def test_simulate_reads_each_artifact_once(toy2d_folder: Path, toy2d_path: Path, reads) -> None:
     messages: list[str] = []
-    Run(load_problem(toy2d_path), folder, notify=messages.append).simulate(runs=2)
+    Run(load_problem(toy2d_path), toy2d_folder, notify=messages.append).simulate(runs=2)
     assert dict(reads) == {"plan.h5": 1, "route.h5": 1, "synth.h5": 1, "sim.h5": 1}, messages
     assert all(m.startswith("using ") for m in messages), messages
 
 
-def test_verify_reads_each_artifact_once(folder: Path, toy2d_path: Path, reads) -> None:
-    Run(load_problem(toy2d_path), folder).verify()
+def test_verify_reads_each_artifact_once(toy2d_folder: Path, toy2d_path: Path, reads) -> None:
+    Run(load_problem(toy2d_path), toy2d_folder).verify()
     assert dict(reads) == {"plan.h5": 1, "route.h5": 1, "synth.h5": 1}
 
 
-def test_staleness_reads_metadata_only(folder: Path, toy2d_path: Path, reads) -> None:
-    run = Run(load_problem(toy2d_path), folder)
+def test_staleness_reads_metadata_only(toy2d_folder: Path, toy2d_path: Path, reads) -> None:
+    run = Run(load_problem(toy2d_path), toy2d_folder)
     assert [run.status(s) for s in ("plan", "route", "synth")] == ["fresh"] * 3
     assert run.status("sim").startswith("stale")      # made with runs=2
     assert not reads
 
 
-def test_a_run_reuses_what_it_loaded(folder: Path, toy2d_path: Path, reads) -> None:
-    run = Run(load_problem(toy2d_path), folder)
+def test_a_run_reuses_what_it_loaded(toy2d_folder: Path, toy2d_path: Path, reads) -> None:
+    run = Run(load_problem(toy2d_path), toy2d_folder)
     run.synthesize()
     run.synthesize()
     run.route()
@@ -90,21 +76,21 @@ def _edit_cost(path: Path) -> None:
         f["routes/p1->p2"].attrs["cost"] = 99.0
 
 
-def test_an_edited_route_file_is_not_used(folder: Path, toy2d_path: Path) -> None:
+def test_an_edited_route_file_is_not_used(toy2d_folder: Path, toy2d_path: Path) -> None:
     """route.h5 edited with h5py: its content hash no longer matches, so synthesize does not
     say "using route.h5" (nor "using synth.h5"): exit 2, or a rerun with force."""
-    _edit_cost(folder / "route.h5")
+    _edit_cost(toy2d_folder / "route.h5")
     messages: list[str] = []
     with pytest.raises(ArtifactError, match="route.h5: its content does not match") as info:
-        Run(load_problem(toy2d_path), folder, notify=messages.append).synthesize()
+        Run(load_problem(toy2d_path), toy2d_folder, notify=messages.append).synthesize()
     assert info.value.exit_code == 2
     assert not any(m.startswith("using") and "route.h5" in m for m in messages)
     messages.clear()
-    run = Run(load_problem(toy2d_path), folder, force=True, notify=messages.append)
+    run = Run(load_problem(toy2d_path), toy2d_folder, force=True, notify=messages.append)
     run.route(force=False)
     assert "route.h5 is stale: its content does not match its content-sha256; rerunning route" \
         in messages
-    artifacts.verify_content(folder / "route.h5")
+    artifacts.verify_content(toy2d_folder / "route.h5")
 
 
 def _make_newer(path: Path) -> None:
@@ -112,27 +98,27 @@ def _make_newer(path: Path) -> None:
         f.attrs["encoding-version"] = "9.0"
 
 
-def test_simulate_keeps_a_synth_file_of_a_newer_hierlt(folder: Path, toy2d_path: Path) -> None:
-    _make_newer(folder / "synth.h5")
-    args = ["simulate", str(toy2d_path), "-o", str(folder), "-q", "--runs", "1"]
+def test_simulate_keeps_a_synth_file_of_a_newer_hierlt(toy2d_folder: Path, toy2d_path: Path) -> None:
+    _make_newer(toy2d_folder / "synth.h5")
+    args = ["simulate", str(toy2d_path), "-o", str(toy2d_folder), "-q", "--runs", "1"]
     result = CliRunner().invoke(app, args)
     assert result.exit_code == 2, (result.stdout, result.stderr)
     assert "synth.h5: written by a newer hierlt; refusing to overwrite it" in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1
-    assert artifacts.is_newer(folder / "synth.h5")
+    assert artifacts.is_newer(toy2d_folder / "synth.h5")
     result = CliRunner().invoke(app, [*args, "--force"])
     assert result.exit_code == 0, result.stderr
-    assert not artifacts.is_newer(folder / "synth.h5")
+    assert not artifacts.is_newer(toy2d_folder / "synth.h5")
 
 
 class _Stop(Exception):
     pass
 
 
-def test_a_resumed_synthesis_has_the_content_hash_of_a_clean_one(made: Path, tmp_path: Path,
+def test_a_resumed_synthesis_has_the_content_hash_of_a_clean_one(toy2d_made: Path, tmp_path: Path,
                                                                    toy2d_path: Path) -> None:
     problem = load_problem(toy2d_path)
-    clean = artifacts.read_head(made / "synth.h5").content_sha256
+    clean = artifacts.read_head(toy2d_made / "synth.h5").content_sha256
     out = tmp_path / "resumed"
     calls = collections.Counter()
 
@@ -154,12 +140,12 @@ def test_a_resumed_synthesis_has_the_content_hash_of_a_clean_one(made: Path, tmp
     assert artifacts.verify_content(out / "synth.h5") == clean
 
 
-def test_load_decodes_the_groups_by_their_type(made: Path) -> None:
+def test_load_decodes_the_groups_by_their_type(toy2d_made: Path) -> None:
     """The registered codecs (hierlt.artifacts.kinds) turn synth.h5 into its result, each
     route group into its result and certificate, and each step group into its controller."""
     from hierlt.synth import RouteResult, StepController, SynthesisResult
 
-    res = artifacts.load(made / "synth.h5", "synth")
+    res = artifacts.load(toy2d_made / "synth.h5", "synth")
     assert isinstance(res, SynthesisResult) and res.routes.keys() == res.certificates.keys()
     assert all(c.ok for c in res.certificates.values())
     for r in res.routes.values():
@@ -168,10 +154,10 @@ def test_load_decodes_the_groups_by_their_type(made: Path) -> None:
 
 
 @pytest.mark.parametrize("stage", ["route", "synth", "sim"])
-def test_a_decoded_artifact_encodes_to_its_content_hash(made: Path, toy2d_path: Path,
+def test_a_decoded_artifact_encodes_to_its_content_hash(toy2d_made: Path, toy2d_path: Path,
                                                        stage: str) -> None:
     """Decoding then encoding a file gives the same content (plan.h5 keeps S_Pi, which its
     decoded result does not)."""
-    art = artifacts.read(made / f"{stage}.h5", stage)
+    art = artifacts.read(toy2d_made / f"{stage}.h5", stage)
     tree = artifacts.encode(f"hierlt.{stage}", (artifacts.decode(art), load_problem(toy2d_path)))
     assert artifacts.content_hash(tree) == art.content_sha256

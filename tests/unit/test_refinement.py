@@ -4,23 +4,14 @@ from __future__ import annotations
 
 import itertools
 
+import helpers
 import numpy as np
 import pytest
 
 from hierlt.problem import parse_problem
 from hierlt.synth import Coverage, Layer3, StepPartition, certify, refine_route
 
-LINE = """
-name: line
-state: {x: {range: [0, 4]}}
-input: {u: [0.5, 1.0, 1.5]}
-disturbance: {d: [-0.05, 0.05]}
-dynamics: {x: u + d}
-tau: 1
-workspace: {dims: [x], cells: [4], regions: {a: [0], b: [3]}}
-spec: {formula: "F b", start: a}
-synthesis: {valid_set: full, max_iterations: 20}
-"""
+LINE = helpers.line_text("{valid_set: full, max_iterations: 20}")
 
 
 @pytest.fixture(scope="module")

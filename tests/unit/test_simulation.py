@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
+import helpers
 import numpy as np
 import pytest
 
@@ -198,31 +199,9 @@ def test_segment_clipping_an_obstacle_corner_is_found():
     assert below.tolist() == along.tolist() == through_corner.tolist() == [False]
 
 
-CORNER = """
-name: corner
-state:
-  x: {range: [0, 2]}
-  y: {range: [0, 2]}
-input:
-  u1: [0, 1]
-  u2: [-1, 0]
-dynamics:
-  x: u1
-  y: u2
-tau: 1
-workspace:
-  dims: [x, y]
-  cells: [2, 2]
-  map: |
-    1#
-    .2
-spec:
-  formula: "F G p2"
-  start: p1
-synthesis:
-  valid_set: full
-  intersample: INTERSAMPLE
-"""
+CORNER = helpers.map_text("corner", size=(2, 2), inputs=("[0, 1]", "[-1, 0]"), grid="1# .2",
+                          formula="F G p2",
+                          synthesis=("valid_set: full", "intersample: INTERSAMPLE"))
 
 
 def _corner(intersample: bool):
@@ -289,29 +268,8 @@ def test_formula_check_rejects_p3_before_p4():
         word_violation("!p3 U p4", good[:-1], 3, 2, 2)
 
 
-LINE = """
-name: line
-state:
-  x: {range: [0, 5]}
-  y: {range: [0, 1]}
-input:
-  u1: [0, 1]
-  u2: [0]
-dynamics:
-  x: u1
-  y: u2
-tau: 1
-workspace:
-  dims: [x, y]
-  cells: [5, 1]
-  map: |
-    1.3.4
-spec:
-  formula: "(!p3 U p4) & F G p4"
-  start: p1
-synthesis:
-  valid_set: full
-"""
+LINE = helpers.map_text("line", size=(5, 1), inputs=("[0, 1]", "[0]"), grid="1.3.4",
+                        formula="(!p3 U p4) & F G p4")
 
 
 def test_simulation_rejects_a_run_through_p3_before_p4():
