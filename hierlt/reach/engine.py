@@ -46,6 +46,7 @@ itself has no finite interval bound (``log`` of a box reaching 0) raises
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -57,7 +58,7 @@ from hierlt.errors import DomainError, InputError
 from hierlt.reach.config import ReachConfig, check_batch
 from hierlt.reach.integrator import integrate
 
-__all__ = ["ReachSystem"]
+__all__ = ["ReachSystem", "mixed_arguments"]
 
 log = logging.getLogger(__name__)
 
@@ -124,6 +125,24 @@ def _narrow(act: slice | NDArray[np.intp], mask: BoolArray) -> slice | NDArray[n
 
 def _cols(x: Array, mask: BoolArray) -> Array:
     return x if mask.all() else x[:, mask]
+
+
+def mixed_arguments(zmix: list, lo: list, hi: list, select: Callable[[Any, Any, Any], Any]
+                    ) -> tuple[list, list]:
+    """The state arguments of ``f_i`` in the lower and in the upper half of ``h``.
+
+    ``lo``, ``hi``: the n rows of ``z`` and ``z*``; ``zmix``: row i of
+    :attr:`_Context.zmix`, the off-diagonal entries that take the other half's
+    variable (mode 1) or take it per box (mode 2, ``select(own, a, b)`` is
+    ``a`` where own, else ``b``).
+    """
+    alo, ahi = list(lo), list(hi)
+    for j, mode, own in zmix:
+        if mode == 1:
+            alo[j], ahi[j] = hi[j], lo[j]
+        elif mode == 2:
+            alo[j], ahi[j] = select(own, lo[j], hi[j]), select(own, hi[j], lo[j])
+    return alo, ahi
 
 
 def _bcast(x, m: int) -> Array:
@@ -525,13 +544,7 @@ class ReachSystem:
         rows_lo, rows_hi = list(y[:n]), list(y[n:])
         width: dict[int, Array] = {}
         for i in range(n):
-            alo, ahi = list(rows_lo), list(rows_hi)
-            for j, mode, own in ctx.zmix[i]:
-                if mode == 1:
-                    alo[j], ahi[j] = rows_hi[j], rows_lo[j]
-                elif mode == 2:
-                    alo[j] = np.where(own, rows_lo[j], rows_hi[j])
-                    ahi[j] = np.where(own, rows_hi[j], rows_lo[j])
+            alo, ahi = mixed_arguments(ctx.zmix[i], rows_lo, rows_hi, np.where)
             flo = self._fun[i](*alo, *ctx.u, *ctx.dlo[i])
             fhi = self._fun[i](*ahi, *ctx.u, *ctx.dhi[i])
             s = ctx.c[i]  # alpha^d (d_hi - d_lo) + sum_j alpha_ij (z*_j - z_j)

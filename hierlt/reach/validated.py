@@ -42,7 +42,7 @@ from hierlt.dynamics.intervals import _add, _Domain, _down, _mul, _up
 from hierlt.dynamics.model import Dynamics
 from hierlt.reach._series import ZERO, SeriesFunction, s_add, s_mul, s_sub, series_const
 from hierlt.reach.config import ReachConfig
-from hierlt.reach.engine import ReachSystem
+from hierlt.reach.engine import ReachSystem, mixed_arguments
 
 __all__ = ["ORDER", "ValidatedReachSystem"]
 
@@ -233,13 +233,7 @@ class ValidatedReachSystem(ReachSystem):
         us = [series_const((x, x), L) for x in ctx.u]
         out_lo, out_hi = [], []
         for i in range(n):
-            alo, ahi = list(lo_rows), list(hi_rows)
-            for j, mode, own in ctx.zmix[i]:
-                if mode == 1:
-                    alo[j], ahi[j] = hi_rows[j], lo_rows[j]
-                elif mode == 2:
-                    alo[j] = _select(own, lo_rows[j], hi_rows[j])
-                    ahi[j] = _select(own, hi_rows[j], lo_rows[j])
+            alo, ahi = mixed_arguments(ctx.zmix[i], lo_rows, hi_rows, _select)
             dl = [series_const((x, x), L) for x in ctx.dlo[i]]
             dh = [series_const((x, x), L) for x in ctx.dhi[i]]
             flo = self._series.eval(i, [*alo, *us, *dl], L, self._dom)
