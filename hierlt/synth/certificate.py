@@ -216,6 +216,32 @@ def _malformed(problem: Problem, k: int, step: StepController, cell: Any,
     return None
 
 
+class _Target:
+    """Where the reach boxes of step ``k`` must land: the cell of the step it leads to,
+    meeting only valid places there, or the goal's cells."""
+
+    def __init__(self, problem: Problem, plan: RouteSteps, steps: Sequence[StepController],
+                 goal: Goal, dims: list[int], k: int) -> None:
+        j = int(plan.target[k])
+        self.goal, self.bounded = goal, ~problem.periodic
+        self.box: tuple[np.ndarray, np.ndarray] | None = None
+        self.cov: _FloatCoverage | None = None
+        if j >= 0:
+            self.box = step_box(problem, plan.cells[j])
+            self.cov = _FloatCoverage(steps[j], dims, problem.periodic, self.box)
+
+    def accepts(self, lo: np.ndarray, hi: np.ndarray, pad: Any = 0.0, cover: Any = 0.0
+                ) -> np.ndarray:
+        """Boxes (K, n) that, grown by ``pad`` ((n,) or (K, n)), lie in the target, and grown
+        by ``pad + cover`` meet only valid places there; shape (K,)."""
+        if self.box is None or self.cov is None:
+            return self.goal.contains(lo, hi, pad)
+        lo, hi, b = lo - pad, hi + pad, self.bounded
+        ok = (lo[:, b] >= self.box[0][b]).all(axis=1) & (hi[:, b] <= self.box[1][b]).all(axis=1)
+        ok[ok] = self.cov.covers((lo - cover)[ok], (hi + cover)[ok])
+        return ok
+
+
 def certify(problem: Problem, route: np.ndarray, steps: Sequence[StepController],
             *, reach: Any = None) -> Certificate:
     """Check a route's controller with fresh reach computations.
@@ -254,10 +280,7 @@ def certify(problem: Problem, route: np.ndarray, steps: Sequence[StepController]
             return Certificate(False, 0, 1, bad_step[0], (k, bad_step[1]))
     reach = reach if reach is not None else make_reach(problem)
     cfg = problem.synthesis
-    periodic = problem.periodic
-    bounded = ~periodic
-    dims = list(problem.workspace.axes) if cfg.valid_set == "projection" else \
-        list(range(len(problem.state)))
+    dims = _coverage_dims(problem)
     uncovered = _uncovered(problem, plan, steps, dims)
     if uncovered is not None:
         return Certificate(False, 0, 1, f"the valid set does not cover the {uncovered[1]}",
@@ -266,25 +289,15 @@ def certify(problem: Problem, route: np.ndarray, steps: Sequence[StepController]
     checked, reached = 0, []
     for k, step in enumerate(steps):
         valid = np.flatnonzero(step.valid)
-        ctrl = step.control[valid]
+        lo, hi, u = step.lower[valid], step.upper[valid], inputs[step.control[valid]]
         if cfg.intersample:
-            rlo, rhi, tlo, thi = reach.reach_with_tube(step.lower[valid], step.upper[valid],
-                                                       inputs[ctrl])
+            rlo, rhi, tlo, thi = reach.reach_with_tube(lo, hi, u)
         else:
-            rlo, rhi = reach.reach(step.lower[valid], step.upper[valid], inputs[ctrl])
+            rlo, rhi = reach.reach(lo, hi, u)
         reached.append((rlo, rhi))
-        j = int(plan.target[k])
-        if j < 0:
-            ok = goal.contains(rlo, rhi)
-        else:
-            tbox = step_box(problem, plan.cells[j])
-            ok = (rlo[:, bounded] >= tbox[0][bounded]).all(axis=1) & \
-                 (rhi[:, bounded] <= tbox[1][bounded]).all(axis=1)
+        ok = _Target(problem, plan, steps, goal, dims, k).accepts(rlo, rhi)
         if cfg.intersample:
             ok &= tube_admissible(problem, tlo, thi)
-        if j >= 0:
-            cov = _FloatCoverage(steps[j], dims, periodic, tbox)
-            ok[ok] = cov.covers(rlo[ok], rhi[ok])
         checked += len(valid)
         if not ok.all():
             bad = int(valid[np.flatnonzero(~ok)[0]])
@@ -298,6 +311,12 @@ def certify(problem: Problem, route: np.ndarray, steps: Sequence[StepController]
     shown = f"; smallest margin {min(recorded):.4g} checked" if recorded else ""
     return Certificate(True, checked, 0, f"{checked} transitions re-checked, all inside the "
                                          f"valid sets{shown}")
+
+
+def _coverage_dims(problem: Problem) -> list[int]:
+    """The state dimensions valid places live on: the workspace in projection mode."""
+    return list(problem.workspace.axes) if problem.synthesis.valid_set == "projection" else \
+        list(range(len(problem.state)))
 
 
 def _uncovered(problem: Problem, plan: RouteSteps, steps: Sequence[StepController],
@@ -350,8 +369,7 @@ def _robustness_failure(problem: Problem, plan: RouteSteps, steps: Sequence[Step
     ws[list(problem.workspace.axes)] = True
     base = margin[ws].min()
     bounded = ~problem.periodic
-    dims = list(problem.workspace.axes) if problem.synthesis.valid_set == "projection" else \
-        list(range(len(problem.state)))
+    dims = _coverage_dims(problem)
     goal = Goal(problem, plan.goal)
     for k, step in enumerate(steps):
         valid = np.flatnonzero(step.valid)
@@ -366,18 +384,9 @@ def _robustness_failure(problem: Problem, plan: RouteSteps, steps: Sequence[Step
             rlo, rhi = reached[k]
         extra = max(recorded[k] - base, 0.0) * (1 - 1e-9) if np.isfinite(recorded[k]) else 0.0
         cell = margin + drift + extra * ws
-        j = int(plan.target[k])
-        if j < 0 and drift.any():  # the next leg's rotation starts there
+        if plan.target[k] < 0 and drift.any():  # the next leg's rotation starts there
             cell = cell + drift + error
-        if j < 0:
-            ok = goal.contains(rlo, rhi, cell)
-        else:
-            tbox = step_box(problem, plan.cells[j])
-            ok = ((rlo - cell)[:, bounded] >= tbox[0][bounded]).all(axis=1) & \
-                 ((rhi + cell)[:, bounded] <= tbox[1][bounded]).all(axis=1)
-        if j >= 0:
-            cov = _FloatCoverage(steps[j], dims, periodic=problem.periodic, box=tbox)
-            ok[ok] = cov.covers(rlo[ok] - cell - error, rhi[ok] + cell + error)
+        ok = _Target(problem, plan, steps, goal, dims, k).accepts(rlo, rhi, cell, error)
         if not ok.all():
             bad = int(valid[np.flatnonzero(~ok)[0]])
             return (k, bad), (f"step {k}, symbol {bad}: the reach box of its input, grown by "
@@ -417,31 +426,19 @@ def symbol_margins(problem: Problem, route: np.ndarray, steps: Sequence[StepCont
     reach = reach if reach is not None else make_reach(problem)
     plan = route_steps(problem.workspace, np.asarray(route))
     goal = Goal(problem, plan.goal)
-    bounded = ~problem.periodic
     ws = np.zeros(len(problem.state))
     ws[list(problem.workspace.axes)] = 1.0
-    dims = list(problem.workspace.axes) if problem.synthesis.valid_set == "projection" else \
-        list(range(len(problem.state)))
     size = float(np.max(problem.workspace.cell_size))
     out = []
     for k, step in enumerate(steps):
         valid = np.flatnonzero(step.valid)
         rlo, rhi = reach.reach(step.lower[valid], step.upper[valid],
                                problem.input_values[step.control[valid]])
-        j = int(plan.target[k])
-        tbox = step_box(problem, plan.cells[j]) if j >= 0 else None
-        cov = _FloatCoverage(steps[j], dims, problem.periodic, tbox) if j >= 0 else None
+        target = _Target(problem, plan, steps, goal, _coverage_dims(problem), k)
         good, bad = np.zeros(len(valid)), np.full(len(valid), size)
         for _ in range(rounds):
             mid = (good + bad) / 2
-            pad = mid[:, None] * ws
-            if cov is None:
-                ok = goal.contains(rlo, rhi, pad)
-            else:
-                lo, hi = rlo - pad, rhi + pad
-                ok = (lo[:, bounded] >= tbox[0][bounded]).all(axis=1) & \
-                     (hi[:, bounded] <= tbox[1][bounded]).all(axis=1)
-                ok[ok] = cov.covers(lo[ok], hi[ok])
+            ok = target.accepts(rlo, rhi, mid[:, None] * ws)
             good, bad = np.where(ok, mid, good), np.where(ok, bad, mid)
         out.append(good)
     return out

@@ -76,3 +76,28 @@ def test_covers_single_symbol(valid):
     step = SimpleNamespace(lower=BOX[0][None], upper=BOX[1][None], valid=np.array([valid]))
     cov = _FloatCoverage(step, [0, 1], np.array([False, True]), BOX)
     assert cov.covers(np.array([0.2, 3.0]), np.array([0.3, 3.5]))[0] == valid
+
+
+def test_target_grows_the_box_for_the_cell_and_again_for_the_coverage():
+    """A reach box is accepted when, grown by ``pad``, it lies in the next cell and, grown by
+    ``pad + cover`` (the measurement error), meets only valid symbols there."""
+    from pathlib import Path
+
+    from hierlt.problem import load_problem
+    from hierlt.synth.certificate import _Target
+    from hierlt.synth.steps import Goal, route_steps
+
+    problem = load_problem(Path(__file__).resolve().parents[2] / "problems" / "toy2d.yaml")
+    route = np.array([[0, 0], [1, 0], [2, 0]])
+    plan = route_steps(problem.workspace, route)
+    assert plan.target[0] == 1
+    halves = SimpleNamespace(lower=np.array([[1.0, 0.0], [1.5, 0.0]]),
+                             upper=np.array([[1.5, 1.0], [2.0, 1.0]]), valid=np.array([True, False]))
+    target = _Target(problem, plan, [None, halves], Goal(problem, plan.goal), [0, 1], 0)
+    lo, hi = np.array([[1.2, 0.2]]), np.array([[1.4, 0.4]])
+    assert target.accepts(lo, hi)[0]
+    assert target.accepts(lo, hi, pad=0.04, cover=0.04)[0]
+    assert not target.accepts(lo, hi, pad=0.05, cover=0.05)[0]  # touches it (closed boxes)
+    assert not target.accepts(lo, hi, cover=0.15)[0]  # meets the invalid half
+    assert not target.accepts(lo, hi, pad=0.15)[0]
+    assert not target.accepts(lo, hi, pad=np.array([[0.0, 0.3]]))[0]  # leaves the cell in y

@@ -151,18 +151,24 @@ def test_margin_is_kept_recorded_and_certified(toy_routes, toy_plain) -> None:
         assert not certify(p, r.route, r.steps).ok
 
 
+@pytest.fixture(scope="module")
+def toy_measured(toy_routes):
+    """One toy2d route synthesized with a measurement error of 0.02 in x and y."""
+    problem, routes = toy_routes
+    p = problem.with_changes("synthesis", measurement_error=(("x", 0.02), ("y", 0.02)))
+    name = next(iter(routes.routes))
+    return p, pl.synthesize(p, pl.RouteSet({name: routes.routes[name]}), jobs=1).routes[name]
+
+
 @pytest.mark.timeout(300)
-def test_measurement_error_is_certified_from_the_grown_symbols(toy_routes) -> None:
+def test_measurement_error_is_certified_from_the_grown_symbols(toy_measured) -> None:
     """With a measurement error the certificate re-reaches every valid symbol grown by it
     (clipped to the step's cell): the reach of a grown box is not the grown reach box."""
     from hierlt.synth.partition import step_box
     from hierlt.synth.refine import make_reach
 
-    problem, routes = toy_routes
+    p, r = toy_measured
     error = np.array([0.02, 0.02])
-    p = problem.with_changes("synthesis", measurement_error=(("x", 0.02), ("y", 0.02)))
-    name = next(iter(routes.routes))
-    r = pl.synthesize(p, pl.RouteSet({name: routes.routes[name]}), jobs=1).routes[name]
     engine, calls = make_reach(p), []
 
     class Spy:
