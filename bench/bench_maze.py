@@ -13,9 +13,7 @@ the largest process of the command (``wait4``: the CLI or one of its worker
 processes), and from the JSON the iterations, symbols and reach pairs per route.
 Every figure also goes to ``bench/results/maze.json``. Exit 1 when a maze does
 not synthesize with every certificate holding. Closed-loop violations are
-printed and recorded but do not fail the benchmark: with ``tau`` tied to the
-cell size, the fixed rotation limit of ``simulate`` (10 tau) is too short at
-0.1 m (issue 14).
+printed and recorded but do not fail the benchmark.
 
 Run: ``.venv/bin/python bench/bench_maze.py [--jobs 2] [--runs 3] [--only maze_0.2]``.
 The machine may be shared: compare the CPU times and the ratios across machines.
