@@ -7,11 +7,13 @@ path (exit 2), an unexpected exception (exit 3, a bug), and an interrupt (130).
 
 from __future__ import annotations
 
+import os
+import signal
 import sys
 from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from types import FrameType
-from typing import Any
+from typing import Any, NoReturn
 
 import typer
 import typer.core
@@ -25,7 +27,7 @@ try:                                        # typer >= 0.22 ships its own copy o
 except ImportError:                         # pragma: no cover
     from click.exceptions import ClickException  # type: ignore[no-redef]
 
-__all__ = ["OneLineErrors", "guard", "sigterm_interrupts"]
+__all__ = ["OneLineErrors", "guard", "interrupts", "exit_now"]
 
 
 class OneLineErrors(typer.core.TyperGroup):
@@ -84,10 +86,27 @@ def guard(debug: bool) -> Iterator[None]:
         raise typer.Exit(3) from None
 
 
-def sigterm_interrupts(signum: int, frame: FrameType | None) -> None:
-    """A SIGTERM handler: stop like Ctrl-C (exit 130, "interrupted"), even if this first
-    KeyboardInterrupt is swallowed inside a C extension (the library's loops re-raise it)."""
+def interrupts(signum: int, frame: FrameType | None) -> None:
+    """The SIGINT and SIGTERM handler: stop like Ctrl-C (exit 130, "interrupted"), even if
+    this first KeyboardInterrupt is swallowed inside a C extension (the library's loops
+    re-raise it: :func:`hierlt.limits.request_interrupt`)."""
     from hierlt.limits import request_interrupt
 
     request_interrupt()
     raise KeyboardInterrupt
+
+
+def exit_now(code: int) -> NoReturn:
+    """End the process with ``code`` at once, after flushing stdout and stderr.
+
+    For an interrupt, once every ``finally`` of the run has finished (checkpoints
+    written, workers killed): the interpreter's own exit (the process pool's threads,
+    the numba and h5py teardown) can take seconds, and an interrupt must take
+    effect within one.
+    """
+    for signum in (signal.SIGINT, signal.SIGTERM):    # a second Ctrl-C: no traceback
+        signal.signal(signum, signal.SIG_IGN)
+    for stream in (sys.stdout, sys.stderr):
+        with suppress(Exception):
+            stream.flush()
+    os._exit(code)

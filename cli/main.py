@@ -24,7 +24,7 @@ from rich.table import Table
 
 from hierlt.errors import InputError, SynthesisFailed, VerificationFailed
 
-from .exits import OneLineErrors, guard, sigterm_interrupts
+from .exits import OneLineErrors, exit_now, guard, interrupts
 from .options import parse_box, parse_values, positive_finite, size_option
 from .output import emit, err, esc, out, print_table, sym
 
@@ -575,12 +575,27 @@ def show(file: Annotated[Path, typer.Argument(help="A hierlt HDF5 artifact.")],
 
 
 def main() -> None:
-    """Console entry point: SIGTERM interrupts like Ctrl-C; unencodable characters never crash."""
-    signal.signal(signal.SIGTERM, sigterm_interrupts)
+    """Console entry point: SIGTERM interrupts like Ctrl-C; unencodable characters never crash.
+
+    An interrupted run ends within a second of the signal: once its checkpoints are
+    written and its workers killed, the process exits at once (:func:`.exits.exit_now`).
+    """
+    from hierlt.limits import interrupt_requested
+
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, interrupts)
     for stream in (sys.stdout, sys.stderr):
         if isinstance(stream, io.TextIOWrapper):
             stream.reconfigure(errors="replace")
-    app()
+    try:
+        app()
+    except KeyboardInterrupt:               # outside a command's guard (e.g. while starting)
+        err.print("interrupted")
+        exit_now(130)
+    except SystemExit as e:
+        if interrupt_requested():
+            exit_now(e.code if isinstance(e.code, int) else 130)
+        raise
 
 
 if __name__ == "__main__":

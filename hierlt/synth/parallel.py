@@ -290,9 +290,12 @@ def _sigterm_interrupts() -> Iterator[None]:
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
-def _kill_workers(pool: Any) -> None:
-    """Kill the worker processes of a local pool now (no checkpoint is written after)."""
+def _kill_workers(pool: Any, manager: Any = None) -> None:
+    """Kill the worker processes of a local pool (None: none) and the process of a
+    ``manager`` now (no checkpoint is written after; a manager's own shutdown takes a
+    second, and an interrupt must take effect within one)."""
     procs = list((getattr(pool, "_processes", None) or {}).values())
+    procs += [manager._process] if getattr(manager, "_process", None) is not None else []
     for proc in procs:
         proc.kill()
     for proc in procs:
@@ -356,9 +359,9 @@ def _in_pool(todo: Mapping[str, Callable[[Any], tuple[Any, ...]]], jobs: int,
                     pending = set()
             clean = True
     finally:
+        if not clean:
+            _kill_workers(pool if own else None, manager)
         if own:
-            if not clean:
-                _kill_workers(pool)
             pool.shutdown(wait=clean, cancel_futures=True)
         if manager is not None:
             manager.shutdown()
