@@ -350,3 +350,14 @@ def test_is_newer_is_false_for_others(made: Path, tmp_path: Path) -> None:
     (tmp_path / "text.h5").write_text("not hdf5")
     assert not is_newer(tmp_path / "text.h5")
     assert not is_newer(made / "synth.h5")
+
+
+def test_an_attribute_over_64_mib_is_refused(copy, capped) -> None:
+    """An attribute of 64 MiB + 8 bytes (dense attribute storage) is refused by its stored
+    size, before it is read."""
+    path = copy("synth.h5")
+    with h5py.File(path, "a", libver="latest") as f:
+        f[f"routes/{ROUTE}"].attrs["junk"] = np.zeros((64 << 20) // 8 + 1)
+    assert path.stat().st_size > 64 << 20
+    message = _fails(path, "synth", "attribute larger than 67,108,864 bytes")
+    assert f"{path}:/routes/{ROUTE}@junk:" in message, message
