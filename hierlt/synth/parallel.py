@@ -256,6 +256,17 @@ def die_with_parent(parent: int) -> None:
     threading.Thread(target=watch, name="hierlt-parent-watchdog", daemon=True).start()
 
 
+def _init_worker(parent: int) -> None:
+    """Initializer of the pool's workers: :func:`die_with_parent`, and one numba thread
+    per worker (the pool's processes already share the cores)."""
+    die_with_parent(parent)
+    try:
+        import numba
+    except ImportError:  # pragma: no cover  # numba is a dependency
+        return
+    numba.set_num_threads(1)
+
+
 def _starting_worker() -> bool:
     """True while this process is a spawned child re-importing the main module."""
     import multiprocessing as mp
@@ -331,7 +342,7 @@ def _in_pool(todo: Mapping[str, Callable[[Any], tuple[Any, ...]]], jobs: int,
     queue = manager.Queue() if manager is not None else None
     pool = executor or ProcessPoolExecutor(max_workers=min(jobs, len(todo)),
                                            mp_context=mp.get_context("spawn"),
-                                           initializer=die_with_parent, initargs=(os.getpid(),))
+                                           initializer=_init_worker, initargs=(os.getpid(),))
     clean = False
 
     def drain() -> None:
