@@ -1,7 +1,7 @@
-"""Workers die with their parent: ``hierltl synthesize --jobs 2`` on a problem with two
-long routes is killed (kill -9), terminated (SIGTERM) or interrupted (SIGINT)
-mid-run (``HOPELESS``, under a 1G memory budget); every process it started is gone
-within a few seconds, and no checkpoint is written after the signal.
+"""Interrupts and workers: ``hierltl synthesize --jobs 2`` on a problem with two long
+routes (``HOPELESS``, under a 1G memory budget) ends, with every process it started,
+within one second of SIGINT or SIGTERM (exit 130, its checkpoints kept), and its
+workers die with it after kill -9.
 
 The descendants are read from ``/proc`` while the run is alive (after kill -9 they
 are re-parented, so they must be known before).
@@ -10,10 +10,12 @@ are re-parented, so they must be known before).
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
@@ -53,45 +55,99 @@ def _alive(pid: int) -> bool:
     return state not in ("Z", "X")
 
 
-@pytest.mark.slow  # 20 to 30 s each on the loaded 2-core machine
-@pytest.mark.timeout(120)
-@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM, signal.SIGINT],
-                         ids=["kill-9", "sigterm", "sigint"])
-def test_workers_die_with_their_parent(tmp_path: Path, sig: int) -> None:
-    path = tmp_path / "hopeless.yaml"  # two routes that never end before the memory budget
-    path.write_text(HOPELESS)
-    out = tmp_path / "run"
-    proc = subprocess.Popen([*CLI, "--max-memory", "1G", "synthesize", str(path), "--jobs", "2",
-                             "-q", "-o", str(out), "--checkpoint-every", "0.5", "--progress"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+@dataclass
+class Stopped:
+    """How a run ended after a signal: its exit code, the seconds from the signal until
+    the parent ended and until every process it started had ended, and its stderr."""
+
+    code: int
+    parent: float
+    everything: float
+    stderr: str
+    survivors: list[int]
+    late: list[str]
+
+
+@pytest.fixture(scope="module")
+def routed(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A folder with the problem, plan.h5 and route.h5 (each run copies them)."""
+    from hierlt.pipeline import Run
+    from hierlt.problem import load_problem
+
+    folder = tmp_path_factory.mktemp("hopeless")
+    (folder / "hopeless.yaml").write_text(HOPELESS)  # two routes that never end
+    Run(load_problem(folder / "hopeless.yaml"), folder / "run").route()
+    return folder
+
+
+def _signalled(routed: Path, work: Path, sig: int) -> Stopped:
+    """Start ``synthesize --jobs 2 --progress``, wait for its two workers, the progress
+    manager and a checkpoint, then send ``sig``."""
+    out = shutil.copytree(routed / "run", work / "run")
+    log = work / "stderr"
+    with log.open("wb") as stderr:
+        proc = subprocess.Popen([*CLI, "--max-memory", "1G", "synthesize",
+                                 str(routed / "hopeless.yaml"), "--jobs", "2", "-o", str(out),
+                                 "--checkpoint-every", "0.5", "--progress"],
+                                stdout=subprocess.DEVNULL, stderr=stderr)
     try:
         kids: set[int] = set()
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:  # two workers (and the progress manager) running
+        deadline = time.monotonic() + 90
+        while time.monotonic() < deadline:
             kids |= _descendants(proc.pid)
             if len(kids) >= 3 and list((out / ".synth-checkpoints").glob("*.partial.h5")):
                 break
-            assert proc.poll() is None, proc.stderr.read().decode() if proc.stderr else ""
-            time.sleep(0.2)
+            assert proc.poll() is None, log.read_text()
+            time.sleep(0.1)
         else:
-            pytest.fail("the workers did not start in 60 s")
+            pytest.fail("the workers did not start in 90 s")
         kids |= _descendants(proc.pid)
         t_signal = time.time()
-        os.kill(proc.pid, sig)
         t0 = time.monotonic()
+        os.kill(proc.pid, sig)
         code = proc.wait(timeout=10)
-        parent_seconds = time.monotonic() - t0
+        parent = time.monotonic() - t0
         while any(_alive(k) for k in kids) and time.monotonic() - t0 < 10:
-            time.sleep(0.1)
-        gone = time.monotonic() - t0
+            time.sleep(0.005)
+        everything = time.monotonic() - t0
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert not [k for k in kids if _alive(k)], "children outlived the run"
-    assert gone < 5.0, gone
-    if sig != signal.SIGKILL:
-        # the interrupt takes effect at once; the rest is the interpreter's exit
-        assert code == 130 and parent_seconds < 3.0, (code, parent_seconds)
     late = [p.name for p in (out / ".synth-checkpoints").glob("*.h5")
             if p.stat().st_mtime > t_signal + 0.3]
-    assert not late, late
+    return Stopped(code, parent, everything, log.read_text(), [k for k in kids if _alive(k)],
+                   late)
+
+
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["sigint", "sigterm"])
+def test_an_interrupt_ends_every_process_within_a_second(routed: Path, tmp_path: Path,
+                                                         sig: int) -> None:
+    """The median of 3 runs (stopped early when 2 agree: the machine is loaded) from the
+    signal until the parent and all its workers ended is at most 1 s; every run exits
+    130 with one line, "interrupted", and keeps its checkpoints, all readable."""
+    from hierlt import artifacts
+
+    fast, slow = [], []
+    for trial in range(3):
+        stopped = _signalled(routed, tmp_path / str(trial), sig)
+        assert stopped.code == 130, stopped
+        assert not stopped.survivors and not stopped.late, stopped
+        lines = [x for x in stopped.stderr.splitlines() if "error" in x or "Trace" in x]
+        assert stopped.stderr.splitlines()[-1] == "interrupted" and not lines, stopped.stderr
+        for path in (tmp_path / str(trial) / "run" / ".synth-checkpoints").glob("*.h5"):
+            artifacts.read(path, "checkpoint")
+        (fast if stopped.everything <= 1.0 else slow).append(stopped.everything)
+        if max(len(fast), len(slow)) == 2:
+            break
+    assert len(fast) == 2, f"from the signal to the end of every process: {fast + slow} s"
+
+
+@pytest.mark.slow  # 20 to 30 s on the loaded 2-core machine
+@pytest.mark.timeout(120)
+def test_workers_die_with_their_parent_after_kill_9(routed: Path, tmp_path: Path) -> None:
+    stopped = _signalled(routed, tmp_path, signal.SIGKILL)
+    assert stopped.code == -signal.SIGKILL
+    assert not stopped.survivors, "children outlived the run"
+    assert stopped.everything < 5.0, stopped
+    assert not stopped.late, stopped.late
