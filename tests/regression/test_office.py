@@ -86,13 +86,18 @@ _CHILD = textwrap.dedent("""
 """)
 
 
-def test_resume_after_kill_9_loses_nothing(office, office_routes, tmp_path):
+@pytest.mark.parametrize("path, names", [
+    pytest.param(OFFICE.with_name("toy2d.yaml"), ["p2->p3", "p1->p2"], id="toy2d"),
+    pytest.param(OFFICE, ["p4->p2", "p1->p2"], marks=pytest.mark.slow, id="office"),
+])
+def test_resume_after_kill_9_loses_nothing(path, names, tmp_path):
     """A real kill -9 of a child in the middle of its second route: the finished route
     and the periodic snapshot of the running one survive, and --resume ends with the
-    controllers an uninterrupted run computes."""
-    names = ["p4->p2", "p1->p2"]
+    controllers an uninterrupted run computes (on toy2d; on the office in make test-slow)."""
+    office = hierlt.load_problem(path)
+    office_routes = route(office, plan(office))
     ckpt = tmp_path / "ckpt"
-    child = subprocess.Popen([sys.executable, "-c", _CHILD, str(OFFICE), str(ckpt),
+    child = subprocess.Popen([sys.executable, "-c", _CHILD, str(path), str(ckpt),
                               ",".join(names)], stdout=subprocess.PIPE, text=True)
     done = ckpt / f"{names[0].replace('->', '__to__')}.done.h5"
     partial = ckpt / f"{names[1].replace('->', '__to__')}.partial.h5"
