@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import os
+import shutil
 from pathlib import Path
 
 import h5py
@@ -39,14 +41,23 @@ def test_budget_runs_out_exit_1_and_partial_file(runner, tmp_path):
         assert len(g["steps"]) == len(g["route"]) - 1
 
 
-def test_results_do_not_depend_on_jobs(runner, tmp_path):
-    out = {}
-    for jobs in (1, 2):
-        d = tmp_path / f"j{jobs}"
-        res = runner.invoke(app, ["synthesize", str(TOY), "--out", str(d), "--jobs", str(jobs),
-                                  "--json"])
-        assert res.exit_code == 0, res.output
-        out[jobs] = d / "synth.h5"
+@pytest.fixture(scope="module")
+def synthesized(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """plan.h5, route.h5 and synth.h5 of the toy problem, from ``synthesize --jobs 1``
+    (the tests copy it: one synthesis for the module)."""
+    d = tmp_path_factory.mktemp("toy") / "j1"
+    res = CliRunner().invoke(app, ["synthesize", str(TOY), "--out", str(d), "--jobs", "1",
+                                   "--json"])
+    assert res.exit_code == 0, res.output
+    return d
+
+
+def test_results_do_not_depend_on_jobs(runner, tmp_path, synthesized):
+    out = {1: synthesized / "synth.h5"}
+    d = tmp_path / "j2"
+    res = runner.invoke(app, ["synthesize", str(TOY), "--out", str(d), "--jobs", "2", "--json"])
+    assert res.exit_code == 0, res.output
+    out[2] = d / "synth.h5"
     with h5py.File(out[1]) as a, h5py.File(out[2]) as b:
         assert list(a["routes"]) == list(b["routes"])
         for name in a["routes"]:
@@ -57,8 +68,8 @@ def test_results_do_not_depend_on_jobs(runner, tmp_path):
         assert a.attrs["content-sha256"] == b.attrs["content-sha256"]
 
 
-def test_pipeline_simulate_and_plot(runner, tmp_path):
-    d = tmp_path / "o"
+def test_pipeline_simulate_and_plot(runner, tmp_path, synthesized, monkeypatch):
+    d = shutil.copytree(synthesized, tmp_path / "o")
     res = runner.invoke(app, ["simulate", str(TOY), "--out", str(d), "--runs", "5", "--json"])
     assert res.exit_code == 0, res.output
     data = json.loads(res.stdout)
@@ -85,14 +96,15 @@ def test_pipeline_simulate_and_plot(runner, tmp_path):
     # the default image is <out>/<route>.png; a stale synth.h5 is rerun, and plot says so
     with h5py.File(d / "synth.h5", "a") as f:
         f.attrs["inputs-sha256"] = "0" * 64
+    monkeypatch.setattr(os, "cpu_count", lambda: 1)  # in-process: the pool is tested above
     res = runner.invoke(app, ["plot", str(TOY), "-o", str(d), "--route", "p1->p2", "--runs", "0"])
     assert res.exit_code == 0, res.output
     assert "synth.h5 is stale" in res.stderr and "rerunning synth" in res.stderr
     assert res.stdout == f"wrote {d / 'p1-p2.png'}\n" and (d / "p1-p2.png").stat().st_size > 0
 
 
-def test_initial_state_option(runner, tmp_path):
-    d = tmp_path / "o"
+def test_initial_state_option(runner, tmp_path, synthesized):
+    d = shutil.copytree(synthesized, tmp_path / "o")
     res = runner.invoke(app, ["simulate", str(TOY), "--out", str(d), "--runs", "1",
                               "--initial", "x=0.5,y=0.5", "--json"])
     assert res.exit_code == 0, res.output
