@@ -7,11 +7,18 @@ fixture, the subprocess ones with :func:`clitools.run_capped`.
 
 from __future__ import annotations
 
+import ctypes
 import json
 import math
+import os
+import resource
+import shutil
 import signal
 import subprocess
+import sys
+import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -113,6 +120,61 @@ def test_unreadable_problem_file(tmp_path: Path, office_path: Path, monkeypatch)
     for cmd in ("check", "plan", "synthesize"):
         failed(invoke(cmd, office_path, *(["--out", tmp_path / "o"] if cmd != "check" else [])),
                2, str(office_path), "ermission denied")
+
+
+def _unprivileged(how: str) -> Callable[[], None]:
+    """A ``preexec_fn``: the memory cap, then drop the right to read any file: become
+    ``nobody``, or (``capabilities``) stay root without the capabilities that bypass
+    file permissions (CAP_DAC_OVERRIDE and CAP_DAC_READ_SEARCH, from the bounding set)."""
+    def drop() -> None:
+        resource.setrlimit(resource.RLIMIT_AS, (MEMORY_CAP, MEMORY_CAP))
+        if how == "nobody":
+            os.setgroups([])
+            os.setgid(65534)
+            os.setuid(65534)
+        elif how == "capabilities":
+            libc = ctypes.CDLL(None, use_errno=True)
+            for cap in (1, 2):                                  # PR_CAPBSET_DROP
+                if libc.prctl(24, cap, 0, 0, 0) != 0:
+                    raise OSError(ctypes.get_errno(), "prctl(PR_CAPBSET_DROP)")
+
+    return drop
+
+
+def test_a_file_without_read_permission(office_path: Path) -> None:
+    """The real case (not a mock): ``chmod 000`` on the problem file, read by a process
+    that is not allowed to bypass it (as root: ``nobody``, or, where nobody cannot run
+    this Python, root without CAP_DAC_OVERRIDE): one line naming the file, exit 2."""
+    folder = Path(tempfile.mkdtemp(prefix="hierltl-unreadable-"))
+    try:
+        folder.chmod(0o755)
+        path = folder / "office.yaml"
+        path.write_text(office_path.read_text())
+        path.chmod(0)
+        ways = ["nobody", "capabilities"] if os.geteuid() == 0 else ["as-is"]
+        for how in ways:
+            try:
+                probe = subprocess.run([sys.executable, "-c", f"open({str(path)!r})"],
+                                       capture_output=True, text=True, timeout=60,
+                                       preexec_fn=_unprivileged(how))
+            except (OSError, subprocess.SubprocessError):
+                continue                        # e.g. nobody may not run this interpreter
+            if probe.returncode != 0 and "PermissionError" in probe.stderr:
+                break
+        else:
+            pytest.skip(f"no way to run this Python unable to read a mode-000 file ({ways})")
+        for cmd in (["check"], ["plan", "--out", str(folder / "o")]):
+            res = subprocess.run([sys.executable, "-m", "hierltl_cli.main", cmd[0], str(path),
+                                  *cmd[1:]], capture_output=True, text=True, timeout=90,
+                                 preexec_fn=_unprivileged(how), cwd=folder)
+            assert res.returncode == 2, (how, res.returncode, res.stderr)
+            lines = res.stderr.strip().splitlines()
+            assert len(lines) == 1 and lines[0].startswith("error: "), (how, res.stderr)
+            assert str(path) in lines[0], lines[0]
+            assert "not readable" in lines[0] or "ermission denied" in lines[0], lines[0]
+            assert not (folder / "o").exists()
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 # ---------------------------------------------------------------------------
