@@ -106,6 +106,10 @@ def exit_now(code: int) -> NoReturn:
     """
     for signum in (signal.SIGINT, signal.SIGTERM):    # a second Ctrl-C: no traceback
         signal.signal(signum, signal.SIG_IGN)
+    util = sys.modules.get("multiprocessing.util")
+    if util is not None:        # unlink the pool's semaphores, or the resource tracker warns
+        with suppress(Exception):
+            util._run_finalizers(0)   # those of priority >= 0: none of them joins
     for stream in (sys.stdout, sys.stderr):
         with suppress(Exception):
             stream.flush()

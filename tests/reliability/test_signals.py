@@ -119,28 +119,42 @@ def _signalled(routed: Path, work: Path, sig: int) -> Stopped:
                    late)
 
 
-@pytest.mark.timeout(300)
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["sigint", "sigterm"])
-def test_an_interrupt_ends_every_process_within_a_second(routed: Path, tmp_path: Path,
-                                                         sig: int) -> None:
-    """The median of 3 runs (stopped early when 2 agree: the machine is loaded) from the
-    signal until the parent and all its workers ended is at most 1 s; every run exits
-    130 with one line, "interrupted", and keeps its checkpoints, all readable."""
+def _median_within_a_second(routed: Path, work: Path, signals: list[int]) -> None:
+    """Send ``signals[k]`` to run ``k``: the median time from the signal until the parent
+    and all its workers ended is at most 1 s (the runs stop once the median is known: the
+    machine is loaded); every run exits 130 with one line, "interrupted", and keeps its
+    checkpoints, all readable."""
     from hierlt import artifacts
 
     fast, slow = [], []
-    for trial in range(3):
-        stopped = _signalled(routed, tmp_path / str(trial), sig)
+    for trial, sig in enumerate(signals):
+        stopped = _signalled(routed, work / str(trial), sig)
         assert stopped.code == 130, stopped
         assert not stopped.survivors and not stopped.late, stopped
         lines = [x for x in stopped.stderr.splitlines() if "error" in x or "Trace" in x]
         assert stopped.stderr.splitlines()[-1] == "interrupted" and not lines, stopped.stderr
-        for path in (tmp_path / str(trial) / "run" / ".synth-checkpoints").glob("*.h5"):
+        for path in (work / str(trial) / "run" / ".synth-checkpoints").glob("*.h5"):
             artifacts.read(path, "checkpoint")
         (fast if stopped.everything <= 1.0 else slow).append(stopped.everything)
-        if max(len(fast), len(slow)) == 2:
+        if max(len(fast), len(slow)) > len(signals) // 2:
             break
-    assert len(fast) == 2, f"from the signal to the end of every process: {fast + slow} s"
+    assert len(fast) > len(signals) // 2, \
+        f"from the signal to the end of every process: {fast + slow} s"
+
+
+@pytest.mark.timeout(300)
+def test_an_interrupt_ends_every_process_within_a_second(routed: Path, tmp_path: Path) -> None:
+    """SIGINT, SIGTERM, SIGINT: the median of the three runs (two when they agree)."""
+    _median_within_a_second(routed, tmp_path, [signal.SIGINT, signal.SIGTERM, signal.SIGINT])
+
+
+@pytest.mark.slow  # 5 runs, 10 to 30 s each on the loaded 2-core machine
+@pytest.mark.timeout(600)
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["sigint", "sigterm"])
+def test_each_interrupt_ends_every_process_within_a_second(routed: Path, tmp_path: Path,
+                                                           sig: int) -> None:
+    """The median of 5 runs of one signal."""
+    _median_within_a_second(routed, tmp_path, [sig] * 5)
 
 
 @pytest.mark.slow  # 20 to 30 s on the loaded 2-core machine
