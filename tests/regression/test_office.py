@@ -140,12 +140,18 @@ def test_all_routes_any_jobs_same_controllers(office, office_routes):
             np.testing.assert_array_equal(sa.control, sb.control)
 
 
-def test_point_prefilter_changes_no_decision_on_the_office(office, office_routes):
+@pytest.mark.parametrize("path, name", [
+    pytest.param(OFFICE.with_name("toy2d.yaml"), "p1->p2", id="toy2d"),
+    pytest.param(OFFICE, "p4->p2", marks=pytest.mark.slow, id="office"),
+])
+def test_point_prefilter_changes_no_decision(path, name):
+    """On toy2d in make test; on the office (3 states) in make test-slow."""
     from hierlt.synth import Layer3, refine_route
 
+    office = hierlt.load_problem(path)
     plain = Layer3(office)
     plain.dynamics = None
-    cells = office_routes.routes["p4->p2"][:6]  # the first five steps of a route
+    cells = route(office, plan(office)).routes[name][:6]  # the first five steps of a route
     a, b = refine_route(Layer3(office), cells), refine_route(plain, cells)
     assert a.reach_pairs * 3 < b.reach_pairs
     for sa, sb in zip(a.steps, b.steps, strict=True):
