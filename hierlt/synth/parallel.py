@@ -260,6 +260,17 @@ def die_with_parent(parent: int) -> None:
     threading.Thread(target=watch, name="hierlt-parent-watchdog", daemon=True).start()
 
 
+def _init_worker(parent: int) -> None:
+    """Initializer of the pool's workers: :func:`die_with_parent`, and one numba thread
+    per worker (the pool's processes already share the cores)."""
+    die_with_parent(parent)
+    try:
+        import numba
+    except ImportError:  # pragma: no cover  # numba is a dependency
+        return
+    numba.set_num_threads(1)
+
+
 def _starting_worker() -> bool:
     """True while this process is a spawned child re-importing the main module."""
     import multiprocessing as mp
@@ -294,9 +305,12 @@ def _sigterm_interrupts() -> Iterator[None]:
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
-def _kill_workers(pool: Any) -> None:
-    """Kill the worker processes of a local pool now (no checkpoint is written after)."""
+def _kill_workers(pool: Any, manager: Any = None) -> None:
+    """Kill the worker processes of a local pool (None: none) and the process of a
+    ``manager`` now (no checkpoint is written after; a manager's own shutdown takes a
+    second, and an interrupt must take effect within one)."""
     procs = list((getattr(pool, "_processes", None) or {}).values())
+    procs += [manager._process] if getattr(manager, "_process", None) is not None else []
     for proc in procs:
         proc.kill()
     for proc in procs:
@@ -332,7 +346,7 @@ def _in_pool(todo: Mapping[str, Callable[[Any], tuple[Any, ...]]], jobs: int,
     queue = manager.Queue() if manager is not None else None
     pool = executor or ProcessPoolExecutor(max_workers=min(jobs, len(todo)),
                                            mp_context=mp.get_context("spawn"),
-                                           initializer=die_with_parent, initargs=(os.getpid(),))
+                                           initializer=_init_worker, initargs=(os.getpid(),))
     clean = False
 
     def drain() -> None:
@@ -360,9 +374,9 @@ def _in_pool(todo: Mapping[str, Callable[[Any], tuple[Any, ...]]], jobs: int,
                     pending = set()
             clean = True
     finally:
+        if not clean:
+            _kill_workers(pool if own else None, manager)
         if own:
-            if not clean:
-                _kill_workers(pool)
             pool.shutdown(wait=clean, cancel_futures=True)
         if manager is not None:
             manager.shutdown()

@@ -86,13 +86,18 @@ _CHILD = textwrap.dedent("""
 """)
 
 
-def test_resume_after_kill_9_loses_nothing(office, office_routes, tmp_path):
+@pytest.mark.parametrize("path, names", [
+    pytest.param(OFFICE.with_name("toy2d.yaml"), ["p2->p3", "p1->p2"], id="toy2d"),
+    pytest.param(OFFICE, ["p4->p2", "p1->p2"], marks=pytest.mark.slow, id="office"),
+])
+def test_resume_after_kill_9_loses_nothing(path, names, tmp_path):
     """A real kill -9 of a child in the middle of its second route: the finished route
     and the periodic snapshot of the running one survive, and --resume ends with the
-    controllers an uninterrupted run computes."""
-    names = ["p4->p2", "p1->p2"]
+    controllers an uninterrupted run computes (on toy2d; on the office in make test-slow)."""
+    office = hierlt.load_problem(path)
+    office_routes = route(office, plan(office))
     ckpt = tmp_path / "ckpt"
-    child = subprocess.Popen([sys.executable, "-c", _CHILD, str(OFFICE), str(ckpt),
+    child = subprocess.Popen([sys.executable, "-c", _CHILD, str(path), str(ckpt),
                               ",".join(names)], stdout=subprocess.PIPE, text=True)
     done = ckpt / f"{names[0].replace('->', '__to__')}.done.h5"
     partial = ckpt / f"{names[1].replace('->', '__to__')}.partial.h5"
@@ -135,12 +140,18 @@ def test_all_routes_any_jobs_same_controllers(office, office_routes):
             np.testing.assert_array_equal(sa.control, sb.control)
 
 
-def test_point_prefilter_changes_no_decision_on_the_office(office, office_routes):
+@pytest.mark.parametrize("path, name", [
+    pytest.param(OFFICE.with_name("toy2d.yaml"), "p1->p2", id="toy2d"),
+    pytest.param(OFFICE, "p4->p2", marks=pytest.mark.slow, id="office"),
+])
+def test_point_prefilter_changes_no_decision(path, name):
+    """On toy2d in make test; on the office (3 states) in make test-slow."""
     from hierlt.synth import Layer3, refine_route
 
+    office = hierlt.load_problem(path)
     plain = Layer3(office)
     plain.dynamics = None
-    cells = office_routes.routes["p4->p2"][:6]  # the first five steps of a route
+    cells = route(office, plan(office)).routes[name][:6]  # the first five steps of a route
     a, b = refine_route(Layer3(office), cells), refine_route(plain, cells)
     assert a.reach_pairs * 3 < b.reach_pairs
     for sa, sb in zip(a.steps, b.steps, strict=True):
