@@ -164,16 +164,16 @@ def _extra_route(f: h5py.File) -> None:
     f.copy(f[f"routes/{ROUTE}"], "routes/p3->p1")
 
 
-def test_verify_refuses_a_route_that_route_h5_does_not_have(folder: Path,
+def test_verify_refuses_a_route_that_route_h5_does_not_have(toy2d_folder: Path,
                                                             toy2d_path: Path) -> None:
-    _edit(folder / "synth.h5", _extra_route)
-    one_line_error(verify_cli(toy2d_path, folder), 1,
+    _edit(toy2d_folder / "synth.h5", _extra_route)
+    one_line_error(verify_cli(toy2d_path, toy2d_folder), 1,
                    "synth.h5:/routes/p3->p1: not a route of route.h5")
 
 
-def test_verify_refuses_a_synth_made_from_another_route_h5(folder: Path,
+def test_verify_refuses_a_synth_made_from_another_route_h5(toy2d_folder: Path,
                                                           toy2d_path: Path) -> None:
     """The same routes and a valid content hash, but the upstream hash of another route.h5."""
-    _edit(folder / "synth.h5", lambda f: f.attrs.__setitem__("upstream-sha256", "0" * 64))
-    line = one_line_error(verify_cli(toy2d_path, folder), 2, "made from another")
+    _edit(toy2d_folder / "synth.h5", lambda f: f.attrs.__setitem__("upstream-sha256", "0" * 64))
+    line = one_line_error(verify_cli(toy2d_path, toy2d_folder), 2, "made from another")
     assert "route.h5" in line
