@@ -18,6 +18,7 @@ from dataclasses import field as dc_field
 from pathlib import Path
 from typing import Any
 
+import helpers
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -128,13 +129,17 @@ def toy2d_path() -> Path:
 @pytest.fixture(scope="session")
 def toy2d_made(tmp_path_factory: pytest.TempPathFactory, toy2d_path: Path) -> Path:
     """A toy2d output folder with every stage's artifact (sim.h5 of 2 runs), made once per
-    session: read it, do not change it (copy it with ``toy2d_folder``)."""
+    session (per xdist worker): read it, do not change it (copy it with ``toy2d_folder``).
+
+    It is the folder of ``toy2d_shared``: modules that need the toy's results in memory
+    load them from there instead of synthesizing the toy again."""
     from hierlt.pipeline import Run
     from hierlt.problem import load_problem
 
-    out = tmp_path_factory.mktemp("toy2d")
+    out = helpers.toy2d_shared(tmp_path_factory)
     Run(load_problem(toy2d_path), out).simulate(runs=2)
     return out
+
 
 
 @pytest.fixture()

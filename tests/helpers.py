@@ -123,3 +123,11 @@ def cached_routes(path: Path) -> tuple[Any, Any]:
         lasso = plan(problem)
         _CACHE[key] = (lasso, route(problem, lasso))
     return _CACHE[key]
+
+
+def toy2d_shared(tmp_path_factory: Any) -> Path:
+    """The one toy2d run folder of this session (per xdist worker); a :class:`Run` on it
+    computes each stage once and loads it afterwards."""
+    out = tmp_path_factory.getbasetemp() / "toy2d-shared"
+    out.mkdir(exist_ok=True)
+    return out

@@ -34,12 +34,9 @@ _CAP = 768 << 20          # bytes of address space a hostile read may add to the
 
 
 @pytest.fixture(scope="module")
-def made(tmp_path_factory: pytest.TempPathFactory, toy2d_path: Path) -> Path:
+def made(toy2d_made: Path) -> Path:
     """An output folder with plan.h5, route.h5, synth.h5 and sim.h5 of the toy problem."""
-    out = tmp_path_factory.mktemp("toy2d")
-    run = Run(load_problem(toy2d_path), out)
-    run.simulate(runs=2)
-    return out
+    return toy2d_made
 
 
 @pytest.fixture()

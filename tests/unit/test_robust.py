@@ -8,6 +8,7 @@ import math
 import sys
 from pathlib import Path
 
+import helpers
 import numpy as np
 import pytest
 
@@ -111,10 +112,11 @@ def toy_routes():
 
 
 @pytest.fixture(scope="module")
-def toy_plain(toy_routes):
-    """toy2d synthesized with the defaults (no margin, ``control: first``)."""
-    problem, routes = toy_routes
-    return pl.synthesize(problem, routes, jobs=1)
+def toy_plain(toy_routes, tmp_path_factory):
+    """toy2d synthesized with the defaults (no margin, ``control: first``), from the session's
+    shared run folder."""
+    problem, _ = toy_routes
+    return pl.Run(problem, helpers.toy2d_shared(tmp_path_factory)).synthesize(jobs=1)
 
 
 @pytest.mark.timeout(300)

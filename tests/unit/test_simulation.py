@@ -30,7 +30,7 @@ TOY = Path(__file__).resolve().parents[2] / "problems" / "toy2d.yaml"
 def toy_run(tmp_path_factory: pytest.TempPathFactory):
     """toy2d planned, routed and synthesized once per session (later modules load synth.h5)."""
     problem = load_problem(TOY)
-    run = Run(problem, tmp_path_factory.getbasetemp() / "toy2d-shared")
+    run = Run(problem, helpers.toy2d_shared(tmp_path_factory))
     plan = run.plan().plan
     routes = run.route()
     synth = run.synthesize(jobs=1)
