@@ -230,8 +230,7 @@ def route(problem: ProblemArg, out_dir: OutOpt = None, force: ForceOpt = False,
                    "file": str(run.path("route"))})
         elif not quiet:
             for name, cells in rs.routes.items():
-                out.print(f"{name:>10}  {len(cells) - 1:3d} steps  "
-                          + " ".join(f"({','.join(map(str, c))})" for c in cells.tolist()))
+                out.print(f"{name:>10}  {len(cells) - 1:3d} steps  {_route_text(cells)}")
 
 
 @app.command()
@@ -314,6 +313,15 @@ def _synth_json(res: Any, path: Path) -> dict[str, Any]:
                               "certificate": (res.certificates[name].ok
                                               if name in res.certificates else None)}
                        for name, r in res.routes.items()}}
+
+
+def _route_text(cells: Any, ends: int = 4) -> str:
+    """A route's cells as ``(i,j) ...``; beyond ``6 * ends`` cells the first and last ``ends``
+    around the count of the others (``--json`` and route.h5 have them all)."""
+    text = [f"({','.join(map(str, c))})" for c in cells.tolist()]
+    if len(text) <= 6 * ends:
+        return " ".join(text)
+    return f"{' '.join(text[:ends])} ... {len(text) - 2 * ends} more ... {' '.join(text[-ends:])}"
 
 
 def _cells(route: Any, steps: Any, shown: int = 5) -> str:

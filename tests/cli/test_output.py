@@ -99,3 +99,13 @@ def test_parse_size(text: str, size: int) -> None:
 def test_parse_size_rejects(text: str) -> None:
     with pytest.raises(ValueError, match="expected a size"):
         parse_size(text)
+
+
+def test_a_long_route_is_shown_by_its_ends_and_count():
+    _route_text = cli_main._route_text
+    short = np.array([[0, i] for i in range(24)])
+    assert _route_text(short).count("(") == 24
+    long = np.array([[0, i] for i in range(303)])
+    text = _route_text(long)
+    assert text.startswith("(0,0) (0,1) (0,2) (0,3) ... 295 more ... (0,299)")
+    assert text.endswith("(0,302)")
