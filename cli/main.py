@@ -140,6 +140,7 @@ def check(problem: ProblemArg, as_json: JsonOpt = False, debug: DebugOpt = False
             "grid": list(ws.cells), "dims": list(ws.dims), "obstacles": len(ws.obstacles),
             "free_cells": int(ws.free_mask().sum()),
             "regions": {n: list(c) for n, c in ws.regions},
+            "region_cells": {n: sorted(map(list, a)) for n, a in ws.region_areas.items()},
             "inputs": len(p.input_values), "input_names": list(p.input_names),
             "disturbance": {n: [lo, hi] for n, lo, hi in p.disturbance},
             "tau": p.tau, "formula": p.spec.formula, "start": p.spec.start,
@@ -157,7 +158,10 @@ def check(problem: ProblemArg, as_json: JsonOpt = False, debug: DebugOpt = False
         out.print(f"  state     {state}")
         out.print(f"  grid      {' x '.join(map(str, ws.cells))} over {', '.join(ws.dims)}: "
                   f"{len(ws.obstacles)} obstacles, {summary['free_cells']} free cells")
-        out.print(f"  regions   {', '.join(f'{n} {list(c)}' for n, c in ws.regions)}")
+        areas = ws.region_areas
+        out.print("  regions   " + ", ".join(
+            f"{n} {list(c)}" + (f" ({len(areas[n])} cells)" if len(areas[n]) > 1 else "")
+            for n, c in ws.regions))
         out.print(f"  inputs    {len(p.input_values)} = " +
                   " x ".join(f"{n}({len(v)})" for n, v in p.inputs))
         out.print(f"  formula   {esc(p.spec.formula)}   (start {p.spec.start})")

@@ -59,6 +59,7 @@ def test_check_json(office_path: Path) -> None:
     assert data["grid"] == [20, 12] and data["dims"] == ["x", "y"]
     assert data["obstacles"] == 44 and data["free_cells"] == 196
     assert data["regions"] == OFFICE_REGIONS
+    assert data["region_cells"] == {n: [c] for n, c in OFFICE_REGIONS.items()}
     assert data["inputs"] == 25 and data["input_names"] == ["v", "omega"]
     assert data["periodic"] == ["theta"] and data["tau"] == 4.0
     assert data["disturbance"] == {"d1": [-0.05, 0.05], "d2": [-0.05, 0.05], "d3": [-0.03, 0.03]}
@@ -500,3 +501,11 @@ def test_verify_other_problem_settings(toy2d_path: Path, toy2d_out, tmp_path: Pa
     other.write_text(toy2d_path.read_text().replace("\ntau: 1.2", "\ntau: 1.1", 1))
     assert other.read_text() != toy2d_path.read_text()
     failed(invoke("verify", other, "--out", out), 2, "other problem settings")
+
+
+def test_check_counts_the_cells_of_a_region() -> None:
+    maze = Path(__file__).resolve().parents[2] / "problems" / "maze_0.2.yaml"
+    text = ok(invoke("check", maze)).stdout
+    assert "start [2, 2] (4 cells), target [45, 0] (4 cells)" in text
+    data = json.loads(ok(invoke("check", maze, "--json")).stdout)
+    assert data["region_cells"]["target"] == [[45, 0], [45, 1], [46, 0], [46, 1]]
