@@ -213,3 +213,25 @@ def test_recorded_margins_match_an_independent_recomputation(toy_routes, toy_pla
     before = symbol_margins(problem, r.route, r.steps)[0]
     after = symbol_margins(problem, r.route, steps)[0]
     assert (after <= before + tol).all() and (after < before - tol).any()
+
+
+@pytest.mark.slow  # two office syntheses: about 3 min with jobs=2
+@pytest.mark.timeout(1800)
+def test_robust_control_puts_the_office_symbols_deeper() -> None:
+    """On the office, ``control: robust`` keeps the smallest margin of ``first`` (set by
+    symbols with one valid input) and raises the median margin of every route."""
+    from hierlt.synth.certificate import symbol_margins
+
+    problem = load_problem(OFFICE)
+    routes = pl.route(problem, pl.plan(problem))
+    margins = {}
+    for control in ("first", "robust"):
+        p = problem.with_changes("synthesis", control=control)
+        res = pl.synthesize(p, routes, jobs=2)
+        assert res.success
+        margins[control] = {n: np.concatenate(symbol_margins(p, r.route, r.steps))
+                            for n, r in res.routes.items()}
+    for name, first in margins["first"].items():
+        robust = margins["robust"][name]
+        assert robust.min() >= first.min() - 1e-9, name
+        assert np.median(robust) > np.median(first), name
