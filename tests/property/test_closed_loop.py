@@ -173,6 +173,7 @@ simulation: {seed: 0, cycles: 2, runs: 30}
 """
 
 
+@pytest.mark.slow  # about 11 s: a unicycle synthesis and 30 closed-loop runs
 def test_synthesized_unicycle_closed_loop_with_reorientations(tmp_path):
     """The paper's setting in small: a synthesized V_2D controller on the true unicycle."""
     from hierlt.pipeline import Run

@@ -16,8 +16,11 @@ PATTERN_SETS = {
     "eh": spot_gen.LTL_EH_PATTERNS,
     "sb": spot_gen.LTL_SB_PATTERNS,
 }
+#: Patterns whose equivalence check takes about 10 s: make test-slow only.
+SLOW_PATTERNS = {"dac45"}
 PATTERNS = [
-    pytest.param(str(f), id=f"{name}{i + 1}")
+    pytest.param(str(f), id=f"{name}{i + 1}",
+                 marks=[pytest.mark.slow] if f"{name}{i + 1}" in SLOW_PATTERNS else [])
     for name, pid in PATTERN_SETS.items()
     for i, f in enumerate(spot_gen.ltl_patterns(pid))
 ]

@@ -29,6 +29,8 @@ from hierlt.routing import Grid, all_region_routes, route, route_cost
 BOUND = 4
 SETTINGS = settings(max_examples=100, deadline=None, derandomize=True, database=None,
                     suppress_health_check=[HealthCheck.too_slow])
+#: For the translated formulas (each example translates and plans: about 0.1 s).
+SETTINGS_FEW = settings(SETTINGS, max_examples=50)
 
 # --------------------------------------------------------------------------- strategies
 
@@ -208,7 +210,7 @@ def test_plan_is_optimal_on_random_automata(data):
     check_against_brute_force(buchi, roi, beta)
 
 
-@SETTINGS
+@SETTINGS_FEW
 @given(st.data())
 def test_plan_is_optimal_on_translated_formulas(data):
     roi = data.draw(roi_systems())
