@@ -286,7 +286,7 @@ def certify(problem: Problem, route: np.ndarray, steps: Sequence[StepController]
         return Certificate(False, 0, 1, f"the valid set does not cover the {uncovered[1]}",
                            (uncovered[0], 0))
     goal = Goal(problem, plan.goal)
-    checked, reached = 0, []
+    checked, reached, targets = 0, [], []
     for k, step in enumerate(steps):
         valid = np.flatnonzero(step.valid)
         lo, hi, u = step.lower[valid], step.upper[valid], inputs[step.control[valid]]
@@ -295,7 +295,8 @@ def certify(problem: Problem, route: np.ndarray, steps: Sequence[StepController]
         else:
             rlo, rhi = reach.reach(lo, hi, u)
         reached.append((rlo, rhi))
-        ok = _Target(problem, plan, steps, goal, dims, k).accepts(rlo, rhi)
+        targets.append(_Target(problem, plan, steps, goal, dims, k))
+        ok = targets[k].accepts(rlo, rhi)
         if cfg.intersample:
             ok &= tube_admissible(problem, tlo, thi)
         checked += len(valid)
@@ -304,7 +305,7 @@ def certify(problem: Problem, route: np.ndarray, steps: Sequence[StepController]
             return Certificate(False, checked, int((~ok).sum()),
                                f"step {k}, symbol {bad}: the reach box of its input leaves the "
                                f"valid set of the next cell", (k, bad))
-    robust = _robustness_failure(problem, plan, steps, reach, reached)
+    robust = _robustness_failure(problem, plan, steps, reach, reached, targets)
     if robust is not None:
         return Certificate(False, checked, 1, robust[1], robust[0])
     recorded = [s.margin for s in steps if np.isfinite(s.margin)]
@@ -343,14 +344,15 @@ def _uncovered(problem: Problem, plan: RouteSteps, steps: Sequence[StepControlle
 
 
 def _robustness_failure(problem: Problem, plan: RouteSteps, steps: Sequence[StepController],
-                        reach: Any, reached: Sequence[tuple[np.ndarray, np.ndarray]]
-                        ) -> tuple[tuple[int, int], str] | None:
+                        reach: Any, reached: Sequence[tuple[np.ndarray, np.ndarray]],
+                        targets: Sequence[_Target]) -> tuple[tuple[int, int], str] | None:
     """Re-check ``synthesis.margin``, ``measurement_error``, the re-orientation drift and the
     margins recorded per step; the first failure ((step, symbol), message) or None.
 
     Every valid symbol, grown by the measurement error within its step's box, is
     re-reached with its input (without a measurement error, ``reached`` holds those
-    boxes already: the first pass's ``(lower, upper)`` per step, each (V_k, n)). The
+    boxes already: the first pass's ``(lower, upper)`` per step, each (V_k, n)), and
+    lands on the first pass's ``targets``. The
     reach box grown by the margin, the drift and the recorded margin beyond the
     required one must lie in the next cell, and grown by the measurement error as well
     it must meet only valid places there.
@@ -369,8 +371,6 @@ def _robustness_failure(problem: Problem, plan: RouteSteps, steps: Sequence[Step
     ws[list(problem.workspace.axes)] = True
     base = margin[ws].min()
     bounded = ~problem.periodic
-    dims = _coverage_dims(problem)
-    goal = Goal(problem, plan.goal)
     for k, step in enumerate(steps):
         valid = np.flatnonzero(step.valid)
         if error.any():
@@ -386,7 +386,7 @@ def _robustness_failure(problem: Problem, plan: RouteSteps, steps: Sequence[Step
         cell = margin + drift + extra * ws
         if plan.target[k] < 0 and drift.any():  # the next leg's rotation starts there
             cell = cell + drift + error
-        ok = _Target(problem, plan, steps, goal, dims, k).accepts(rlo, rhi, cell, error)
+        ok = targets[k].accepts(rlo, rhi, cell, error)
         if not ok.all():
             bad = int(valid[np.flatnonzero(~ok)[0]])
             return (k, bad), (f"step {k}, symbol {bad}: the reach box of its input, grown by "
