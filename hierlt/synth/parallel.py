@@ -315,13 +315,6 @@ def _kill_workers(pool: Any, manager: Any = None) -> None:
         proc.kill()
     for proc in procs:
         proc.join(1.0)
-    # A worker killed while it sent its result leaves the pool's reader thread waiting for
-    # the rest of the message, and pool.shutdown() waiting for that thread, forever: the
-    # parent holds the write end of the result pipe too. Closing it gives the reader EOF,
-    # and the pool ends as broken.
-    results = getattr(pool, "_result_queue", None)
-    if results is not None:
-        results._writer.close()
 
 
 def _manager(parent: int) -> Any:
