@@ -315,6 +315,14 @@ def _kill_workers(pool: Any, manager: Any = None) -> None:
         proc.kill()
     for proc in procs:
         proc.join(1.0)
+    # A worker killed while it sent its result leaves the pool's reader thread waiting
+    # for the rest of the message (and shutdown() waiting for that thread) forever, as
+    # this process holds the write end of the result pipe too. Closing it gives the
+    # reader EOF; the pool then ends as broken. The futures must not be cancelled
+    # by hand first: the broken pool sets an error on each, and a cancelled one raises.
+    results = getattr(pool, "_result_queue", None)
+    if results is not None:
+        results._writer.close()
 
 
 def _manager(parent: int) -> Any:
@@ -366,11 +374,12 @@ def _in_pool(todo: Mapping[str, Callable[[Any], tuple[Any, ...]]], jobs: int,
                     except BrokenProcessPool:
                         raise HierltError(_UNGUARDED) from None
                 if pending and deadline is not None and time.monotonic() > deadline + GRACE:
-                    for fut in pending:
-                        fut.cancel()
-                        finish(futures[fut], overrun(futures[fut]))
                     if own:
                         _kill_workers(pool)
+                    for fut in pending:
+                        if not own:
+                            fut.cancel()
+                        finish(futures[fut], overrun(futures[fut]))
                     pending = set()
             clean = True
     finally:

@@ -25,6 +25,20 @@ def _hang(*args: object) -> None:
     time.sleep(HANG)
 
 
+def _half_sent(*args: object) -> None:
+    """A worker killed while it sends its result: it writes the header and the first
+    bytes of a 1 MB message on the pool's result pipe, then hangs."""
+    import struct
+    import sys
+
+    frame = sys._getframe()
+    while "result_queue" not in frame.f_locals:  # concurrent.futures' _process_worker
+        frame = frame.f_back
+    pipe = frame.f_locals["result_queue"]._writer
+    os.write(pipe.fileno(), struct.pack("!i", 1 << 20) + b"x" * 64)
+    time.sleep(HANG)
+
+
 def _threads(*args: object) -> None:
     """Report the worker's numba threads (as an error, the cheapest way back)."""
     import numba
@@ -78,6 +92,27 @@ def test_the_parent_kills_workers_that_overrun_the_time_limit(toy, monkeypatch,
         assert r.status == "time_limit" and not r.success
         assert "its worker overran the deadline" in r.message
         assert r.symbols > 0                        # the partition it had (the initial one)
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.filterwarnings("error::pytest.PytestUnhandledThreadExceptionWarning")
+@pytest.mark.parametrize("queued", [0, 2])
+def test_a_worker_killed_while_it_sends_its_result_cannot_hang_the_pool(
+        toy, monkeypatch, capfd, queued: int) -> None:
+    """The pool's reader waits for the rest of the half-sent message: the parent must
+    still end GRACE seconds after the limit, silently (no thread traceback), with
+    every route time_limit, the ``queued`` ones that never reached a worker included."""
+    problem, routes = toy
+    first = next(iter(routes.values()))
+    routes = {**routes, **{f"queued{k}": first for k in range(queued)}}
+    monkeypatch.setattr(parallel, "_solve", _half_sent)
+    t0 = time.monotonic()
+    res = parallel.synthesize_routes(problem, routes, jobs=2, time_limit=1.0)
+    assert time.monotonic() - t0 < 1.0 + parallel.GRACE + 3.0
+    assert not _spawned_workers()
+    assert {r.status for r in res.routes.values()} == {"time_limit"}
+    err = capfd.readouterr().err
+    assert "Traceback" not in err and "Exception" not in err, err
 
 
 @pytest.mark.timeout(120)
