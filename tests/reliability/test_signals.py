@@ -142,6 +142,7 @@ def _median_within_a_second(routed: Path, work: Path, signals: list[int]) -> Non
         f"from the signal to the end of every process: {fast + slow} s"
 
 
+@pytest.mark.slow  # 20 s: make test keeps tests/cli's SIGTERM test and tests/reliability/test_workers
 @pytest.mark.timeout(300)
 def test_an_interrupt_ends_every_process_within_a_second(routed: Path, tmp_path: Path) -> None:
     """SIGINT, SIGTERM, SIGINT: the median of the three runs (two when they agree)."""
