@@ -27,7 +27,7 @@ try:                                        # typer >= 0.22 ships its own copy o
 except ImportError:                         # pragma: no cover
     from click.exceptions import ClickException  # type: ignore[assignment]
 
-__all__ = ["OneLineErrors", "guard", "interrupts", "exit_now"]
+__all__ = ["OneLineErrors", "guard", "interrupts", "quiet_unraisable", "exit_now"]
 
 
 class OneLineErrors(typer.core.TyperGroup):
@@ -94,6 +94,16 @@ def interrupts(signum: int, frame: FrameType | None) -> None:
 
     request_interrupt()
     raise KeyboardInterrupt
+
+
+def quiet_unraisable(hook: Any) -> None:
+    """``sys.unraisablehook`` that drops a KeyboardInterrupt raised where it cannot
+    propagate (a signal landing in a C callback, such as numba's compiler cache): the
+    interrupt is requested already (:func:`interrupts`), so the run still stops, without
+    an "Exception ignored" traceback. Anything else goes to the default hook."""
+    if hook.exc_type is not None and issubclass(hook.exc_type, KeyboardInterrupt):
+        return
+    sys.__unraisablehook__(hook)
 
 
 def exit_now(code: int) -> NoReturn:

@@ -25,7 +25,7 @@ from rich.table import Table
 
 from hierlt.errors import InputError, SynthesisFailed, VerificationFailed
 
-from .exits import OneLineErrors, exit_now, guard, interrupts
+from .exits import OneLineErrors, exit_now, guard, interrupts, quiet_unraisable
 from .options import parse_box, parse_values, positive_finite, size_option
 from .output import emit, err, esc, out, print_table, sym
 
@@ -128,10 +128,12 @@ def check(problem: ProblemArg, as_json: JsonOpt = False, debug: DebugOpt = False
     with guard(debug):
         from hierlt.dynamics.domain import check_domain
         from hierlt.problem import load_problem
+        from hierlt.synth import check_lookahead
 
         p = load_problem(problem)
         dyn = p.vector_field
         check_domain(dyn, p.state_lower, p.state_upper, p.input_values, p.d_lower, p.d_upper)
+        check_lookahead(p)
         sparsity = dyn.sparsity()
         ws = p.workspace
         summary: dict[str, Any] = {
@@ -597,6 +599,7 @@ def main() -> None:
 
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, interrupts)
+    sys.unraisablehook = quiet_unraisable
     # After a quick exit the resource tracker unlinks what a killed pool left: quietly.
     os.environ["PYTHONWARNINGS"] = ",".join(filter(None, [
         os.environ.get("PYTHONWARNINGS"), "ignore:::multiprocessing.resource_tracker"]))

@@ -247,6 +247,37 @@ def test_sigterm_is_an_interrupt(office_path: Path, tmp_path: Path) -> None:
     assert waited < 20, waited
 
 
+_CALLBACK = """
+import ctypes, sys
+from hierltl_cli.exits import quiet_unraisable
+if sys.argv[1] == "quiet":
+    sys.unraisablehook = quiet_unraisable
+def interrupted(): raise KeyboardInterrupt
+def broken(): raise ValueError("boom")
+ctypes.CFUNCTYPE(None)(interrupted)()
+ctypes.CFUNCTYPE(None)(broken)()
+"""
+
+
+@pytest.mark.timeout(60)
+def test_an_interrupt_inside_a_c_callback_prints_no_traceback() -> None:
+    """A SIGTERM that lands in numba's compiler-cache callback (seen in make test): the
+    CLI's hook drops the unraisable KeyboardInterrupt and keeps every other error."""
+    def stderr(mode: str) -> str:
+        return subprocess.run([sys.executable, "-c", _CALLBACK, mode], capture_output=True,
+                              text=True, timeout=50, check=True).stderr
+
+    assert "KeyboardInterrupt" in stderr("default")
+    quiet = stderr("quiet")
+    assert "KeyboardInterrupt" not in quiet and "ValueError: boom" in quiet
+    installed = subprocess.run([sys.executable, "-c", (
+        "import sys\nfrom hierltl_cli.main import main\nsys.argv = ['hierltl', '--help']\n"
+        "try:\n    main()\nexcept SystemExit:\n    pass\n"
+        "print(sys.unraisablehook.__name__, file=sys.stderr)")],
+        capture_output=True, text=True, timeout=50)
+    assert installed.stderr.split() == ["quiet_unraisable"], installed.stderr
+
+
 # ---------------------------------------------------------------------------
 # JSON: strict, with non-finite numbers as strings
 # ---------------------------------------------------------------------------
