@@ -132,4 +132,25 @@ def rotation_bound(problem: Problem) -> RotationBound | None:
     drift = np.zeros(len(problem.state))
     ax = list(problem.workspace.axes)
     drift[ax] = speed[ax] * duration * (1 + 1e-9)
+    drift[_still(problem, pick)] = 0.0  # exactly: the rounding of the enclosure is not drift
     return RotationBound(o, pick, rate, float(duration), drift)
+
+
+def _still(problem: Problem, inputs: np.ndarray) -> list[int]:
+    """The workspace dimensions whose f is identically zero under each of the rotation
+    ``inputs`` and the fixed disturbances (``v = 0``, ``d1 = d2 = 0`` for the unicycle):
+    the expression with the values substituted as exact rationals is the literal 0
+    (no simplification, which could take long on hostile input)."""
+    import sympy as sp
+
+    dyn = problem.vector_field
+    fixed = {dyn.disturbance_symbols[list(problem.disturbance_names).index(n)]: sp.Rational(v)
+             for n, v in problem.synthesis.reorient_disturbance}
+    out = []
+    for i in problem.workspace.axes:
+        if all(dyn.exprs[i].subs({**fixed, **{
+                s: sp.Rational(float(v)) for s, v in zip(dyn.input_symbols,
+                                                         problem.input_values[m])}}) == 0
+               for m in inputs):
+            out.append(i)
+    return out

@@ -57,7 +57,7 @@ def test_rotation_bound_of_the_office() -> None:
     opt_in = rotation_bound(office)  # reorient: {disturbance: {d1: 0, d2: 0}}
     assert opt_in is not None and opt_in.axis == 2
     assert math.isclose(opt_in.rate, 0.27) and math.isclose(opt_in.duration, math.pi / 0.27)
-    assert np.abs(opt_in.drift).max() < 1e-300  # the paper's assumption: no drift
+    assert (opt_in.drift == 0).all()  # the paper's assumption: exactly no drift (f_x = 0*cos + 0)
     honest = rotation_bound(office.with_changes("synthesis", reorient_disturbance=()))
     assert honest is not None
     assert np.allclose(honest.drift[:2], 0.05 * math.pi / 0.27) and honest.drift[2] == 0
