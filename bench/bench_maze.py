@@ -2,7 +2,10 @@
 
 The maze of the SCOTS v0.2 vehicle example, 15 thin walls in 10 x 10 m, one
 route from the start to the target (303 cells at 0.2 m, 577 at 0.1 m), then a
-stay. Each maze runs as a user would run it, through the CLI, in a fresh
+stay. Besides the two files, two variants of the 0.2 m maze measure steps of
+several cells (``synthesis.lookahead``): ``lookahead: 2`` at the same tau, and
+``lookahead: 3`` with tau doubled (the robot covers up to 2.4 cells per step).
+Each maze runs as a user would run it, through the CLI, in a fresh
 output folder:
 
 1. ``hierltl synthesize FILE --jobs J --json`` (plan, route and layer 3);
@@ -34,7 +37,13 @@ from pathlib import Path
 from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
-MAZES = ("maze_0.2", "maze_0.1")
+#: Benchmark name -> (problem file, changes to its synthesis section, tau or None).
+MAZES: dict[str, tuple[str, dict[str, Any], float | None]] = {
+    "maze_0.2": ("maze_0.2", {}, None),
+    "maze_0.2-lookahead2": ("maze_0.2", {"lookahead": 2}, None),
+    "maze_0.2-lookahead3-tau0.48": ("maze_0.2", {"lookahead": 3}, 0.48),
+    "maze_0.1": ("maze_0.1", {}, None),
+}
 RESULTS = ROOT / "bench" / "results" / "maze.json"
 HIERLTL = Path(sys.executable).with_name("hierltl")
 
@@ -87,9 +96,27 @@ def run_cli(args: Sequence[str], timeout: float) -> dict[str, Any]:
             "stderr_tail": errors.strip().splitlines()[-3:]}
 
 
+def _variant(name: str, folder: str) -> str:
+    """The problem file of benchmark ``name``: a file of problems/, or a changed copy."""
+    import yaml
+
+    file, changes, tau = MAZES[name]
+    path = ROOT / "problems" / f"{file}.yaml"
+    if not changes and tau is None:
+        return str(path)
+    data = yaml.safe_load(path.read_text())
+    data["name"] = name
+    data["synthesis"].update(changes)
+    if tau is not None:
+        data["tau"] = tau
+    out = Path(folder) / f"{name}.yaml"
+    out.write_text(yaml.safe_dump(data, sort_keys=False))
+    return str(out)
+
+
 def bench_maze(name: str, jobs: int, runs: int, timeout: float) -> dict[str, Any]:
-    problem = str(ROOT / "problems" / f"{name}.yaml")
     with tempfile.TemporaryDirectory(prefix=f"bench-{name}-") as folder:
+        problem = _variant(name, folder)
         syn = run_cli(["synthesize", problem, "-o", folder, "--jobs", str(jobs), "--json"],
                       timeout)
         sim = (run_cli(["simulate", problem, "-o", folder, "--runs", str(runs), "--json"],
@@ -126,7 +153,8 @@ def report(res: list[dict[str, Any]]) -> None:
             extra = ""
             if what == "simulate" and c["summary"]:
                 s = c["summary"]
-                extra = f"{s['runs_ok']}/{s['runs']} runs ok ({s['status']})"
+                extra = (f"{s['runs_ok']}/{s['runs']} runs ok ({s['status']}), "
+                         f"{s['steps'] / max(s['runs'], 1):.0f} steps per run")
             elif what == "synthesize":
                 extra = "solved, certified" if m["solved"] else "NOT SOLVED"
             rows.append([m["maze"], f"{what} (jobs {m['jobs']})" if what == "synthesize" else what,
@@ -138,7 +166,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--jobs", type=int, default=2, help="synthesize --jobs")
     ap.add_argument("--runs", type=int, default=3, help="simulate --runs")
-    ap.add_argument("--only", choices=MAZES, action="append", help="a maze (repeatable)")
+    ap.add_argument("--only", choices=list(MAZES), action="append",
+                    help="a maze (repeatable)")
     ap.add_argument("--timeout", type=float, default=1800, help="seconds per command")
     ap.add_argument("--out", type=Path, default=RESULTS, help="JSON results file")
     args = ap.parse_args(argv)

@@ -24,6 +24,10 @@ from ..errors import InputError
 if TYPE_CHECKING:
     from ..dynamics import Dynamics
 
+#: Largest ``synthesis.lookahead``: each step's reach boxes are tested against this
+#: many valid sets at most.
+MAX_LOOKAHEAD = 16
+
 __all__ = [
     "Cell",
     "StateVar",
@@ -221,6 +225,8 @@ class SynthesisConfig:
     margin: tuple[tuple[str, float], ...] = ()
     #: Per state variable: bound of the error of the measured state.
     measurement_error: tuple[tuple[str, float], ...] = ()
+    #: How many cells along the route one step may advance (1: the paper's next cell).
+    lookahead: int = field(default=1, metadata={"maximum": MAX_LOOKAHEAD})
 
 
 @dataclass(frozen=True)

@@ -20,6 +20,7 @@ from ..errors import FormulaSyntaxError, InputError, ProblemFileError
 from ..limits import check_memory
 from .cells import memory_estimate, read_workspace
 from .fields import (
+    MAX_INTEGER,
     MAX_MAGNITUDE,
     Reader,
     boolean,
@@ -72,7 +73,8 @@ def _by_type(r: Reader, fpath: tuple[Any, ...], value: Any, f: dataclasses.Field
     if hint is bool:
         return boolean(r, fpath, value)
     if hint is int:
-        return integer(r, fpath, value, minimum=f.metadata.get("minimum", 1))
+        return integer(r, fpath, value, minimum=f.metadata.get("minimum", 1),
+                       maximum=f.metadata.get("maximum", MAX_INTEGER))
     if hint is float:
         out = number(r, fpath, value, magnitude=f.metadata.get("maximum", MAX_MAGNITUDE))
         if out < f.metadata.get("minimum", 0):

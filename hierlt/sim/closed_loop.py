@@ -107,9 +107,10 @@ class _Loop(_Results):
             self.d_val[dnames.index(name)] = value
         self._cols: dict[int, tuple[Any, np.ndarray, np.ndarray, np.ndarray]] = {}
         self.prefix_steps, self.loop_steps, self.cycles = prefix_steps, loop_steps, cycles
-        self.plans = [route_steps(problem.workspace, leg.route) for leg in legs]
+        self.plans = [route_steps(problem.workspace, leg.route, cfg.lookahead) for leg in legs]
         #: One-cell regions: every run takes the same steps (the paper's layout of samples).
-        self.fixed = all(len(pl.source) == 1 and len(pl.goal) == 1 for pl in self.plans)
+        self.fixed = cfg.lookahead == 1 and all(len(pl.source) == 1 and len(pl.goal) == 1
+                                                for pl in self.plans)
         self.prefix_legs = prefix_legs
         self.goals = [self.geo.region_mask(plan.goal) for plan in self.plans]
         self.planned = planned
@@ -280,11 +281,33 @@ class _Loop(_Results):
                 runs = todo[cur[todo] == k]
                 self._one_step(runs, li, k, z, t, jb, gens, acc, controls, alive, measure,
                                violate)
-                cur[runs] = plan.target[k]
+                cur[runs] = self._next(li, k, z, runs)
         self.where[:, -1] = jb
         last = len(self.legs) - 1
         measure(np.arange(B), last, len(self.plans[last]))
         return self._finish(run_ids, ok, alive, samples, sample_t, controls, acc)
+
+    def _next(self, li: int, k: int, z: np.ndarray, runs: np.ndarray) -> np.ndarray:
+        """The step each of ``runs`` takes next after step ``k`` of leg ``li``: the furthest
+        step ahead (``synthesis.lookahead``) whose valid places hold its state, else the
+        goal (-1) if it is in the goal's cells, else the next step (whose check then
+        reports the violation); shape (len(runs),)."""
+        plan = self.plans[li]
+        ahead = plan.ahead(k)
+        if len(ahead) == 1:
+            return np.full(len(runs), ahead[0])
+        dims = self.geo.axes if self.projection else None
+        out = np.full(len(runs), ahead[0])
+        for i, b in enumerate(runs.tolist()):
+            for j in reversed([j for j in ahead if j >= 0]):
+                step = self.legs[li].steps[j]
+                if step.valid[self._inside(step, z[b], dims)].any():
+                    out[i] = j
+                    break
+            else:
+                if ahead[-1] < 0 and self.geo.in_area(z[b][None], self.goals[li])[0]:
+                    out[i] = -1
+        return out
 
     def _one_step(self, runs: np.ndarray, li: int, k: int, z: np.ndarray, t: np.ndarray,
                   jb: np.ndarray, gens: list[np.random.Generator], acc: _Acc,

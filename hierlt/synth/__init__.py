@@ -13,6 +13,7 @@ Modules, in the order the synthesis uses them:
 """
 
 from .certificate import Certificate, certify
+from .context import check_lookahead
 from .coverage import TOUCH, Coverage, SummedArea, tube_admissible
 from .parallel import SynthesisResult, route_from_tree, route_name, route_tree, synthesize_routes
 from .partition import PendingCache, StepController, StepPartition, step_box
@@ -48,6 +49,7 @@ __all__ = [
     "SynthesisResult",
     "synthesize_routes",
     "certify",
+    "check_lookahead",
     "route_name",
     "route_tree",
     "route_from_tree",

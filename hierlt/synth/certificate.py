@@ -218,27 +218,51 @@ def _malformed(problem: Problem, k: int, step: StepController, cell: Any,
 
 class _Target:
     """Where the reach boxes of step ``k`` must land: the cell of the step it leads to,
-    meeting only valid places there, or the goal's cells."""
+    meeting only valid places there, or the goal's cells; with ``synthesis.lookahead >
+    1`` the cells of the steps ahead (and the goal's), meeting only valid places of the
+    step whose cell each part lies in."""
 
     def __init__(self, problem: Problem, plan: RouteSteps, steps: Sequence[StepController],
                  goal: Goal, dims: list[int], k: int) -> None:
-        j = int(plan.target[k])
+        ahead = plan.ahead(k)
         self.goal, self.bounded = goal, ~problem.periodic
-        self.box: tuple[np.ndarray, np.ndarray] | None = None
-        self.cov: _FloatCoverage | None = None
-        if j >= 0:
-            self.box = step_box(problem, plan.cells[j])
-            self.cov = _FloatCoverage(steps[j], dims, problem.periodic, self.box)
+        self.axes = list(problem.workspace.axes)
+        self.parts = []
+        for j in (j for j in ahead if j >= 0):
+            box = step_box(problem, plan.cells[j])
+            self.parts.append((box, _FloatCoverage(steps[j], dims, problem.periodic, box)))
+        self.area: Goal | None = None
+        if len(ahead) > 1:
+            cells = {tuple(int(i) for i in plan.cells[j]) for j in ahead if j >= 0}
+            self.area = Goal(problem, frozenset(cells | (plan.goal if ahead[-1] < 0 else set())))
 
     def accepts(self, lo: np.ndarray, hi: np.ndarray, pad: Any = 0.0, cover: Any = 0.0
                 ) -> np.ndarray:
         """Boxes (K, n) that, grown by ``pad`` ((n,) or (K, n)), lie in the target, and grown
         by ``pad + cover`` meet only valid places there; shape (K,)."""
-        if self.box is None or self.cov is None:
+        if not self.parts:
             return self.goal.contains(lo, hi, pad)
+        if self.area is not None:
+            return self._accepts_ahead(lo, hi, pad, cover)
+        (box, cov), = self.parts
         lo, hi, b = lo - pad, hi + pad, self.bounded
-        ok = (lo[:, b] >= self.box[0][b]).all(axis=1) & (hi[:, b] <= self.box[1][b]).all(axis=1)
-        ok[ok] = self.cov.covers((lo - cover)[ok], (hi + cover)[ok])
+        ok = (lo[:, b] >= box[0][b]).all(axis=1) & (hi[:, b] <= box[1][b]).all(axis=1)
+        ok[ok] = cov.covers((lo - cover)[ok], (hi + cover)[ok])
+        return ok
+
+    def _accepts_ahead(self, lo: np.ndarray, hi: np.ndarray, pad: Any, cover: Any
+                       ) -> np.ndarray:
+        assert self.area is not None
+        ok = self.area.contains(lo, hi, pad)
+        lo, hi, ax = (lo - pad - cover)[ok], (hi + pad + cover)[ok], self.axes
+        good = np.ones(len(lo), dtype=bool)
+        for box, cov in self.parts:  # each part of a box in a step's cell, on its own
+            plo, phi = lo.copy(), hi.copy()
+            plo[:, ax] = np.maximum(lo[:, ax], box[0][ax])
+            phi[:, ax] = np.minimum(hi[:, ax], box[1][ax])
+            meets = (plo[:, ax] <= phi[:, ax]).all(axis=1)
+            good[meets] &= cov.covers(plo[meets], phi[meets])
+        ok[ok] = good
         return ok
 
 
@@ -269,7 +293,7 @@ def certify(problem: Problem, route: np.ndarray, steps: Sequence[StepController]
     route = np.asarray(route)
     if route.ndim != 2 or len(route) < 2:
         return Certificate(False, 0, 1, f"a route of shape {route.shape} has no step")
-    plan = route_steps(problem.workspace, route)
+    plan = route_steps(problem.workspace, route, problem.synthesis.lookahead)
     if len(steps) != len(plan):
         return Certificate(False, 0, 1, f"{len(steps)} steps stored for a route of "
                                         f"{len(plan)} steps")
@@ -384,7 +408,7 @@ def _robustness_failure(problem: Problem, plan: RouteSteps, steps: Sequence[Step
             rlo, rhi = reached[k]
         extra = max(recorded[k] - base, 0.0) * (1 - 1e-9) if np.isfinite(recorded[k]) else 0.0
         cell = margin + drift + extra * ws
-        if plan.target[k] < 0 and drift.any():  # the next leg's rotation starts there
+        if plan.ahead(k)[-1] < 0 and drift.any():  # the next leg's rotation starts there
             cell = cell + drift + error
         ok = targets[k].accepts(rlo, rhi, cell, error)
         if not ok.all():
@@ -424,7 +448,7 @@ def symbol_margins(problem: Problem, route: np.ndarray, steps: Sequence[StepCont
         Per step, the margins of its valid symbols in their stored order.
     """
     reach = reach if reach is not None else make_reach(problem)
-    plan = route_steps(problem.workspace, np.asarray(route))
+    plan = route_steps(problem.workspace, np.asarray(route), problem.synthesis.lookahead)
     goal = Goal(problem, plan.goal)
     ws = np.zeros(len(problem.state))
     ws[list(problem.workspace.axes)] = 1.0

@@ -9,10 +9,11 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import InputError
 from ..problem import Problem
 from .rotation import rotation_bound
 
-__all__ = ["Layer3", "make_reach", "pads"]
+__all__ = ["Layer3", "check_lookahead", "make_reach", "pads"]
 
 
 class Layer3:
@@ -66,6 +67,38 @@ class Layer3:
         #: measurement error stay within that eroded cell (see docs/problem-format.md).
         self.start_pad = drift
         self.final_pad = self.cell_pad + (drift + self.error if drift.any() else 0.0)
+        check_lookahead(problem, drift, self.error)
+
+
+def check_lookahead(problem: Problem, drift: np.ndarray | None = None,
+                    error: np.ndarray | None = None) -> None:
+    """Refuse ``synthesis.lookahead > 1`` with a measurement error or a re-orientation drift.
+
+    A step that may land in several cells is followed at run time by the step whose
+    valid places hold the state: with a measurement error the controller cannot
+    tell which cell the robot is in, and a drift while turning could carry it into
+    another cell than the one whose headings it turned to.
+
+    Raises
+    ------
+    InputError
+    """
+    if problem.synthesis.lookahead == 1:
+        return
+    if error is None:
+        error = pads(problem, problem.synthesis.measurement_error)
+    if drift is None:
+        rot = rotation_bound(problem)
+        drift = rot.drift if rot is not None else np.zeros(len(problem.state))
+    if error.any():
+        raise InputError("synthesis.lookahead > 1 cannot be combined with "
+                         "synthesis.measurement_error: the controller would not know which "
+                         "of the cells ahead the robot is in")
+    if drift.any():
+        raise InputError("synthesis.lookahead > 1 needs a re-orientation without drift "
+                         "(synthesis.reorient.disturbance fixing the position disturbances, "
+                         "as in the paper): a drift while turning could carry the robot into "
+                         "another of the cells ahead")
 
 
 def pads(problem: Problem, values: tuple[tuple[str, float], ...]) -> np.ndarray:

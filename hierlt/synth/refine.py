@@ -96,13 +96,14 @@ class _Refiner:
         self.deadline, self.max_memory = deadline, max_memory
         self.route = np.asarray(route, dtype=np.int64)
         M = len(l3.inputs)
-        self.plan = route_steps(l3.ws, self.route)
+        self.plan = route_steps(l3.ws, self.route, l3.config.lookahead)
         self.steps = []
         for cell in self.plan.cells:
             lo, hi = step_box(l3.problem, cell)
             self.steps.append(StepPartition.initial(tuple(int(i) for i in cell), lo, hi,
                                                     l3.init, M))
         self.goal = Goal(l3.problem, self.plan.goal)
+        self._areas: dict[tuple[int, ...], Goal] = {}  # the cells ahead, lookahead > 1
         self._coverage: dict[int, Coverage] = {}
         self.reach_pairs = 0
         self.point_pairs = 0
@@ -209,8 +210,8 @@ class _Refiner:
         return good + self.l3.margin[self.l3.axes].min()
 
     def target_version(self, k: int) -> int:
-        j = int(self.plan.target[k])
-        return self.steps[j].version if j >= 0 else 0
+        """Grows whenever a valid set that step ``k`` may land on grows."""
+        return sum(self.steps[j].version for j in self.plan.ahead(k) if j >= 0)
 
     def target_ok(self, k: int, rlo: np.ndarray, rhi: np.ndarray,
                   extra: np.ndarray | None = None) -> np.ndarray:
@@ -224,6 +225,9 @@ class _Refiner:
         if extra is not None:
             grow = extra[:, None] * l3.is_ws
             cell, cover = cell + grow, cover + grow
+        ahead = self.plan.ahead(k)
+        if len(ahead) > 1:
+            return self._ahead_ok(ahead, rlo, rhi, cell, cover)
         if j < 0:
             return self.goal.contains(rlo, rhi, cell)
         tgt, b = self.steps[j], l3.bounded
@@ -233,6 +237,35 @@ class _Refiner:
             if np.ndim(cover) == 2:
                 cover = cover[ok]
             ok[ok] = self.coverage(j).avoids_invalid(rlo[ok] - cover, rhi[ok] + cover)
+        return ok
+
+    def _ahead_ok(self, ahead: tuple[int, ...], rlo: np.ndarray, rhi: np.ndarray,
+                  cell: np.ndarray, cover: np.ndarray) -> np.ndarray:
+        """:meth:`target_ok` against several steps (``synthesis.lookahead > 1``, without
+        drift or measurement error, so ``cell`` and ``cover`` are the margin): grown by
+        ``cell`` the boxes lie in the cells of ``ahead`` (the goal's for -1), and grown by
+        ``cover`` their part in each step's cell meets only valid places of that step."""
+        if ahead not in self._areas:
+            cells = {tuple(int(i) for i in self.plan.cells[j]) for j in ahead if j >= 0}
+            self._areas[ahead] = Goal(self.l3.problem, frozenset(
+                cells | (self.plan.goal if ahead[-1] < 0 else set())))
+        ok = self._areas[ahead].contains(rlo, rhi, cell)
+        if not ok.any():
+            return ok
+        if np.ndim(cover) == 2:
+            cover = cover[ok]
+        lo, hi, ax = rlo[ok] - cover, rhi[ok] + cover, self.l3.axes
+        good = np.ones(len(lo), dtype=bool)
+        for j in (j for j in ahead if j >= 0):
+            tgt = self.steps[j]
+            clo = np.maximum(lo[:, ax], tgt.box_lower[ax])
+            chi = np.minimum(hi[:, ax], tgt.box_upper[ax])
+            meets = good & (clo <= chi).all(axis=1)
+            if meets.any():
+                blo, bhi = lo[meets], hi[meets]
+                blo[:, ax], bhi[:, ax] = clo[meets], chi[meets]
+                good[meets] = self.coverage(j).avoids_invalid(blo, bhi)
+        ok[ok] = good
         return ok
 
     def valid_set(self, k: int) -> bool:
@@ -428,7 +461,8 @@ class _Refiner:
         self._coverage.pop(j, None)
         grown = {j}
         for l in range(j, k - 1, -1):  # a step changes only if the step it leads to grew
-            if (l == j or int(self.plan.target[l]) in grown) and self.valid_set(l) and l < j:
+            if (l == j or not grown.isdisjoint(self.plan.ahead(l))) and self.valid_set(l) \
+                    and l < j:
                 grown.add(l)
 
 

@@ -16,6 +16,13 @@ invariance problem: one step per cell of A, each leading to the goal A, each
 covered entirely, so the robot never leaves A. For one-cell regions this is
 exactly the paper's route: the cells ``sigma_0 .. sigma_{r-1}``, the goal
 ``{sigma_r}``, and only step 0 covered entirely.
+
+With ``synthesis.lookahead: K`` a step may advance up to ``K`` steps along
+these links: its reach boxes may land anywhere in the cells of the next ``K``
+steps (:meth:`RouteSteps.ahead`, the goal's cells if the chain reaches it),
+meeting only valid places of each; at run time the furthest of them whose
+valid places hold the state is the next step (the goal if none does). As
+every step leads to a larger index, a route still takes at most ``S`` steps.
 """
 
 from __future__ import annotations
@@ -50,6 +57,8 @@ class RouteSteps:
         The cells of the source region.
     goal : frozenset of Cell
         The cells of the target region.
+    lookahead : int
+        How many steps along ``target`` one step may advance (``synthesis.lookahead``).
     """
 
     cells: np.ndarray
@@ -57,9 +66,18 @@ class RouteSteps:
     full: np.ndarray
     source: frozenset[Cell]
     goal: frozenset[Cell]
+    lookahead: int = 1
 
     def __len__(self) -> int:
         return len(self.cells)
+
+    def ahead(self, k: int) -> tuple[int, ...]:
+        """The steps that step ``k`` may land on, nearest first: up to ``lookahead`` links
+        of ``target`` from ``k``, ending with -1 (the goal) when the chain reaches it."""
+        out = [int(self.target[k])]
+        while len(out) < self.lookahead and out[-1] >= 0:
+            out.append(int(self.target[out[-1]]))
+        return tuple(out)
 
 
 def _area(ws: Workspace, cell: Cell) -> frozenset[Cell]:
@@ -84,7 +102,7 @@ def _tree(area: frozenset[Cell], root: Cell) -> dict[Cell, tuple[int, Cell]]:
     return out
 
 
-def route_steps(workspace: Workspace, route: np.ndarray) -> RouteSteps:
+def route_steps(workspace: Workspace, route: np.ndarray, lookahead: int = 1) -> RouteSteps:
     """The steps of layer 3 along ``route`` (see the module docstring).
 
     Parameters
@@ -94,6 +112,8 @@ def route_steps(workspace: Workspace, route: np.ndarray) -> RouteSteps:
         region of its own).
     route : ndarray of int, shape (r+1, w)
         Cells sigma_0 .. sigma_r (a stay is two equal cells).
+    lookahead : int
+        ``synthesis.lookahead``: how many steps one step may advance.
 
     Returns
     -------
@@ -105,7 +125,7 @@ def route_steps(workspace: Workspace, route: np.ndarray) -> RouteSteps:
         order = sorted(source)
         return RouteSteps(np.array(order, dtype=np.int64).reshape(len(order), -1),
                           np.full(len(order), -1), np.ones(len(order), dtype=bool),
-                          source, goal)
+                          source, goal, lookahead)
     path = cells[:-1]
     tree = _tree(source, cells[0])
     on_path = set(path)
@@ -118,7 +138,7 @@ def route_steps(workspace: Workspace, route: np.ndarray) -> RouteSteps:
         [len(extra) + k + 1 for k in range(len(path) - 1)] + [-1]
     full = [c in source for c in order]
     return RouteSteps(np.array(order, dtype=np.int64), np.array(target, dtype=np.int64),
-                      np.array(full, dtype=bool), source, goal)
+                      np.array(full, dtype=bool), source, goal, lookahead)
 
 
 class Goal:
