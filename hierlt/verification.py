@@ -37,6 +37,7 @@ def mismatch(problem: Problem, tree: Mapping[str, Any], routes: RouteSet) -> str
         "/config@valid_set": (tree["config"]["valid_set"], cfg.valid_set),
         "/config@split": (tree["config"]["split"], cfg.split),
         "/config@intersample": (bool(tree["config"]["intersample"]), cfg.intersample),
+        "/config@lookahead": (int(tree["config"].get("lookahead", 1)), cfg.lookahead),
         "/config@workspace_dims": (tree["config"]["workspace_dims"], list(problem.workspace.dims)),
     }
     for key, (stored, want) in same.items():

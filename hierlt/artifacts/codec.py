@@ -447,7 +447,7 @@ class Reader:
             if not _attr_ok(spec, value):
                 raise self.fail(key, f"expected a {spec.type}, found {value!r:.60}")
             if spec.choices and value not in spec.choices:
-                raise self.fail(key, f"{value!r:.60} is not one of {', '.join(spec.choices)}")
+                raise self.fail(key, f"{value!r:.60} is not one of {', '.join(map(str, spec.choices))}")
             if spec.min is not None and not value >= spec.min:
                 raise self.fail(key, f"{value} is below {spec.min}")
             if spec.length is not None:

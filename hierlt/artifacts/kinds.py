@@ -196,7 +196,8 @@ def _synth_tree(value: tuple[Any, Any]) -> dict[str, Any]:
                   "periodic": problem.periodic.astype(np.bool_)},
         "config": {"encoding-type": "hierlt.synth.config", "valid_set": cfg.valid_set,
                    "split": cfg.split, "workspace_dims": list(problem.workspace.dims),
-                   "tau": problem.tau, "intersample": cfg.intersample},
+                   "tau": problem.tau, "intersample": cfg.intersample,
+                   "lookahead": cfg.lookahead},
         "routes": _routes_tree(res),
         "seconds": float(res.seconds),
     }

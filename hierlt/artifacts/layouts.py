@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from ..problem.model import MAX_LOOKAHEAD
 from .codec import ENCODING_VERSIONS, Attr, Data, Layout, define
 
 __all__: list[str] = []
@@ -97,7 +98,8 @@ define("hierlt.synth.config", "1.0", Layout(
     attrs={"valid_set": Attr("str", choices=("projection", "full")),
            "split": Attr("str", choices=("all", "longest")),
            "workspace_dims": Attr("list", length="w"), "tau": Attr("float", min=1e-300),
-           "intersample": _BOOL}))
+           "intersample": _BOOL,
+           "lookahead": Attr("int", optional=True, choices=tuple(range(1, MAX_LOOKAHEAD + 1)))}))
 define("hierlt.synth.routes", "1.0", Layout(children="hierlt.synth.route"))
 define("hierlt.synth.route", "1.0", Layout(
     attrs={"success": _BOOL, "status": _STR, "message": _STR, "iterations": _COUNT,
