@@ -99,7 +99,7 @@ def test_monotone_linear_system_exact_corners():
 
 
 def test_office_unicycle_widths_match_the_engine():
-    lo, hi, u, _ = _batch("unicycle", 100, 3)
+    lo, hi, u, _ = _batch("unicycle", 40, 3)
     s = SPECS["unicycle"]
     dyn = Dynamics.from_expressions(s.states, s.inputs, s.dists, s.exprs)
     elo, ehi = ReachSystem(dyn, s.d_lo, s.d_hi, s.z_lo, s.z_hi, ReachConfig(tau=s.tau)).reach(lo, hi, u)

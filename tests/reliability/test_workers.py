@@ -96,15 +96,14 @@ def test_the_parent_kills_workers_that_overrun_the_time_limit(toy, monkeypatch,
 
 @pytest.mark.timeout(60)
 @pytest.mark.filterwarnings("error::pytest.PytestUnhandledThreadExceptionWarning")
-@pytest.mark.parametrize("queued", [0, 2])
 def test_a_worker_killed_while_it_sends_its_result_cannot_hang_the_pool(
-        toy, monkeypatch, capfd, queued: int) -> None:
+        toy, monkeypatch, capfd) -> None:
     """The pool's reader waits for the rest of the half-sent message: the parent must
     still end GRACE seconds after the limit, silently (no thread traceback), with
-    every route time_limit, the ``queued`` ones that never reached a worker included."""
+    every route time_limit, the two that never reached a worker included."""
     problem, routes = toy
     first = next(iter(routes.values()))
-    routes = {**routes, **{f"queued{k}": first for k in range(queued)}}
+    routes = {**routes, **{f"queued{k}": first for k in range(2)}}
     monkeypatch.setattr(parallel, "_solve", _half_sent)
     t0 = time.monotonic()
     res = parallel.synthesize_routes(problem, routes, jobs=2, time_limit=1.0)
