@@ -295,7 +295,7 @@ MINIMAL = ("name: mini\nstate:\n  x: {range: [0, 10]}\n  y: {range: [0, 10]}\n"
     ("synthesis", "max_symbols", 1000), ("synthesis", "intersample", True),
     ("simulation", "runs", 5), ("simulation", "seed", 3), ("spec", "beta", 2.5),
     ("spec", "backend", "builtin"), ("routing", "obstacle_penalty", 1.5),
-    ("synthesis", "substeps", 4),
+    ("synthesis", "substeps", 4), ("synthesis", "lookahead", 3),
 ])
 def test_option_read_from_its_field(section: str, key: str, value: object) -> None:
     """A value is read; a missing key takes the dataclass default (no second copy)."""
@@ -311,6 +311,14 @@ def test_option_read_from_its_field(section: str, key: str, value: object) -> No
     default = next(f.default for f in dataclasses.fields(OPTION_SECTIONS[section])
                    if f.name == key)
     assert getattr(getattr(parse_problem(MINIMAL + spec), section), key) == default
+
+
+@pytest.mark.parametrize("value", ["0", "17", "true", "'2'", "2.5", "1" + "0" * 400])
+def test_lookahead_out_of_range_is_refused(value: str) -> None:
+    text = MINIMAL + "spec: {formula: 'F b', start: a}\n" + f"synthesis: {{lookahead: {value}}}\n"
+    with pytest.raises(ProblemFileError) as info:
+        parse_problem(text, file="p.yaml")
+    assert info.value.field == "synthesis.lookahead" and "\n" not in str(info.value)
 
 
 def test_old_route_alternatives_names_the_new_field(office_text: str) -> None:
