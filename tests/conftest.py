@@ -127,6 +127,22 @@ def toy2d_path() -> Path:
 
 
 @pytest.fixture(scope="session")
+def toy2d_cli(tmp_path_factory: pytest.TempPathFactory, toy2d_path: Path) -> tuple[Path, dict]:
+    """``hierltl synthesize toy2d.yaml --jobs 1 --json`` run once per session (per xdist
+    worker): its output folder (read it, or copy it to edit) and its JSON."""
+    from typer.testing import CliRunner
+
+    from hierltl_cli.main import app
+
+    out = tmp_path_factory.mktemp("toy2d-cli")
+    # one process: on a small problem the pool costs more than it saves
+    res = CliRunner().invoke(app, ["synthesize", str(toy2d_path), "--out", str(out), "--json",
+                                   "--jobs", "1"])
+    assert res.exit_code == 0, (res.stdout, res.stderr)
+    return out, json.loads(res.stdout)
+
+
+@pytest.fixture(scope="session")
 def toy2d_made(tmp_path_factory: pytest.TempPathFactory, toy2d_path: Path) -> Path:
     """A toy2d output folder with every stage's artifact (sim.h5 of 2 runs), made once per
     session (per xdist worker): read it, do not change it (copy it with ``toy2d_folder``).

@@ -419,12 +419,10 @@ def test_newer_plan_file(office_path: Path, office_out: Path, tmp_path: Path) ->
 # synthesize, verify (the small toy2d problem)
 # ---------------------------------------------------------------------------
 
-@pytest.fixture(scope="module")
-def toy2d_out(tmp_path_factory, toy2d_path: Path) -> tuple[Path, dict]:
-    out = tmp_path_factory.mktemp("toy2d-out")
-    # one process: on a small problem the pool costs more than it saves
-    res = ok(invoke("synthesize", toy2d_path, "--out", out, "--json", "--jobs", "1"))
-    return out, json.loads(res.stdout)
+@pytest.fixture
+def toy2d_out(toy2d_cli) -> tuple[Path, dict]:
+    """The session's ``synthesize --jobs 1 --json`` of toy2d (read only)."""
+    return toy2d_cli
 
 
 def test_synthesize_json(toy2d_out) -> None:

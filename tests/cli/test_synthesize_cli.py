@@ -41,15 +41,11 @@ def test_budget_runs_out_exit_1_and_partial_file(runner, tmp_path):
         assert len(g["steps"]) == len(g["route"]) - 1
 
 
-@pytest.fixture(scope="module")
-def synthesized(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """plan.h5, route.h5 and synth.h5 of the toy problem, from ``synthesize --jobs 1``
-    (the tests copy it: one synthesis for the module)."""
-    d = tmp_path_factory.mktemp("toy") / "j1"
-    res = CliRunner().invoke(app, ["synthesize", str(TOY), "--out", str(d), "--jobs", "1",
-                                   "--json"])
-    assert res.exit_code == 0, res.output
-    return d
+@pytest.fixture
+def synthesized(toy2d_cli) -> Path:
+    """plan.h5, route.h5 and synth.h5 of the toy problem, from the session's
+    ``synthesize --jobs 1`` (the tests copy it)."""
+    return toy2d_cli[0]
 
 
 def test_results_do_not_depend_on_jobs(runner, tmp_path, synthesized):
