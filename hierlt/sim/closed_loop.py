@@ -164,10 +164,9 @@ class _Loop(_Results):
                                np.ascontiguousarray(step.upper.T), tol)
         return self._cols[key][1:]
 
-    def _valid_at(self, step: Any, z: np.ndarray) -> bool:
-        """True if some valid symbol of ``step`` contains ``z`` (n,)."""
-        inside = self._inside(step, z)
-        return bool(step.valid[inside].any())
+    def _valid_at(self, step: Any, z: np.ndarray, dims: Any = None) -> bool:
+        """True if some valid symbol of ``step`` contains ``z`` (n,) (along ``dims``)."""
+        return bool(step.valid[self._inside(step, z, dims)].any())
 
     def _tol(self, step: Any) -> np.ndarray:
         return self._columns(step)[2]
@@ -300,8 +299,7 @@ class _Loop(_Results):
         out = np.full(len(runs), ahead[0])
         for i, b in enumerate(runs.tolist()):
             for j in reversed([j for j in ahead if j >= 0]):
-                step = self.legs[li].steps[j]
-                if step.valid[self._inside(step, z[b], dims)].any():
+                if self._valid_at(self.legs[li].steps[j], z[b], dims):
                     out[i] = j
                     break
             else:

@@ -10,8 +10,9 @@ reach box must lie in the next cell and meet only valid places there.
 
 from __future__ import annotations
 
+import functools
 import itertools
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -24,6 +25,9 @@ from .refine import make_reach
 from .steps import Goal, RouteSteps, route_steps, source_pads
 
 __all__ = ["Certificate", "certify", "symbol_margins"]
+
+#: A box's lower and upper corners, each (n,).
+Box = tuple[np.ndarray, np.ndarray]
 
 
 @dataclass(frozen=True)
@@ -222,19 +226,13 @@ class _Target:
     1`` the cells of the steps ahead (and the goal's), meeting only valid places of the
     step whose cell each part lies in."""
 
-    def __init__(self, problem: Problem, plan: RouteSteps, steps: Sequence[StepController],
-                 goal: Goal, dims: list[int], k: int) -> None:
+    def __init__(self, problem: Problem, plan: RouteSteps, goal: Goal,
+                 coverage: Callable[[int], tuple[Box, _FloatCoverage]], k: int) -> None:
         ahead = plan.ahead(k)
         self.goal, self.bounded = goal, ~problem.periodic
         self.axes = list(problem.workspace.axes)
-        self.parts = []
-        for j in (j for j in ahead if j >= 0):
-            box = step_box(problem, plan.cells[j])
-            self.parts.append((box, _FloatCoverage(steps[j], dims, problem.periodic, box)))
-        self.area: Goal | None = None
-        if len(ahead) > 1:
-            cells = {tuple(int(i) for i in plan.cells[j]) for j in ahead if j >= 0}
-            self.area = Goal(problem, frozenset(cells | (plan.goal if ahead[-1] < 0 else set())))
+        self.parts = [coverage(j) for j in ahead if j >= 0]
+        self.area = Goal(problem, plan.ahead_cells(k)) if len(ahead) > 1 else None
 
     def accepts(self, lo: np.ndarray, hi: np.ndarray, pad: Any = 0.0, cover: Any = 0.0
                 ) -> np.ndarray:
@@ -264,6 +262,19 @@ class _Target:
             good[meets] &= cov.covers(plo[meets], phi[meets])
         ok[ok] = good
         return ok
+
+
+def _coverages(problem: Problem, plan: RouteSteps, steps: Sequence[StepController]
+               ) -> Callable[[int], tuple[Box, _FloatCoverage]]:
+    """Step ``j`` -> its box and the float coverage of its valid places, each built once."""
+    dims = _coverage_dims(problem)
+
+    @functools.cache
+    def coverage(j: int) -> tuple[Box, _FloatCoverage]:
+        box = step_box(problem, plan.cells[j])
+        return box, _FloatCoverage(steps[j], dims, problem.periodic, box)
+
+    return coverage
 
 
 def certify(problem: Problem, route: np.ndarray, steps: Sequence[StepController],
@@ -304,8 +315,8 @@ def certify(problem: Problem, route: np.ndarray, steps: Sequence[StepController]
             return Certificate(False, 0, 1, bad_step[0], (k, bad_step[1]))
     reach = reach if reach is not None else make_reach(problem)
     cfg = problem.synthesis
-    dims = _coverage_dims(problem)
-    uncovered = _uncovered(problem, plan, steps, dims)
+    coverage = _coverages(problem, plan, steps)
+    uncovered = _uncovered(problem, plan, steps, coverage)
     if uncovered is not None:
         return Certificate(False, 0, 1, f"the valid set does not cover the {uncovered[1]}",
                            (uncovered[0], 0))
@@ -319,7 +330,7 @@ def certify(problem: Problem, route: np.ndarray, steps: Sequence[StepController]
         else:
             rlo, rhi = reach.reach(lo, hi, u)
         reached.append((rlo, rhi))
-        targets.append(_Target(problem, plan, steps, goal, dims, k))
+        targets.append(_Target(problem, plan, goal, coverage, k))
         ok = targets[k].accepts(rlo, rhi)
         if cfg.intersample:
             ok &= tube_admissible(problem, tlo, thi)
@@ -345,7 +356,7 @@ def _coverage_dims(problem: Problem) -> list[int]:
 
 
 def _uncovered(problem: Problem, plan: RouteSteps, steps: Sequence[StepController],
-               dims: list[int]) -> tuple[int, str] | None:
+               coverage: Callable[[int], tuple[Box, _FloatCoverage]]) -> tuple[int, str] | None:
     """The first step of the source region whose cell is not covered by valid places (its
     cell eroded by the re-orientation drift on the region's boundary), and what it is."""
     from .rotation import rotation_bound
@@ -359,10 +370,9 @@ def _uncovered(problem: Problem, plan: RouteSteps, steps: Sequence[StepControlle
             if not steps[k].valid.all():
                 return k, what
             continue
-        box = step_box(problem, plan.cells[k])
+        box, cov = coverage(k)
         plo, phi = source_pads(plan, k, pad, problem.workspace.axes)
-        if not _FloatCoverage(steps[k], dims, problem.periodic, box).covers(box[0] + plo,
-                                                                            box[1] - phi)[0]:
+        if not cov.covers(box[0] + plo, box[1] - phi)[0]:
             return k, what
     return None
 
@@ -450,6 +460,7 @@ def symbol_margins(problem: Problem, route: np.ndarray, steps: Sequence[StepCont
     reach = reach if reach is not None else make_reach(problem)
     plan = route_steps(problem.workspace, np.asarray(route), problem.synthesis.lookahead)
     goal = Goal(problem, plan.goal)
+    coverage = _coverages(problem, plan, steps)
     ws = np.zeros(len(problem.state))
     ws[list(problem.workspace.axes)] = 1.0
     size = float(np.max(problem.workspace.cell_size))
@@ -458,7 +469,7 @@ def symbol_margins(problem: Problem, route: np.ndarray, steps: Sequence[StepCont
         valid = np.flatnonzero(step.valid)
         rlo, rhi = reach.reach(step.lower[valid], step.upper[valid],
                                problem.input_values[step.control[valid]])
-        target = _Target(problem, plan, steps, goal, _coverage_dims(problem), k)
+        target = _Target(problem, plan, goal, coverage, k)
         good, bad = np.zeros(len(valid)), np.full(len(valid), size)
         for _ in range(rounds):
             mid = (good + bad) / 2

@@ -103,7 +103,7 @@ class _Refiner:
             self.steps.append(StepPartition.initial(tuple(int(i) for i in cell), lo, hi,
                                                     l3.init, M))
         self.goal = Goal(l3.problem, self.plan.goal)
-        self._areas: dict[tuple[int, ...], Goal] = {}  # the cells ahead, lookahead > 1
+        self._areas: dict[int, Goal] = {}  # step -> the cells ahead of it, lookahead > 1
         self._coverage: dict[int, Coverage] = {}
         self.reach_pairs = 0
         self.point_pairs = 0
@@ -225,9 +225,8 @@ class _Refiner:
         if extra is not None:
             grow = extra[:, None] * l3.is_ws
             cell, cover = cell + grow, cover + grow
-        ahead = self.plan.ahead(k)
-        if len(ahead) > 1:
-            return self._ahead_ok(ahead, rlo, rhi, cell, cover)
+        if len(self.plan.ahead(k)) > 1:
+            return self._ahead_ok(k, rlo, rhi, cell, cover)
         if j < 0:
             return self.goal.contains(rlo, rhi, cell)
         tgt, b = self.steps[j], l3.bounded
@@ -239,17 +238,17 @@ class _Refiner:
             ok[ok] = self.coverage(j).avoids_invalid(rlo[ok] - cover, rhi[ok] + cover)
         return ok
 
-    def _ahead_ok(self, ahead: tuple[int, ...], rlo: np.ndarray, rhi: np.ndarray,
+    def _ahead_ok(self, k: int, rlo: np.ndarray, rhi: np.ndarray,
                   cell: np.ndarray, cover: np.ndarray) -> np.ndarray:
         """:meth:`target_ok` against several steps (``synthesis.lookahead > 1``, without
         drift or measurement error, so ``cell`` and ``cover`` are the margin): grown by
-        ``cell`` the boxes lie in the cells of ``ahead`` (the goal's for -1), and grown by
-        ``cover`` their part in each step's cell meets only valid places of that step."""
-        if ahead not in self._areas:
-            cells = {tuple(int(i) for i in self.plan.cells[j]) for j in ahead if j >= 0}
-            self._areas[ahead] = Goal(self.l3.problem, frozenset(
-                cells | (self.plan.goal if ahead[-1] < 0 else set())))
-        ok = self._areas[ahead].contains(rlo, rhi, cell)
+        ``cell`` the boxes lie in the cells ahead of step ``k`` (the goal's for -1), and
+        grown by ``cover`` their part in each step's cell meets only valid places of that
+        step."""
+        ahead = self.plan.ahead(k)
+        if k not in self._areas:
+            self._areas[k] = Goal(self.l3.problem, self.plan.ahead_cells(k))
+        ok = self._areas[k].contains(rlo, rhi, cell)
         if not ok.any():
             return ok
         if np.ndim(cover) == 2:

@@ -79,6 +79,12 @@ class RouteSteps:
             out.append(int(self.target[out[-1]]))
         return tuple(out)
 
+    def ahead_cells(self, k: int) -> frozenset[Cell]:
+        """The cells the steps of :meth:`ahead` cover: theirs, and the goal's if -1 is ahead."""
+        ahead = self.ahead(k)
+        cells = {tuple(int(i) for i in self.cells[j]) for j in ahead if j >= 0}
+        return frozenset(cells | (self.goal if ahead[-1] < 0 else set()))
+
 
 def _area(ws: Workspace, cell: Cell) -> frozenset[Cell]:
     name = ws.region_of(cell)

@@ -84,7 +84,7 @@ def test_target_grows_the_box_for_the_cell_and_again_for_the_coverage():
     from pathlib import Path
 
     from hierlt.problem import load_problem
-    from hierlt.synth.certificate import _Target
+    from hierlt.synth.certificate import _coverages, _Target
     from hierlt.synth.steps import Goal, route_steps
 
     problem = load_problem(Path(__file__).resolve().parents[2] / "problems" / "toy2d.yaml")
@@ -93,7 +93,8 @@ def test_target_grows_the_box_for_the_cell_and_again_for_the_coverage():
     assert plan.target[0] == 1
     halves = SimpleNamespace(lower=np.array([[1.0, 0.0], [1.5, 0.0]]),
                              upper=np.array([[1.5, 1.0], [2.0, 1.0]]), valid=np.array([True, False]))
-    target = _Target(problem, plan, [None, halves], Goal(problem, plan.goal), [0, 1], 0)
+    target = _Target(problem, plan, Goal(problem, plan.goal),
+                     _coverages(problem, plan, [None, halves]), 0)
     lo, hi = np.array([[1.2, 0.2]]), np.array([[1.4, 0.4]])
     assert target.accepts(lo, hi)[0]
     assert target.accepts(lo, hi, pad=0.04, cover=0.04)[0]
