@@ -147,3 +147,17 @@ def test_a_step_is_rechecked_when_any_valid_set_ahead_grows(tmp_path: Path) -> N
     R.valid_set = lambda l: calls.append(l) or l == 2  # type: ignore[method-assign]
     R.refine(2, 0)                              # step 2 grows, step 1 does not
     assert calls == [2, 1, 0]
+
+
+def test_check_refuses_lookahead_with_a_measurement_error_in_one_line(tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from hierltl_cli.main import app
+
+    path = _line(tmp_path, "[1]", 2)
+    path.write_text(path.read_text().replace("lookahead: 2}", "lookahead: 2, "
+                                                               "measurement_error: {x: 0.01}}"))
+    res = CliRunner().invoke(app, ["check", str(path)])
+    assert res.exit_code == 2, (res.stdout, res.stderr)
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and "synthesis.lookahead > 1" in lines[0] and "Traceback" not in lines[0]
