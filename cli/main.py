@@ -458,6 +458,9 @@ def simulate(
     measurement_noise: Annotated[str | None, typer.Option(
         help="Bound of the measurement noise per state, e.g. 'x=0.02,y=0.02,theta=0.01' "
              "(default simulation.measurement_noise).")] = None,
+    adversarial: Annotated[bool, typer.Option(
+        "--adversarial", help="Choose the measured state and the disturbance against the "
+                              "controller (default simulation.adversarial).")] = False,
     jobs: JobsOpt = None,
     as_json: JsonOpt = False, quiet: QuietOpt = False, progress: ProgressOpt = False,
     debug: DebugOpt = False,
@@ -482,7 +485,8 @@ def simulate(
             noise = dict(zip(run.problem.state_names, noise)) if not isinstance(noise, dict) \
                 else noise
         res = run.simulate(force=force, runs=runs, seed=seed, cycles=cycles, initial=init,
-                           measurement_noise=noise, **_budget())
+                           measurement_noise=noise, adversarial=True if adversarial else None,
+                           **_budget())
         c = res.counts
         summary = {"success": res.success, "status": res.status, "message": res.message,
                    "runs": c.runs, "runs_ok": c.runs_ok, "steps": c.steps,

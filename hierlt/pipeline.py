@@ -428,10 +428,12 @@ class Run:
                  seed: int | None = None, cycles: int | None = None, initial: Any = None,
                  progress: Callable[[int, int], None] | None = None,
                  max_memory: int | None = None,
-                 measurement_noise: Mapping[str, float] | None = None) -> Any:
+                 measurement_noise: Mapping[str, float] | None = None,
+                 adversarial: bool | None = None) -> Any:
         """The closed loop, loaded from ``sim.h5`` when fresh for these options.
 
-        ``runs``, ``seed`` and ``cycles`` override the problem's ``simulation``
+        ``runs``, ``seed``, ``cycles``, ``measurement_noise`` and
+        ``adversarial`` override the problem's ``simulation``
         section (and are part of the staleness hash); an ``initial`` state
         always reruns. ``max_memory`` is the budget of a synthesis this reruns.
         """
@@ -441,7 +443,8 @@ class Run:
             synth = self.synthesize(force=False, max_memory=max_memory)
             noise = tuple(measurement_noise.items()) if measurement_noise is not None else None
             changes = {k: v for k, v in (("runs", runs), ("seed", seed), ("cycles", cycles),
-                                         ("measurement_noise", noise)) if v is not None}
+                                         ("measurement_noise", noise),
+                                         ("adversarial", adversarial)) if v is not None}
             problem = self.problem.with_changes("simulation", **changes) if changes else self.problem
             view = self if problem is self.problem else self._view(problem)
             res = view._load_or(

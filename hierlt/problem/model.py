@@ -238,6 +238,9 @@ class SimulationConfig:
     runs: int = 100
     #: Per state variable: the measured state is drawn uniformly within this of the true one.
     measurement_noise: tuple[tuple[str, float], ...] = ()
+    #: Choose the measured state (within the noise) and a constant disturbance (a corner of
+    #: D) against the controller at each sample, not at random (:mod:`hierlt.sim.sensor`).
+    adversarial: bool = False
 
 
 #: Option section name -> its dataclass (every field has a default).

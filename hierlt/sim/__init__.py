@@ -1,8 +1,9 @@
 """Closed-loop simulation of the true system under the synthesized controller.
 
 Modules: :mod:`~hierlt.sim.closed_loop` (the controller on the true ODE, Section VI-B),
-:mod:`~hierlt.sim.disturbance` (the disturbance signals), :mod:`~hierlt.sim.checks`
-(geometry and the word check) and :mod:`~hierlt.sim.result` (results and their encoding).
+:mod:`~hierlt.sim.disturbance` (the disturbance signals), :mod:`~hierlt.sim.sensor` (the
+adversary of ``simulation.adversarial``), :mod:`~hierlt.sim.checks` (geometry and the word
+check) and :mod:`~hierlt.sim.result` (results and their encoding).
 
 :func:`simulate` runs the controller of Lemma 5 / Corollary 6 of the paper on
 the *true* ODE (not the abstraction) along the plan's lasso and checks what
@@ -43,6 +44,13 @@ for closed symbols).
 
 Then the symbol's input is held for ``tau`` under a time-varying
 disturbance (:func:`disturbance_signal`).
+
+With ``simulation.measurement_noise`` the controller looks up the measured
+state, drawn uniformly within the bound around the true one; with
+``simulation.adversarial`` the measured state and a constant disturbance (a
+corner of ``D``) are chosen against the controller instead
+(:mod:`hierlt.sim.sensor`). Re-orientations keep random noise and
+disturbances in both cases.
 
 Integration
 -----------

@@ -22,6 +22,7 @@ from ..synth.steps import route_steps, source_pads
 from .checks import _TOL, _fmt_state, _Geometry
 from .disturbance import disturbance_signal
 from .result import RunTrace, Violation
+from .sensor import corners, depth_in_cells, worst_measurement
 from .words import _Acc, _Results
 
 __all__: list[str] = []  # internal: the closed loop behind hierlt.sim.simulate
@@ -99,6 +100,8 @@ class _Loop(_Results):
         if self.rotation is not None:  # the fastest input each way: the duration bound holds
             self.rot_inputs = self.rotation.inputs
         self.noise = pads(problem, problem.simulation.measurement_noise)
+        self.adversarial = problem.simulation.adversarial
+        self.corners = corners(self.dlo, self.dhi)
         dnames = list(problem.disturbance_names)
         self.d_fix = np.zeros(len(dnames), dtype=bool)
         self.d_val = np.zeros(len(dnames))
@@ -153,6 +156,29 @@ class _Loop(_Results):
         b = ~self.periodic
         zm[:, b] = np.clip(zm[:, b], step_lo[b], step_hi[b])
         return self.wrap(zm)
+
+    def _depths(self, z: np.ndarray, ctrls: np.ndarray) -> np.ndarray:
+        """Depths (m, C) in the current step's target cells of the nominal successors of
+        ``z`` (n,) under the controls ``ctrls`` (m,) and each corner of D (C of them)."""
+        m, C = len(ctrls), len(self.corners)
+        succ = self.dyn.flow(np.repeat(z[None], m * C, 0), np.repeat(self.inputs[ctrls], C, 0),
+                             np.tile(self.corners, (m, 1)), self.problem.tau)
+        return depth_in_cells(self.wrap(succ)[:, self.geo.axes], *self._target).reshape(m, C)
+
+    def _worst(self, step: Any, z: np.ndarray, rows: np.ndarray, step_lo: np.ndarray,
+               step_hi: np.ndarray) -> np.ndarray:
+        """The adversary's measurements (:mod:`hierlt.sim.sensor`) of runs ``rows``, shape
+        (len(rows), n)."""
+        valid = np.flatnonzero(step.valid)
+        out = np.empty((len(rows), self.n))
+        for i, b in enumerate(np.asarray(rows).tolist()):
+            def depth(ctrls: np.ndarray, zb: np.ndarray = z[b]) -> np.ndarray:
+                return self._depths(zb, ctrls).min(axis=1)  # the worst corner of D
+
+            out[i] = worst_measurement(z[b], self.noise, step_lo, step_hi, step.lower[valid],
+                                       step.upper[valid], step.control[valid], self.periodic,
+                                       self.period, depth)
+        return self.wrap(out)
 
     # -- symbols ----------------------------------------------------------------
     def _columns(self, step: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -319,8 +345,13 @@ class _Loop(_Results):
         here[runs] = alive[runs]
         zm = z.copy()
         live = np.flatnonzero(here)
-        zm[live] = self.measured(z, live, self.noise_gens, slo, shi)
         self._box = (slo, shi)
+        if self.adversarial:
+            ws = self.problem.workspace
+            boxes = [ws.cell_box(c) for c in sorted(self.plans[li].ahead_cells(k))]
+            self._target = (np.array([b[0] for b in boxes]), np.array([b[1] for b in boxes]))
+        zm[live] = self._worst(step, z, live, slo, shi) if self.adversarial and self.noise.any() \
+            else self.measured(z, live, self.noise_gens, slo, shi)
         ctrl, rot = self._lookup(step, zm, here, violate, li, k)
         acc.contact[:] = False
         if rot:
@@ -387,7 +418,10 @@ class _Loop(_Results):
         N, m = self.N, len(act)
         D = np.empty((N, m, len(self.dlo)))
         for i, b in enumerate(act):
-            D[:, i] = disturbance_signal(gens[b], self.dlo, self.dhi, N).values
+            if self.adversarial:  # the corner of D worst for this input
+                D[:, i] = self.corners[int(np.argmin(self._depths(z[b], ctrl[i:i + 1])[0]))]
+            else:
+                D[:, i] = disturbance_signal(gens[b], self.dlo, self.dhi, N).values
         u = self.inputs[ctrl]
         pts = np.empty((N + 1, m, self.n))
         pts[0] = zz = z[act]

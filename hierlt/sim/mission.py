@@ -146,7 +146,7 @@ def simulate(problem: Problem, plan: Any, routes: Any, synth: Any, *, runs: int 
              seed: int | None = None, cycles: int | None = None,
              initial: np.ndarray | None = None, dense_dt: float | None = None,
              max_reorient: float | None = None, batch: int = 64,
-             measurement_noise: dict[str, float] | None = None,
+             measurement_noise: dict[str, float] | None = None, adversarial: bool | None = None,
              progress: Callable[[int, int], None] | None = None) -> SimulationResult:
     """Simulate the closed loop of the true system along the plan's lasso.
 
@@ -178,6 +178,10 @@ def simulate(problem: Problem, plan: Any, routes: Any, synth: Any, *, runs: int 
     measurement_noise : mapping of str to float, optional
         Overrides ``simulation.measurement_noise``: the controller sees the
         state plus uniform noise within this bound per state variable.
+    adversarial : bool, optional
+        Overrides ``simulation.adversarial``: the measured state (within the
+        noise) and a constant disturbance are chosen against the controller
+        at each sample (:mod:`hierlt.sim.sensor`).
     batch : int
         Runs integrated together (results do not depend on it).
     progress : callable, optional
@@ -198,6 +202,8 @@ def simulate(problem: Problem, plan: Any, routes: Any, synth: Any, *, runs: int 
     plan = getattr(plan, "plan", plan)
     if measurement_noise is not None:
         problem = _with_noise(problem, measurement_noise)
+    if adversarial is not None:
+        problem = problem.with_changes("simulation", adversarial=bool(adversarial))
     runs, seed, cycles, substeps, max_reorient, initial = _options(
         problem, runs, seed, cycles, batch, dense_dt, max_reorient, initial)
     names, prefix_legs = _mission(plan, cycles)

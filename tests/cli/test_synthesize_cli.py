@@ -106,3 +106,17 @@ def test_initial_state_option(runner, tmp_path, synthesized):
     assert res.exit_code == 0, res.output
     res = runner.invoke(app, ["simulate", str(TOY), "--out", str(d), "--initial", "x=0.5"])
     assert res.exit_code == 2 and "missing y" in res.stderr
+
+
+def test_adversarial_option(runner, tmp_path, synthesized):
+    """--adversarial chooses the noise against the controller: random noise of 0.05 passes
+    every run of the plain toy, the adversary's fails some (exit 1), and sim.h5 is rerun."""
+    d = shutil.copytree(synthesized, tmp_path / "o")
+    args = ["simulate", str(TOY), "--out", str(d), "--runs", "10", "--json",
+            "--measurement-noise", "x=0.05,y=0.05"]
+    res = runner.invoke(app, args)
+    assert res.exit_code == 0 and json.loads(res.stdout)["runs_ok"] == 10, res.output
+    res = runner.invoke(app, [*args, "--adversarial"])
+    assert res.exit_code == 1, res.output
+    data = json.loads(res.stdout)
+    assert not data["success"] and data["runs_ok"] < 10 and data["counts"]["left_cell"] > 0

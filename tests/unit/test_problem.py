@@ -296,6 +296,7 @@ MINIMAL = ("name: mini\nstate:\n  x: {range: [0, 10]}\n  y: {range: [0, 10]}\n"
     ("simulation", "runs", 5), ("simulation", "seed", 3), ("spec", "beta", 2.5),
     ("spec", "backend", "builtin"), ("routing", "obstacle_penalty", 1.5),
     ("synthesis", "substeps", 4), ("synthesis", "lookahead", 3),
+    ("simulation", "adversarial", True),
 ])
 def test_option_read_from_its_field(section: str, key: str, value: object) -> None:
     """A value is read; a missing key takes the dataclass default (no second copy)."""
@@ -319,6 +320,13 @@ def test_lookahead_out_of_range_is_refused(value: str) -> None:
     with pytest.raises(ProblemFileError) as info:
         parse_problem(text, file="p.yaml")
     assert info.value.field == "synthesis.lookahead" and "\n" not in str(info.value)
+
+
+def test_adversarial_must_be_a_boolean() -> None:
+    text = MINIMAL + "spec: {formula: 'F b', start: a}\n" + "simulation: {adversarial: 3}\n"
+    with pytest.raises(ProblemFileError) as info:
+        parse_problem(text, file="p.yaml")
+    assert info.value.field == "simulation.adversarial" and "\n" not in str(info.value)
 
 
 def test_old_route_alternatives_names_the_new_field(office_text: str) -> None:

@@ -1,0 +1,118 @@
+"""The adversary of the closed loop (``simulation.adversarial: true``).
+
+A measurement-error bound (``synthesis.measurement_error``) promises that the
+controller works from *any* measured state within the bound and under *any*
+disturbance in D, so the simulator can test it against the worst ones, not
+only against random noise. At each sample with true state ``z``:
+
+* **the sensor**: the adversary looks at every valid symbol of the step that
+  meets the noise box ``z ± simulation.measurement_noise`` (clipped to the
+  step's box along the bounded dimensions, where the true state is known to
+  lie). Measuring the centre of that intersection makes the controller use
+  that symbol's input. It measures the point whose input can put the
+  successor least deep into the cells the step may land on;
+* **the disturbance**: over the period it holds the corner of D that puts the
+  successor of the input in use least deep there.
+
+The depth of a point is its distance to the nearest facet of those cells
+(negative outside), judged on the nominal RK4 successor under each constant
+corner of D. This is a heuristic worst case, not an exhaustive search: a
+controller that passes it is not proven by it, but a controller without the
+bound fails it where random noise almost never finds the thin margins.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Callable
+
+import numpy as np
+
+__all__ = ["MAX_CORNERS", "corners", "depth_in_cells", "worst_measurement"]
+
+#: Disturbance corners tried per input at most (all 2^q up to q = 6, else a fixed sample).
+MAX_CORNERS = 64
+
+
+def corners(d_lower: np.ndarray, d_upper: np.ndarray) -> np.ndarray:
+    """The constant disturbances the adversary tries: the corners of D, shape (C, q).
+
+    With more than :data:`MAX_CORNERS` corners, a fixed pseudo-random sample of
+    that many (the same in every run).
+    """
+    q = len(d_lower)
+    if 2 ** q <= MAX_CORNERS:
+        pick = np.array(list(itertools.product((0, 1), repeat=q)), dtype=bool).reshape(-1, q)
+    else:
+        pick = np.random.default_rng(0).random((MAX_CORNERS, q)) < 0.5
+    return np.where(pick, d_upper, d_lower)
+
+
+def depth_in_cells(points: np.ndarray, cell_lo: np.ndarray, cell_hi: np.ndarray) -> np.ndarray:
+    """Depth of points (m, w) in the union of cells ``[cell_lo, cell_hi]`` (C, w): the
+    distance to the nearest facet of the deepest cell holding it, negative outside all.
+
+    Returns
+    -------
+    ndarray, shape (m,)
+    """
+    w = points[:, None, :]
+    return np.minimum(w - cell_lo, cell_hi - w).min(axis=2).max(axis=1)
+
+
+def _overlaps(z: np.ndarray, noise: np.ndarray, box_lo: np.ndarray, box_hi: np.ndarray,
+              lower: np.ndarray, upper: np.ndarray, periodic: np.ndarray, period: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The intersections of the symbols ``[lower, upper]`` (K, n) with the noise box.
+
+    Periodic dimensions shift each symbol by the whole periods that bring it
+    nearest to ``z``. Returns ``(lo, hi, ok)``: the intersections (K, n) and
+    a (K,) mask of those that have an interior along every noisy dimension.
+    """
+    per = np.where(periodic, period, 1.0)
+    shift = np.where(periodic, per * np.round((z - 0.5 * (lower + upper)) / per), 0.0)
+    near_lo = np.where(periodic, z - noise, np.maximum(z - noise, box_lo))
+    near_hi = np.where(periodic, z + noise, np.minimum(z + noise, box_hi))
+    lo = np.maximum(lower + shift, near_lo)
+    hi = np.minimum(upper + shift, near_hi)
+    ok = np.where(noise > 0, hi > lo, hi >= lo).all(axis=1)
+    return lo, hi, ok
+
+
+def worst_measurement(z: np.ndarray, noise: np.ndarray, box_lo: np.ndarray, box_hi: np.ndarray,
+                      lower: np.ndarray, upper: np.ndarray, control: np.ndarray,
+                      periodic: np.ndarray, period: np.ndarray,
+                      depth: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
+    """The measured state the adversary reports for the true state ``z``.
+
+    Parameters
+    ----------
+    z : ndarray, shape (n,)
+        The true state.
+    noise : ndarray, shape (n,)
+        The bound of the measurement error per state variable.
+    box_lo, box_hi : ndarray, shape (n,)
+        The step's box (it clips the measurement along the bounded dimensions).
+    lower, upper : ndarray, shape (K, n)
+        The valid symbols of the step.
+    control : ndarray of int, shape (K,)
+        Their control indices.
+    periodic, period : ndarray, shape (n,)
+        Periodic dimensions and their periods.
+    depth : callable
+        ``depth(controls)`` -> (m,): the smallest depth of the successor of
+        ``z`` under each control index of ``controls`` (m,).
+
+    Returns
+    -------
+    ndarray, shape (n,)
+        A point within ``noise`` of ``z`` (not wrapped); ``z`` itself when no
+        valid symbol meets the noise box.
+    """
+    lo, hi, ok = _overlaps(z, noise, box_lo, box_hi, lower, upper, periodic, period)
+    idx = np.flatnonzero(ok)
+    if not len(idx):
+        return z.copy()
+    ctrls, first = np.unique(control[idx], return_index=True)
+    k = idx[first[int(np.argmin(depth(ctrls)))]]
+    return 0.5 * (lo[k] + hi[k])
