@@ -42,7 +42,7 @@ def corners(d_lower: np.ndarray, d_upper: np.ndarray) -> np.ndarray:
     """
     q = len(d_lower)
     if 2 ** q <= MAX_CORNERS:
-        pick = np.array(list(itertools.product((0, 1), repeat=q)), dtype=bool).reshape(-1, q)
+        pick = np.array(list(itertools.product((0, 1), repeat=q)), dtype=bool).reshape(2 ** q, q)
     else:
         pick = np.random.default_rng(0).random((MAX_CORNERS, q)) < 0.5
     return np.where(pick, d_upper, d_lower)

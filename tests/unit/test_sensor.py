@@ -18,6 +18,10 @@ def test_corners_are_every_vertex_of_d() -> None:
         (a, b, d) for a in (-1.0, 1.0) for b in (-2.0, 2.0) for d in (0.0, 0.5)}
 
 
+def test_no_disturbance_has_one_empty_corner() -> None:
+    assert corners(np.zeros(0), np.zeros(0)).shape == (1, 0)
+
+
 def test_many_disturbances_get_a_fixed_sample_of_corners() -> None:
     lo, hi = -np.ones(9), np.ones(9)
     c = corners(lo, hi)
