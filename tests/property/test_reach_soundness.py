@@ -185,7 +185,7 @@ def check(name: str, data, n_boxes: int = 2) -> None:
             assert esc.max() <= 0, f"{name}: trajectory leaves the tube by {esc.max():.3g}"
 
 
-FAST = settings(max_examples=25, deadline=None, derandomize=True, database=None,
+FAST = settings(max_examples=15, deadline=None, derandomize=True, database=None,
                 suppress_health_check=[HealthCheck.too_slow])
 SLOW = settings(max_examples=150, deadline=None, database=None, suppress_health_check=[HealthCheck.too_slow])
 

@@ -100,7 +100,7 @@ def _make_newer(path: Path) -> None:
 
 def test_simulate_keeps_a_synth_file_of_a_newer_hierlt(toy2d_folder: Path, toy2d_path: Path) -> None:
     _make_newer(toy2d_folder / "synth.h5")
-    args = ["simulate", str(toy2d_path), "-o", str(toy2d_folder), "-q", "--runs", "1"]
+    args = ["simulate", str(toy2d_path), "-o", str(toy2d_folder), "-q", "--runs", "1", "--jobs", "1"]
     result = CliRunner().invoke(app, args)
     assert result.exit_code == 2, (result.stdout, result.stderr)
     assert "synth.h5: written by a newer hierlt; refusing to overwrite it" in result.stderr
