@@ -140,7 +140,8 @@ def _recip(a: Interval, dom: _Domain, what: str) -> Interval:
 
 def _sqr(a: Interval) -> Interval:
     lo, hi = a
-    l2, h2 = lo * lo, hi * hi
+    with np.errstate(over="ignore"):  # inf bounds are sound; _down(inf) is the largest double
+        l2, h2 = lo * lo, hi * hi
     mx = np.maximum(l2, h2)
     mn = np.where((lo <= 0.0) & (hi >= 0.0), 0.0, np.minimum(l2, h2))
     return np.maximum(_down(mn), 0.0), _up(mx)
