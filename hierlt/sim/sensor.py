@@ -49,8 +49,9 @@ def corners(d_lower: np.ndarray, d_upper: np.ndarray) -> np.ndarray:
 
 
 def depth_in_cells(points: np.ndarray, cell_lo: np.ndarray, cell_hi: np.ndarray) -> np.ndarray:
-    """Depth of points (m, w) in the union of cells ``[cell_lo, cell_hi]`` (C, w): the
-    distance to the nearest facet of the deepest cell holding it, negative outside all.
+    """Depth of points (m, w) among the cells ``[cell_lo, cell_hi]`` (C, w): the distance
+    to the nearest facet of the deepest single cell holding it (a facet two cells share
+    counts too), negative outside all of them.
 
     Returns
     -------
