@@ -249,6 +249,8 @@ def _sim_tree(value: tuple[Any, Any]) -> dict[str, Any]:
             "valid_set": res.valid_set, "intersample": bool(res.intersample),
             "state_names": list(res.state_names), "input_names": list(res.input_names),
             "seconds": float(res.seconds),
+            "measurement_noise": [float(x) for x in res.measurement_noise] or [0.0] * n,
+            "adversarial": bool(res.adversarial),
         },
         "mission": {
             "encoding-type": "hierlt.sim.mission",
@@ -332,7 +334,8 @@ def _sim_from(tree: Mapping[str, Any]) -> Any:
         int(m["prefix_legs"]), tuple(m["prefix"]), tuple(m["suffix"]), str(s["formula"]),
         int(s["seed"]), int(s["cycles"]), float(s["tau"]), float(s["dense_dt"]),
         str(s["valid_set"]), bool(s["intersample"]), tuple(s["state_names"]),
-        tuple(s["input_names"]), float(s.get("seconds", 0.0)))
+        tuple(s["input_names"]), float(s.get("seconds", 0.0)),
+        tuple(float(x) for x in s.get("measurement_noise", ())), bool(s.get("adversarial", False)))
 
 
 _codec("hierlt.plan", _plan_tree, _plan_from)

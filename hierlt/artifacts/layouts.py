@@ -148,7 +148,9 @@ define("hierlt.sim.summary", "1.0", Layout(
     attrs={"success": _BOOL, "status": _STR, "message": _STR, "formula": _STR, "seed": _INT,
            "cycles": _COUNT, "runs": _COUNT, "tau": _FLOAT, "dense_dt": _FLOAT,
            "valid_set": _STR, "intersample": _BOOL, "state_names": Attr("list", length="n"),
-           "input_names": Attr("list", length="p"), "seconds": _SECONDS}))
+           "input_names": Attr("list", length="p"), "seconds": _SECONDS,
+           "measurement_noise": Attr("list", optional=True, length="n"),
+           "adversarial": Attr("bool", optional=True)}))
 define("hierlt.sim.mission", "1.0", Layout(
     attrs={"prefix_legs": _COUNT, "prefix": _LIST, "suffix": _LIST},
     datasets={"routes": Data("str", ("L",)), "leg_steps": Data("i", ("L",), min=0),

@@ -18,6 +18,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..problem import Problem
+from ..synth.context import pads
 from ..synth.parallel import route_name
 from .closed_loop import _Leg, _Loop
 from .result import VIOLATION_KINDS, RunTrace, SimulationCounts, SimulationResult, Violation
@@ -238,7 +239,9 @@ def _settings(problem: Problem, plan: Any, names: list[str], prefix_legs: int, s
         suffix=tuple(plan.suffix), formula=problem.spec.formula, seed=int(seed),
         cycles=int(cycles), tau=problem.tau, dense_dt=problem.tau / substeps,
         valid_set=problem.synthesis.valid_set, intersample=problem.synthesis.intersample,
-        state_names=problem.state_names, input_names=problem.input_names)
+        state_names=problem.state_names, input_names=problem.input_names,
+        measurement_noise=tuple(float(x) for x in pads(problem, problem.simulation.measurement_noise)),
+        adversarial=bool(problem.simulation.adversarial))
 
 
 def _no_controller(failed: list[str], synth: Any, common: dict[str, Any], seconds: float

@@ -185,6 +185,11 @@ class SimulationResult:
     intersample : bool
     state_names, input_names : tuple of str
     seconds : float
+    measurement_noise : tuple of float
+        The bound of the measurement noise per state variable (zeros: none);
+        empty in files written before it was recorded.
+    adversarial : bool
+        Noise and disturbance chosen against the controller (``simulation.adversarial``).
     """
 
     success: bool
@@ -208,6 +213,8 @@ class SimulationResult:
     state_names: tuple[str, ...]
     input_names: tuple[str, ...]
     seconds: float = 0.0
+    measurement_noise: tuple[float, ...] = ()
+    adversarial: bool = False
 
     @property
     def prefix_steps(self) -> int:

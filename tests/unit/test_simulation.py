@@ -105,6 +105,23 @@ def test_payload_roundtrip_through_hdf5(toy_sim, tmp_path):
         assert np.array_equal(a.controls, b.controls) and a.reorient_after.shape == (0, 2)
 
 
+def test_noise_settings_are_recorded_in_sim_h5(toy, toy_sim, tmp_path):
+    """sim.h5 says under what noise it ran; a file from before these attrs reads as none."""
+    import h5py
+
+    assert toy_sim.measurement_noise == (0.0, 0.0) and not toy_sim.adversarial
+    res = simulate(*toy, runs=2, measurement_noise={"y": 0.05}, adversarial=True)
+    assert res.measurement_noise == (0.0, 0.05) and res.adversarial
+    path = artifacts.write(tmp_path / "sim.h5", res.to_payload(), artifacts.Meta("sim", "0" * 64))
+    back = SimulationResult.from_payload(artifacts.read(path, "sim").payload)
+    assert back.measurement_noise == (0.0, 0.05) and back.adversarial
+    with h5py.File(path, "a") as f:
+        for key in ("measurement_noise", "measurement_noise.json", "adversarial"):
+            f["simulation"].attrs.pop(key, None)
+    old = SimulationResult.from_payload(artifacts.read(path, "sim", verify=False).payload)
+    assert old.measurement_noise == () and not old.adversarial
+
+
 def test_progress_and_bad_options(toy):
     problem, plan, routes, synth = toy
     seen = []
