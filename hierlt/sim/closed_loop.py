@@ -169,15 +169,15 @@ class _Loop(_Results):
                step_hi: np.ndarray) -> np.ndarray:
         """The adversary's measurements (:mod:`hierlt.sim.sensor`) of runs ``rows``, shape
         (len(rows), n)."""
+        lo, hi, _ = self._columns(step)
         valid = np.flatnonzero(step.valid)
         out = np.empty((len(rows), self.n))
         for i, b in enumerate(np.asarray(rows).tolist()):
             def depth(ctrls: np.ndarray, zb: np.ndarray = z[b]) -> np.ndarray:
                 return self._depths(zb, ctrls).min(axis=1)  # the worst corner of D
 
-            out[i] = worst_measurement(z[b], self.noise, step_lo, step_hi, step.lower[valid],
-                                       step.upper[valid], step.control[valid], self.periodic,
-                                       self.period, depth)
+            out[i] = worst_measurement(z[b], self.noise, step_lo, step_hi, lo, hi, step.control,
+                                       valid, self.periodic, self.period, depth)
         return self.wrap(out)
 
     # -- symbols ----------------------------------------------------------------

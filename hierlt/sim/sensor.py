@@ -82,7 +82,7 @@ def _overlaps(z: np.ndarray, noise: np.ndarray, box_lo: np.ndarray, box_hi: np.n
 
 def worst_measurement(z: np.ndarray, noise: np.ndarray, box_lo: np.ndarray, box_hi: np.ndarray,
                       lower: np.ndarray, upper: np.ndarray, control: np.ndarray,
-                      periodic: np.ndarray, period: np.ndarray,
+                      candidates: np.ndarray, periodic: np.ndarray, period: np.ndarray,
                       depth: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
     """The measured state the adversary reports for the true state ``z``.
 
@@ -94,10 +94,12 @@ def worst_measurement(z: np.ndarray, noise: np.ndarray, box_lo: np.ndarray, box_
         The bound of the measurement error per state variable.
     box_lo, box_hi : ndarray, shape (n,)
         The step's box (it clips the measurement along the bounded dimensions).
-    lower, upper : ndarray, shape (K, n)
-        The valid symbols of the step.
+    lower, upper : ndarray, shape (n, K)
+        The symbols of the step, one column each (contiguous rows are fastest).
     control : ndarray of int, shape (K,)
         Their control indices.
+    candidates : ndarray of int
+        The symbols the controller may use (the valid ones).
     periodic, period : ndarray, shape (n,)
         Periodic dimensions and their periods.
     depth : callable
@@ -110,10 +112,14 @@ def worst_measurement(z: np.ndarray, noise: np.ndarray, box_lo: np.ndarray, box_
         A point within ``noise`` of ``z`` (not wrapped); ``z`` itself when no
         valid symbol meets the noise box.
     """
-    lo, hi, ok = _overlaps(z, noise, box_lo, box_hi, lower, upper, periodic, period)
+    near = np.asarray(candidates)
+    for d in np.flatnonzero(~periodic).tolist():  # a cheap first cut, one column at a time
+        near = near[(lower[d][near] <= z[d] + noise[d]) & (upper[d][near] >= z[d] - noise[d])]
+    lo, hi, ok = _overlaps(z, noise, box_lo, box_hi, lower[:, near].T, upper[:, near].T,
+                           periodic, period)
     idx = np.flatnonzero(ok)
     if not len(idx):
         return z.copy()
-    ctrls, first = np.unique(control[idx], return_index=True)
+    ctrls, first = np.unique(control[near[idx]], return_index=True)
     k = idx[first[int(np.argmin(depth(ctrls)))]]
     return 0.5 * (lo[k] + hi[k])
