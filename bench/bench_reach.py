@@ -4,7 +4,8 @@ Prints three tables:
 
 1. throughput (box-input pairs per second, median of repeats) for N = 1e3,
    1e4, 1e5 random boxes of the refinement sizes cell/2^k x (pi/2)/2^k,
-   k = 0..6, with the 25 inputs of the office problem;
+   k = 0..6, with the 25 inputs of the office problem, and its ratio to the
+   paper's closed-form bounds in numpy on the same boxes (CPU time);
 2. peak memory at the largest N (tracemalloc: numpy buffers included);
 3. tightness and cost of sub-stepping: mean width ratio against the paper's
    analytic method (Section VI-A, closed form) for k = 1, 2, 4, 8 sub-steps and
@@ -127,9 +128,21 @@ def main(argv: list[str] | None = None) -> None:
             t, c = timed(rs, lo, hi, u, args.repeats)
             print(f"| {N} | {k} | {t:.3f} | {N / t:,.0f} | {N / c:,.0f} |")
 
+    # the target of issue 12: the general engine against the closed form, same boxes, same run
     N = max(args.sizes)
-    lo, hi, u = office_boxes(N, 2)
+    lo, hi, u = office_boxes(N, 1)
     rs = make()
+    _, engine = timed(rs, lo, hi, u, args.repeats)
+    closed = []
+    for _ in range(args.repeats):
+        c = time.process_time()
+        paper_reach(lo, hi, u)
+        closed.append(time.process_time() - c)
+    form = float(np.median(closed))
+    print(f"\nthe paper's closed form (numpy) at N = {N}: {N / form:,.0f} pairs/s (CPU); "
+          f"the general engine reaches {form / engine:.2f} times its throughput\n")
+
+    lo, hi, u = office_boxes(N, 2)
     tracemalloc.start()
     rs.reach(lo, hi, u)
     _, peak = tracemalloc.get_traced_memory()
