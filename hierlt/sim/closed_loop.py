@@ -108,7 +108,7 @@ class _Loop(_Results):
         for name, value in cfg.reorient_disturbance:
             self.d_fix[dnames.index(name)] = True
             self.d_val[dnames.index(name)] = value
-        self._cols: dict[int, tuple[Any, np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._cols: dict[int, tuple[Any, ...]] = {}
         self.prefix_steps, self.loop_steps, self.cycles = prefix_steps, loop_steps, cycles
         self.plans = [route_steps(problem.workspace, leg.route, cfg.lookahead) for leg in legs]
         #: One-cell regions: every run takes the same steps (the paper's layout of samples).
@@ -183,12 +183,16 @@ class _Loop(_Results):
     # -- symbols ----------------------------------------------------------------
     def _columns(self, step: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """A step's symbol bounds as contiguous columns (n, N) and its closed-box tolerance (n,)."""
+        return self._cached(step)[1:4]
+
+    def _cached(self, step: Any) -> tuple[Any, ...]:
+        """``(step, lower, upper, tol, lower - tol, upper + tol)``, the bounds as columns."""
         key = id(step)
         if key not in self._cols:
             tol = _TOL * (step.upper - step.lower).max(axis=0)
-            self._cols[key] = (step, np.ascontiguousarray(step.lower.T),
-                               np.ascontiguousarray(step.upper.T), tol)
-        return self._cols[key][1:]
+            lo, hi = np.ascontiguousarray(step.lower.T), np.ascontiguousarray(step.upper.T)
+            self._cols[key] = (step, lo, hi, tol, lo - tol[:, None], hi + tol[:, None])
+        return self._cols[key]
 
     def _valid_at(self, step: Any, z: np.ndarray, dims: Any = None) -> bool:
         """True if some valid symbol of ``step`` contains ``z`` (n,) (along ``dims``)."""
@@ -199,11 +203,11 @@ class _Loop(_Results):
 
     def _inside(self, step: Any, z: np.ndarray, dims: Any = None) -> np.ndarray:
         """Indices of the symbols of ``step`` whose closed box contains ``z`` (along ``dims``)."""
-        lo, hi, tol = self._columns(step)
+        lo, hi = self._cached(step)[4:]
         dims = range(self.n) if dims is None else dims
         idx = None
         for d in dims:
-            a, b, x = lo[d] - tol[d], hi[d] + tol[d], z[d]
+            a, b, x = lo[d], hi[d], z[d]
             if idx is None:
                 idx = np.flatnonzero((a <= x) & (x <= b))
             else:
