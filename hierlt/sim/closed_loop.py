@@ -30,6 +30,7 @@ __all__: list[str] = []  # internal: the closed loop behind hierlt.sim.simulate
 _STOPPING = frozenset({"left_cell", "left_state_space", "obstacle", "no_valid_symbol",
                        "reorient_failed"})
 _BISECT = 50          # bisection iterations when a rotation steps over its target
+_ADVERSARY_POINTS = 4096  # successors the adversary flows at once
 
 
 @dataclass
@@ -161,9 +162,15 @@ class _Loop(_Results):
         """Depths (m, C) in the current step's target cells of the nominal successors of
         ``z`` (n,) under the controls ``ctrls`` (m,) and each corner of D (C of them)."""
         m, C = len(ctrls), len(self.corners)
-        succ = self.dyn.flow(np.repeat(z[None], m * C, 0), np.repeat(self.inputs[ctrls], C, 0),
-                             np.tile(self.corners, (m, 1)), self.problem.tau)
-        return depth_in_cells(self.wrap(succ)[:, self.geo.axes], *self._target).reshape(m, C)
+        out = np.empty((m, C))
+        per = max(1, _ADVERSARY_POINTS // C)  # bounded memory for many inputs in reach
+        for a in range(0, m, per):
+            c = ctrls[a:a + per]
+            succ = self.dyn.flow(np.repeat(z[None], len(c) * C, 0), np.repeat(self.inputs[c], C, 0),
+                                 np.tile(self.corners, (len(c), 1)), self.problem.tau)
+            out[a:a + per] = depth_in_cells(self.wrap(succ)[:, self.geo.axes],
+                                            *self._target).reshape(len(c), C)
+        return out
 
     def _worst(self, step: Any, z: np.ndarray, rows: np.ndarray, step_lo: np.ndarray,
                step_hi: np.ndarray) -> np.ndarray:
