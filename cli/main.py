@@ -465,7 +465,7 @@ def simulate(
     as_json: JsonOpt = False, quiet: QuietOpt = False, progress: ProgressOpt = False,
     debug: DebugOpt = False,
 ) -> None:
-    """Closed loop of the true system under random disturbances, checked (sim.h5).
+    """Closed loop of the true system under random (or chosen) disturbances, checked (sim.h5).
 
     Runs plan, route and synthesize first where their artifacts are missing or stale.
     """
