@@ -73,6 +73,10 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
+#: A round of :meth:`_Refiner.valid_set` computing fewer reach boxes than this adds the next
+#: candidates of its symbols, up to this many (numpy's cost per box falls with the batch).
+_BATCH = 1024
+
 
 @dataclass(frozen=True)
 class Progress:
@@ -190,6 +194,32 @@ class _Refiner:
             out[:, a:a + K] = self.l3.dynamics.flow(z, u, d, self.l3.problem.tau).reshape(M, K, -1)
         return out
 
+    def _ahead_of_round(self, step: StepPartition, cand: np.ndarray, idx: np.ndarray,
+                        rows: np.ndarray, m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The (row, input) pairs to compute in a round of :meth:`valid_set`: the round's own
+        (``rows[idx]`` with inputs ``m``), and, while the batch is below :data:`_BATCH`, the
+        next untried candidates of the same rows, which later rounds would ask for.
+
+        A reach box does not depend on the batch it is computed in, so this changes no
+        decision; it trades a few boxes that may never be needed for fewer, larger batches
+        (the engine's cost per box falls steeply with the batch size).
+        """
+        r_out, m_out = [rows[idx]], [m]
+        total = len(m)
+        rest = cand[idx].copy()
+        rest[np.arange(len(idx)), m] = False
+        while total < _BATCH and rest.any():
+            has = rest.any(axis=1)
+            sel = np.flatnonzero(has)[: _BATCH - total]
+            nxt = np.argmax(rest[sel], axis=1)
+            rest[sel, nxt] = False
+            rr = rows[idx[sel]]
+            new = ~step.cache.have[nxt, rr]
+            r_out.append(rr[new])
+            m_out.append(nxt[new])
+            total += int(new.sum())
+        return np.concatenate(r_out), np.concatenate(m_out)
+
     def point_ok(self, k: int, pts: np.ndarray) -> np.ndarray:
         """Necessary condition for validity: the point (with a margin for its own
         integration error) lies in the next cell and on valid places only."""
@@ -306,7 +336,7 @@ class _Refiner:
             r = rows[idx]
             todo = ~step.cache.have[m, r]
             if todo.any():
-                self._compute(step, r[todo], m[todo])
+                self._compute(step, *self._ahead_of_round(step, cand, idx[todo], rows, m[todo]))
             rlo, rhi = step.cache.lo[m, r], step.cache.hi[m, r]
             ok = self.target_ok(k, rlo, rhi) & step.cache.ok[m, r]
             cand[idx, m] = False

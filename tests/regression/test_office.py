@@ -144,6 +144,27 @@ def test_all_routes_any_jobs_same_controllers(office, office_routes):
     pytest.param(OFFICE.with_name("toy2d.yaml"), "p1->p2", id="toy2d"),
     pytest.param(OFFICE, "p4->p2", marks=pytest.mark.slow, id="office"),
 ])
+def test_batching_the_next_candidates_changes_no_decision(path, name, monkeypatch):
+    """A round that computes few reach boxes adds the next candidates of its symbols: more
+    boxes, fewer batches, the same controller (on toy2d in make test, the office in
+    make test-slow)."""
+    from hierlt.synth import Layer3, refine, refine_route
+
+    problem = hierlt.load_problem(path)
+    cells = route(problem, plan(problem)).routes[name][:6]
+    a = refine_route(Layer3(problem), cells)
+    monkeypatch.setattr(refine, "_BATCH", 0)  # every round computes only its own boxes
+    b = refine_route(Layer3(problem), cells)
+    assert a.reach_pairs > b.reach_pairs
+    for sa, sb in zip(a.steps, b.steps, strict=True):
+        for key in ("lower", "upper", "valid", "control"):
+            np.testing.assert_array_equal(getattr(sa, key), getattr(sb, key))
+
+
+@pytest.mark.parametrize("path, name", [
+    pytest.param(OFFICE.with_name("toy2d.yaml"), "p1->p2", id="toy2d"),
+    pytest.param(OFFICE, "p4->p2", marks=pytest.mark.slow, id="office"),
+])
 def test_point_prefilter_changes_no_decision(path, name):
     """On toy2d in make test; on the office (3 states) in make test-slow."""
     from hierlt.synth import Layer3, refine_route
