@@ -239,6 +239,24 @@ class _Refiner:
             good, bad = np.where(ok, mid, good), np.where(ok, bad, mid)
         return good + self.l3.margin[self.l3.axes].min()
 
+    def _min_clearance(self, k: int, rlo: np.ndarray, rhi: np.ndarray) -> float:
+        """``_clearance(k, rlo, rhi).min()`` by one bisection on the smallest margin: a box
+        that passes at a trial margin the others fail cannot hold the minimum and is
+        dropped, so later rounds test only the few nearest boxes. It follows the bisection
+        of the box with the smallest margin, so it agrees with the minimum over boxes up to
+        the 1e-9 cell-size precision of either."""
+        good, bad = 0.0, float(self.l3.ws.cell_size.max())
+        act = np.arange(len(rlo))
+        for _ in range(32):
+            mid = (good + bad) / 2
+            ok = self.target_ok(k, rlo[act], rhi[act], np.full(len(act), mid))
+            if ok.all():
+                good = mid
+            else:
+                bad = mid
+                act = act[~ok]
+        return good + float(self.l3.margin[self.l3.axes].min())
+
     def target_version(self, k: int) -> int:
         """Grows whenever a valid set that step ``k`` may land on grows."""
         return sum(self.steps[j].version for j in self.plan.ahead(k) if j >= 0)
@@ -382,7 +400,7 @@ class _Refiner:
                 rlo, rhi, _, _ = self.l3.reach.reach_with_tube(lo, hi, u)
             else:
                 rlo, rhi = self.l3.reach.reach(lo, hi, u)
-            out.append(float(self._clearance(k, rlo, rhi).min()))
+            out.append(self._min_clearance(k, rlo, rhi))
         return out
 
     def snapshot(self, k: int, iterations: int, seconds: float) -> RefinerState:
