@@ -68,11 +68,7 @@ class _FloatCoverage:
         self.box_lo, self.box_hi = box[0][dims], box[1][dims]
         lo, hi = step.lower[:, dims], step.upper[:, dims]
         self.edges = [np.unique(np.concatenate([lo[:, i], hi[:, i]])) for i in range(len(dims))]
-        self.mask = np.zeros(tuple(len(e) - 1 for e in self.edges), dtype=bool)
-        for s in np.flatnonzero(step.valid):
-            sl = tuple(slice(np.searchsorted(e, lo[s, i]), np.searchsorted(e, hi[s, i]))
-                       for i, e in enumerate(self.edges))
-            self.mask[sl] = True
+        self.mask = _union(self.edges, lo[step.valid], hi[step.valid])
         self.invalid = SummedArea(~self.mask)
 
     def _ranges(self, i: int, a: np.ndarray, b: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -112,6 +108,26 @@ class _FloatCoverage:
             if met.any():
                 ok[met] &= self.invalid.count(first[met], last[met]) == 0
         return ok
+
+
+def _union(edges: list[np.ndarray], lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """The grid cells (between consecutive ``edges`` per dimension) that the boxes
+    ``[lo, hi]`` (K, d), whose bounds are edges, cover: a bool array of the grid's shape.
+
+    Each box adds +1 and -1 at the corners of its index range (an inclusion-exclusion
+    difference array); the prefix sums along every axis then count the boxes over each
+    cell.
+    """
+    shape = tuple(len(e) - 1 for e in edges)
+    first = [np.searchsorted(e, lo[:, i]) for i, e in enumerate(edges)]
+    last = [np.searchsorted(e, hi[:, i]) for i, e in enumerate(edges)]
+    count = np.zeros(tuple(n + 1 for n in shape), dtype=np.int64)
+    for corner in itertools.product((0, 1), repeat=len(edges)):
+        at = tuple(b if c else a for a, b, c in zip(first, last, corner, strict=True))
+        np.add.at(count, at, -1 if sum(corner) % 2 else 1)
+    for axis in range(len(edges)):
+        np.cumsum(count, axis=axis, out=count)
+    return count[tuple(slice(0, n) for n in shape)] > 0
 
 
 def _initial_pieces(problem: Problem) -> np.ndarray:

@@ -12,7 +12,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hierlt.synth.certificate import _FloatCoverage
+from hierlt.synth.certificate import _FloatCoverage, _union
 
 BOX = (np.array([0.0, -np.pi]), np.array([1.0, np.pi]))
 
@@ -102,3 +102,21 @@ def test_target_grows_the_box_for_the_cell_and_again_for_the_coverage():
     assert not target.accepts(lo, hi, cover=0.15)[0]  # meets the invalid half
     assert not target.accepts(lo, hi, pad=0.15)[0]
     assert not target.accepts(lo, hi, pad=np.array([[0.0, 0.3]]))[0]  # leaves the cell in y
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), d=st.integers(1, 3), k=st.integers(0, 25))
+def test_union_of_boxes_matches_filling_them_one_by_one(seed, d, k):
+    """The difference-array union is the mask that assigning every box's slice gives,
+    for overlapping, nested, touching and empty boxes in 1 to 3 dimensions."""
+    rng = np.random.default_rng(seed)
+    grid = [np.unique(rng.integers(0, 9, size=6)).astype(float) for _ in range(d)]
+    grid = [g if len(g) > 1 else np.array([0.0, 1.0]) for g in grid]
+    a = np.stack([rng.choice(g, size=k) for g in grid], axis=1).reshape(k, d)
+    b = np.stack([rng.choice(g, size=k) for g in grid], axis=1).reshape(k, d)
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    want = np.zeros(tuple(len(g) - 1 for g in grid), dtype=bool)
+    for box in range(k):
+        want[tuple(slice(np.searchsorted(g, lo[box, i]), np.searchsorted(g, hi[box, i]))
+                   for i, g in enumerate(grid))] = True
+    assert np.array_equal(_union(grid, lo, hi), want)
