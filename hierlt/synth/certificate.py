@@ -121,7 +121,7 @@ def _union(edges: list[np.ndarray], lo: np.ndarray, hi: np.ndarray) -> np.ndarra
     shape = tuple(len(e) - 1 for e in edges)
     first = [np.searchsorted(e, lo[:, i]) for i, e in enumerate(edges)]
     last = [np.searchsorted(e, hi[:, i]) for i, e in enumerate(edges)]
-    count = np.zeros(tuple(n + 1 for n in shape), dtype=np.int64)
+    count = np.zeros(tuple(n + 1 for n in shape), dtype=np.int32)  # K < 2**31 boxes
     for corner in itertools.product((0, 1), repeat=len(edges)):
         at = tuple(b if c else a for a, b, c in zip(first, last, corner, strict=True))
         np.add.at(count, at, -1 if sum(corner) % 2 else 1)
