@@ -68,7 +68,8 @@ class _FloatCoverage:
         self.box_lo, self.box_hi = box[0][dims], box[1][dims]
         lo, hi = step.lower[:, dims], step.upper[:, dims]
         self.edges = [np.unique(np.concatenate([lo[:, i], hi[:, i]])) for i in range(len(dims))]
-        self.mask = _union(self.edges, lo[step.valid], hi[step.valid])
+        valid = np.flatnonzero(step.valid)
+        self.mask = _union(self.edges, lo[valid], hi[valid])
         self.invalid = SummedArea(~self.mask)
 
     def _ranges(self, i: int, a: np.ndarray, b: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
