@@ -103,6 +103,7 @@ class _Loop(_Results):
         self.noise = pads(problem, problem.simulation.measurement_noise)
         self.adversarial = problem.simulation.adversarial
         self.corners = corners(self.dlo, self.dhi)
+        self._ahead: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
         dnames = list(problem.disturbance_names)
         self.d_fix = np.zeros(len(dnames), dtype=bool)
         self.d_val = np.zeros(len(dnames))
@@ -158,9 +159,18 @@ class _Loop(_Results):
         zm[:, b] = np.clip(zm[:, b], step_lo[b], step_hi[b])
         return self.wrap(zm)
 
-    def _depths(self, z: np.ndarray, ctrls: np.ndarray) -> np.ndarray:
-        """Depths (m, C) in the current step's target cells of the nominal successors of
-        ``z`` (n,) under the controls ``ctrls`` (m,) and each corner of D (C of them)."""
+    def _cells_ahead(self, li: int, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds (C, w) of the cells step ``k`` of leg ``li`` may land on (cached)."""
+        if (li, k) not in self._ahead:
+            ws = self.problem.workspace
+            boxes = [ws.cell_box(c) for c in sorted(self.plans[li].ahead_cells(k))]
+            self._ahead[li, k] = (np.array([b[0] for b in boxes]), np.array([b[1] for b in boxes]))
+        return self._ahead[li, k]
+
+    def _depths(self, z: np.ndarray, ctrls: np.ndarray, target: tuple[np.ndarray, np.ndarray]
+                ) -> np.ndarray:
+        """Depths (m, C) in the ``target`` cells (:meth:`_cells_ahead`) of the nominal
+        successors of ``z`` (n,) under the controls ``ctrls`` (m,) and each corner of D."""
         m, C = len(ctrls), len(self.corners)
         out = np.empty((m, C))
         per = max(1, _ADVERSARY_POINTS // C)  # bounded memory for many inputs in reach
@@ -169,11 +179,11 @@ class _Loop(_Results):
             succ = self.dyn.flow(np.repeat(z[None], len(c) * C, 0), np.repeat(self.inputs[c], C, 0),
                                  np.tile(self.corners, (len(c), 1)), self.problem.tau)
             out[a:a + per] = depth_in_cells(self.wrap(succ)[:, self.geo.axes],
-                                            *self._target).reshape(len(c), C)
+                                            *target).reshape(len(c), C)
         return out
 
     def _worst(self, step: Any, z: np.ndarray, rows: np.ndarray, step_lo: np.ndarray,
-               step_hi: np.ndarray) -> np.ndarray:
+               step_hi: np.ndarray, target: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
         """The adversary's measurements (:mod:`hierlt.sim.sensor`) of runs ``rows``, shape
         (len(rows), n)."""
         lo, hi, _ = self._columns(step)
@@ -181,7 +191,7 @@ class _Loop(_Results):
         out = np.empty((len(rows), self.n))
         for i, b in enumerate(np.asarray(rows).tolist()):
             def depth(ctrls: np.ndarray, zb: np.ndarray = z[b]) -> np.ndarray:
-                return self._depths(zb, ctrls).min(axis=1)  # the worst corner of D
+                return self._depths(zb, ctrls, target).min(axis=1)  # the worst corner of D
 
             out[i] = worst_measurement(z[b], self.noise, step_lo, step_hi, lo, hi, step.control,
                                        valid, self.periodic, self.period, depth)
@@ -357,12 +367,11 @@ class _Loop(_Results):
         zm = z.copy()
         live = np.flatnonzero(here)
         self._box = (slo, shi)
-        if self.adversarial:
-            ws = self.problem.workspace
-            boxes = [ws.cell_box(c) for c in sorted(self.plans[li].ahead_cells(k))]
-            self._target = (np.array([b[0] for b in boxes]), np.array([b[1] for b in boxes]))
-        zm[live] = self._worst(step, z, live, slo, shi) if self.adversarial and self.noise.any() \
-            else self.measured(z, live, self.noise_gens, slo, shi)
+        target = self._cells_ahead(li, k) if self.adversarial else None
+        if target is not None and self.noise.any():
+            zm[live] = self._worst(step, z, live, slo, shi, target)
+        else:
+            zm[live] = self.measured(z, live, self.noise_gens, slo, shi)
         ctrl, rot = self._lookup(step, zm, here, violate, li, k)
         acc.contact[:] = False
         if rot:
@@ -370,7 +379,7 @@ class _Loop(_Results):
         act = np.flatnonzero(here & alive & (ctrl >= 0))
         controls[act, jb[act]] = ctrl[act]
         if len(act):
-            self._control(act, ctrl[act], z, t, gens, acc)
+            self._control(act, ctrl[act], z, t, gens, acc, target)
         acc.steps += len(act)
         jb[runs] += 1
         for b in np.flatnonzero(acc.contact).tolist():
@@ -425,12 +434,15 @@ class _Loop(_Results):
         return bad
 
     def _control(self, act: np.ndarray, ctrl: np.ndarray, z: np.ndarray, t: np.ndarray,
-                 gens: list[np.random.Generator], acc: _Acc) -> None:
+                 gens: list[np.random.Generator], acc: _Acc,
+                 target: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+        """Hold the inputs ``ctrl`` of runs ``act`` for one period: under a random
+        disturbance signal, or with ``target`` (the adversary) the worst corner of D."""
         N, m = self.N, len(act)
         D = np.empty((N, m, len(self.dlo)))
         for i, b in enumerate(act):
-            if self.adversarial:  # the corner of D worst for this input
-                D[:, i] = self.corners[int(np.argmin(self._depths(z[b], ctrl[i:i + 1])[0]))]
+            if target is not None:  # the adversary: the corner of D worst for this input
+                D[:, i] = self.corners[int(np.argmin(self._depths(z[b], ctrl[i:i + 1], target)[0]))]
             else:
                 D[:, i] = disturbance_signal(gens[b], self.dlo, self.dhi, N).values
         u = self.inputs[ctrl]
