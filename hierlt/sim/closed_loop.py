@@ -22,7 +22,7 @@ from ..synth.steps import route_steps, source_pads
 from .checks import _TOL, _fmt_state, _Geometry
 from .disturbance import disturbance_signal
 from .result import RunTrace, Violation
-from .sensor import corners, depth_in_cells, worst_measurement
+from .sensor import Adversary, worst_measurement
 from .words import _Acc, _Results
 
 __all__: list[str] = []  # internal: the closed loop behind hierlt.sim.simulate
@@ -30,7 +30,6 @@ __all__: list[str] = []  # internal: the closed loop behind hierlt.sim.simulate
 _STOPPING = frozenset({"left_cell", "left_state_space", "obstacle", "no_valid_symbol",
                        "reorient_failed"})
 _BISECT = 50          # bisection iterations when a rotation steps over its target
-_ADVERSARY_POINTS = 4096  # successors the adversary flows at once
 
 
 @dataclass
@@ -102,7 +101,7 @@ class _Loop(_Results):
             self.rot_inputs = self.rotation.inputs
         self.noise = pads(problem, problem.simulation.measurement_noise)
         self.adversarial = problem.simulation.adversarial
-        self.corners = corners(self.dlo, self.dhi)
+        self.adversary = Adversary(problem, self.wrap)
         self._ahead: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
         dnames = list(problem.disturbance_names)
         self.d_fix = np.zeros(len(dnames), dtype=bool)
@@ -160,27 +159,13 @@ class _Loop(_Results):
         return self.wrap(zm)
 
     def _cells_ahead(self, li: int, k: int) -> tuple[np.ndarray, np.ndarray]:
-        """Bounds (C, w) of the cells step ``k`` of leg ``li`` may land on (cached)."""
+        """Bounds (C, w) of the cells step ``k`` of leg ``li`` may land on (cached), the
+        adversary's target."""
         if (li, k) not in self._ahead:
             ws = self.problem.workspace
             boxes = [ws.cell_box(c) for c in sorted(self.plans[li].ahead_cells(k))]
             self._ahead[li, k] = (np.array([b[0] for b in boxes]), np.array([b[1] for b in boxes]))
         return self._ahead[li, k]
-
-    def _depths(self, z: np.ndarray, ctrls: np.ndarray, target: tuple[np.ndarray, np.ndarray]
-                ) -> np.ndarray:
-        """Depths (m, C) in the ``target`` cells (:meth:`_cells_ahead`) of the nominal
-        successors of ``z`` (n,) under the controls ``ctrls`` (m,) and each corner of D."""
-        m, C = len(ctrls), len(self.corners)
-        out = np.empty((m, C))
-        per = max(1, _ADVERSARY_POINTS // C)  # bounded memory for many inputs in reach
-        for a in range(0, m, per):
-            c = ctrls[a:a + per]
-            succ = self.dyn.flow(np.repeat(z[None], len(c) * C, 0), np.repeat(self.inputs[c], C, 0),
-                                 np.tile(self.corners, (len(c), 1)), self.problem.tau)
-            out[a:a + per] = depth_in_cells(self.wrap(succ)[:, self.geo.axes],
-                                            *target).reshape(len(c), C)
-        return out
 
     def _worst(self, step: Any, z: np.ndarray, rows: np.ndarray, step_lo: np.ndarray,
                step_hi: np.ndarray, target: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
@@ -191,7 +176,7 @@ class _Loop(_Results):
         out = np.empty((len(rows), self.n))
         for i, b in enumerate(np.asarray(rows).tolist()):
             def depth(ctrls: np.ndarray, zb: np.ndarray = z[b]) -> np.ndarray:
-                return self._depths(zb, ctrls, target).min(axis=1)  # the worst corner of D
+                return self.adversary.depths(zb, ctrls, target).min(axis=1)  # worst corner
 
             out[i] = worst_measurement(z[b], self.noise, step_lo, step_hi, lo, hi, step.control,
                                        valid, self.periodic, self.period, depth)
@@ -442,7 +427,7 @@ class _Loop(_Results):
         D = np.empty((N, m, len(self.dlo)))
         for i, b in enumerate(act):
             if target is not None:  # the adversary: the corner of D worst for this input
-                D[:, i] = self.corners[int(np.argmin(self._depths(z[b], ctrl[i:i + 1], target)[0]))]
+                D[:, i] = self.adversary.worst_corner(z[b], int(ctrl[i]), target)
             else:
                 D[:, i] = disturbance_signal(gens[b], self.dlo, self.dhi, N).values
         u = self.inputs[ctrl]

@@ -25,13 +25,20 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-__all__ = ["MAX_CORNERS", "corners", "depth_in_cells", "worst_measurement"]
+if TYPE_CHECKING:
+    from ..problem import Problem
+
+__all__ = ["MAX_CORNERS", "MAX_POINTS", "Adversary", "corners", "depth_in_cells",
+           "worst_measurement"]
 
 #: Disturbance corners tried per input at most (all 2^q up to q = 6, else a fixed sample).
 MAX_CORNERS = 64
+#: Successors the adversary flows at once (bounded memory with many inputs in reach).
+MAX_POINTS = 4096
 
 
 def corners(d_lower: np.ndarray, d_upper: np.ndarray) -> np.ndarray:
@@ -59,6 +66,42 @@ def depth_in_cells(points: np.ndarray, cell_lo: np.ndarray, cell_hi: np.ndarray)
     """
     w = points[:, None, :]
     return np.minimum(w - cell_lo, cell_hi - w).min(axis=2).max(axis=1)
+
+
+class Adversary:
+    """The adversary's view of one problem: nominal successors under the corners of D.
+
+    Parameters
+    ----------
+    problem : Problem
+    wrap : callable
+        Folds states (..., n) into the periodic ranges (the simulator's ``wrap``).
+    """
+
+    def __init__(self, problem: Problem, wrap: Callable[[np.ndarray], np.ndarray]) -> None:
+        self.dyn, self.inputs, self.tau = problem.vector_field, problem.input_values, problem.tau
+        self.corners = corners(problem.d_lower, problem.d_upper)
+        self.axes = np.asarray(problem.workspace.axes, dtype=np.int64)
+        self.wrap = wrap
+
+    def depths(self, z: np.ndarray, ctrls: np.ndarray, target: tuple[np.ndarray, np.ndarray]
+               ) -> np.ndarray:
+        """Depths (m, C) in the ``target`` cells (bounds (C', w)) of the nominal successors
+        of ``z`` (n,) under the control indices ``ctrls`` (m,) and each of the C corners."""
+        m, C = len(ctrls), len(self.corners)
+        out = np.empty((m, C))
+        per = max(1, MAX_POINTS // C)
+        for a in range(0, m, per):
+            c = ctrls[a:a + per]
+            succ = self.dyn.flow(np.repeat(z[None], len(c) * C, 0), np.repeat(self.inputs[c], C, 0),
+                                 np.tile(self.corners, (len(c), 1)), self.tau)
+            out[a:a + per] = depth_in_cells(self.wrap(succ)[:, self.axes], *target).reshape(len(c), C)
+        return out
+
+    def worst_corner(self, z: np.ndarray, ctrl: int, target: tuple[np.ndarray, np.ndarray]
+                     ) -> np.ndarray:
+        """The corner of D (q,) that puts the successor of ``z`` under ``ctrl`` least deep."""
+        return self.corners[int(np.argmin(self.depths(z, np.array([ctrl]), target)[0]))]
 
 
 def _overlaps(z: np.ndarray, noise: np.ndarray, box_lo: np.ndarray, box_hi: np.ndarray,

@@ -99,10 +99,10 @@ def test_the_adversarial_disturbance_is_a_worst_corner(plain) -> None:
 @pytest.mark.timeout(300)
 def test_the_adversary_gives_the_same_runs_in_small_chunks(plain, monkeypatch) -> None:
     """Memory is bounded by flowing the candidates in chunks; the choice does not change."""
-    from hierlt.sim import closed_loop
+    from hierlt.sim import sensor
 
     whole = _simulate(plain, 0.05, True, runs=4)
-    monkeypatch.setattr(closed_loop, "_ADVERSARY_POINTS", 1)  # one input per chunk
+    monkeypatch.setattr(sensor, "MAX_POINTS", 1)  # one input per chunk
     chunked = _simulate(plain, 0.05, True, runs=4)
     for a, b in zip(whole.runs, chunked.runs, strict=True):
         assert np.array_equal(a.states, b.states) and np.array_equal(a.controls, b.controls)
