@@ -20,12 +20,17 @@ $(STAMP): pyproject.toml
 	  || echo "note: the 'dask' extra did not install; hierltl synthesize --scheduler needs it"
 	@touch $(STAMP)
 
+# The tests start about 100 Python processes (CLI runs, pool workers): with
+# PYTHONDONTWRITEBYTECODE set, each would compile hierlt again, and each pytest
+# process would rewrite the asserts of every test module again (12 s a worker).
+PYTEST := env -u PYTHONDONTWRITEBYTECODE $(BIN)/python -m pytest -q -p no:cacheprovider
+
 test: install
-	$(BIN)/python -m pytest -q -m "not slow" -p no:cacheprovider -n 2
-	$(BIN)/python -m pytest -q -p no:cacheprovider --doctest-modules hierlt cli
+	$(PYTEST) -m "not slow" -n 2
+	$(PYTEST) --doctest-modules hierlt cli
 
 test-slow: install
-	$(BIN)/python -m pytest -q -m slow -p no:cacheprovider
+	$(PYTEST) -m slow
 
 demo: install
 	$(BIN)/hierltl simulate problems/office.yaml

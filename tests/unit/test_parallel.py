@@ -87,15 +87,20 @@ def test_a_script_without_the_main_guard_gets_a_clear_error(corridor, tmp_path: 
 
 
 @pytest.mark.timeout(180)
-def test_progress_and_results_through_a_dask_local_cluster(corridor):
+@pytest.mark.parametrize("processes", [
+    False,                                                 # a thread worker: 2 to 3 s
+    pytest.param(True, marks=pytest.mark.slow),            # a worker process: 7 to 9 s
+])
+def test_progress_and_results_through_a_dask_local_cluster(corridor, processes):
     """The routes run on a real distributed.LocalCluster; progress reaches the caller
-    through the Manager queue."""
+    through the Manager queue (in make test with a thread worker, in make test-slow
+    with a worker process too)."""
     distributed = pytest.importorskip("distributed")
     from hierlt.synth import synthesize_routes
 
     _, problem, routes = corridor
     seen: list[str] = []
-    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=processes,
                                   dashboard_address=None) as cluster, \
             distributed.Client(cluster) as client:
         res = synthesize_routes(problem, routes.routes, executor=client.get_executor(),
