@@ -100,8 +100,15 @@ def quiet_unraisable(hook: Any) -> None:
     """``sys.unraisablehook`` that drops a KeyboardInterrupt raised where it cannot
     propagate (a signal landing in a C callback, such as numba's compiler cache): the
     interrupt is requested already (:func:`interrupts`), so the run still stops, without
-    an "Exception ignored" traceback. Anything else goes to the default hook."""
+    an "Exception ignored" traceback. Once an interrupt is requested, it also drops the
+    errors of destructors that run while the run unwinds (an llvmlite object whose
+    constructor the interrupt cut short: ``'PassBuilder' object has no attribute
+    '_as_parameter_'``). Anything else goes to the default hook."""
+    from hierlt.limits import interrupt_requested
+
     if hook.exc_type is not None and issubclass(hook.exc_type, KeyboardInterrupt):
+        return
+    if interrupt_requested():
         return
     sys.__unraisablehook__(hook)
 

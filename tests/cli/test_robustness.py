@@ -256,20 +256,30 @@ def interrupted(): raise KeyboardInterrupt
 def broken(): raise ValueError("boom")
 ctypes.CFUNCTYPE(None)(interrupted)()
 ctypes.CFUNCTYPE(None)(broken)()
+class Half:          # llvmlite's PassBuilder after an interrupt cut its __init__ short
+    def __del__(self): self._as_parameter_
+if sys.argv[1] == "quiet":
+    from hierlt.limits import request_interrupt
+    request_interrupt()
+Half()
 """
 
 
 @pytest.mark.timeout(60)
 def test_an_interrupt_inside_a_c_callback_prints_no_traceback() -> None:
     """A SIGTERM that lands in numba's compiler-cache callback (seen in make test): the
-    CLI's hook drops the unraisable KeyboardInterrupt and keeps every other error."""
+    CLI's hook drops the unraisable KeyboardInterrupt, and, once an interrupt is
+    requested, the errors of destructors that unwinding runs (seen in make test with an
+    empty kernel cache); it keeps every other error."""
     def stderr(mode: str) -> str:
         return subprocess.run([sys.executable, "-c", _CALLBACK, mode], capture_output=True,
                               text=True, timeout=50, check=True).stderr
 
-    assert "KeyboardInterrupt" in stderr("default")
-    quiet = stderr("quiet")
-    assert "KeyboardInterrupt" not in quiet and "ValueError: boom" in quiet
+    default = stderr("default")
+    assert "KeyboardInterrupt" in default and "_as_parameter_" in default
+    quiet = stderr("quiet")        # after an interrupt, a destructor's error is dropped too
+    assert "KeyboardInterrupt" not in quiet and "_as_parameter_" not in quiet
+    assert "ValueError: boom" in quiet
     installed = subprocess.run([sys.executable, "-c", (
         "import sys\nfrom hierltl_cli.main import main\nsys.argv = ['hierltl', '--help']\n"
         "try:\n    main()\nexcept SystemExit:\n    pass\n"
