@@ -23,10 +23,12 @@ $(STAMP): pyproject.toml
 # The tests start about 100 Python processes (CLI runs, pool workers): with
 # PYTHONDONTWRITEBYTECODE set, each would compile hierlt again, and each pytest
 # process would rewrite the asserts of every test module again (12 s a worker).
+# --dist worksteal: an idle worker takes queued tests from the busy one (3 to 4 s
+# shorter than the default on this 2-core machine, in two A/B pairs).
 PYTEST := env -u PYTHONDONTWRITEBYTECODE $(BIN)/python -m pytest -q -p no:cacheprovider
 
 test: install
-	$(PYTEST) -m "not slow" -n 2
+	$(PYTEST) -m "not slow" -n 2 --dist worksteal
 	$(PYTEST) --doctest-modules hierlt cli
 
 test-slow: install
