@@ -521,7 +521,10 @@ def synthesize_routes(
         for name, route in todo.items():
             finish(name, _solve(*args(name, route, None, progress)))
     elif todo:
-        _in_pool({name: functools.partial(args, name, route) for name, route in todo.items()},
+        # Longest first: a route's time grows with its length, and a long route started
+        # last would run alone at the end (the results keep the order of ``routes``).
+        order = sorted(todo, key=lambda name: -len(todo[name]))
+        _in_pool({name: functools.partial(args, name, todo[name]) for name in order},
                  jobs, executor, progress, finish, deadline,
                  lambda name: _overrun(problem, name, todo[name], store))
     ordered = {name: results[name] for name in routes}

@@ -59,6 +59,27 @@ def test_alternatives_are_computed_only_when_a_route_fails(corridor):
     assert not res.success and sorted(asked) == sorted(routes.routes)
 
 
+def test_the_pool_starts_the_longest_route_first(monkeypatch, toy2d_path: Path):
+    """Routes go to the pool longest first (a long route started last runs alone at the
+    end), and the results keep the order of the routes."""
+    import hierlt.synth.parallel as parallel
+
+    sent: list[str] = []
+
+    def fake_pool(todo, jobs, executor, progress, finish, deadline, overrun):
+        sent.extend(todo)
+        for name in todo:
+            finish(name, (_failed("max_iterations", 1), None, False))
+
+    monkeypatch.setattr(parallel, "_in_pool", fake_pool)
+    monkeypatch.setattr(parallel, "_starting_worker", lambda: False)
+    routes = {"a": np.zeros((3, 1)), "b": np.zeros((7, 1)), "c": np.zeros((5, 1)),
+              "d": np.zeros((7, 1))}
+    res = parallel.synthesize_routes(helpers.cached_problem(toy2d_path), routes, jobs=2)
+    assert sent == ["b", "d", "c", "a"]             # by length, ties in the routes' order
+    assert list(res.routes) == ["a", "b", "c", "d"]
+
+
 UNGUARDED = """\
 import hierlt
 from hierlt.pipeline import plan, route
