@@ -196,6 +196,33 @@ def test_generator_handles_functions_the_parser_rejects_today():
         point_source(bad)
 
 
+def test_large_batches_run_on_numbas_thread_count(monkeypatch):
+    """A batch of PARALLEL_MIN_ROWS rows or more is split over numba.get_num_threads()
+    threads (one in a pool worker: none started), a smaller one runs on the caller's."""
+    import numba
+
+    import hierlt.dynamics.codegen as codegen
+
+    model = MODELS["problem:office"]
+    dyn, tau = model[0], model[4]
+    z, u, d = _points(model, PARALLEL_MIN_ROWS)
+    asked: list[int] = []
+    real = codegen._threads
+    monkeypatch.setattr(codegen, "_threads", lambda count: asked.append(count) or real(count))
+    before = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        one = dyn.flow(z, u, d, tau)
+        assert asked == []
+        if numba.config.NUMBA_NUM_THREADS >= 2:
+            numba.set_num_threads(2)
+            np.testing.assert_array_equal(dyn.flow(z, u, d, tau), one)
+            dyn.flow(z[:-1], u[:-1], d[:-1], tau)                  # below the threshold
+            assert asked == [2]
+    finally:
+        numba.set_num_threads(before)
+
+
 _CHILD = textwrap.dedent("""
     import json, sys, time
     import numpy as np
@@ -205,7 +232,7 @@ _CHILD = textwrap.dedent("""
     t0 = time.perf_counter()
     out = dyn.flow(np.ones((3, 2)), np.ones((3, 1)), np.zeros((3, 1)), 1.0)
     seconds = time.perf_counter() - t0
-    stats = dyn.kernels.module.rk4_seq.stats
+    stats = dyn.kernels.module.rk4.stats
     print(json.dumps({"hits": sum(stats.cache_hits.values()), "misses": sum(stats.cache_misses.values()),
                       "seconds": seconds, "out": out.tolist()}))
 """)
