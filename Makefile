@@ -28,8 +28,7 @@ $(STAMP): pyproject.toml
 PYTEST := env -u PYTHONDONTWRITEBYTECODE $(BIN)/python -m pytest -q -p no:cacheprovider
 
 test: install
-	$(PYTEST) -m "not slow" -n 2 --dist worksteal
-	$(PYTEST) --doctest-modules hierlt cli
+	$(PYTEST) -m "not slow" -n 2 --dist worksteal   # with the doctests: tests/unit/test_doctests.py
 
 test-slow: install
 	$(PYTEST) -m slow

@@ -72,8 +72,11 @@ def test_3000_eventualities_hit_the_budget_not_the_stack():
 
 @pytest.mark.timeout(120)
 def test_deep_until_chain_translates():
-    res = run_translate(" U ".join(f"p{i}" for i in range(3000)), "builtin", time_limit=5)
+    """3000 nested U: no RecursionError; the translation ends within its time limit (it
+    reaches it: 1.5 s is enough to get past the parser and into the translation)."""
+    res = run_translate(" U ".join(f"p{i}" for i in range(3000)), "builtin", time_limit=1.5)
     assert res["ok"] or res["error"] == "BudgetExceeded", res
+    assert res["seconds"] < 10, res
 
 
 @pytest.mark.slow
