@@ -55,6 +55,16 @@ synthesis:
 
 
 CLI = [sys.executable, "-c", "from hierltl_cli.main import main; main()"]
+#: The CLI, writing its peak RSS (VmHWM, KiB) at exit to the file $HIERLTL_TEST_PEAK. The
+#: ru_maxrss of wait4 would not do: on Linux a forked child starts from its parent's
+#: high-water mark (the pytest process, over 1 GiB late in make test-slow).
+PEAK_CLI = [sys.executable, "-c", (
+    "import atexit, os\n"
+    "def peak():\n"
+    "    with open('/proc/self/status') as f, open(os.environ['HIERLTL_TEST_PEAK'], 'w') as o:\n"
+    "        o.write(next(line for line in f if line.startswith('VmHWM:')).split()[1])\n"
+    "atexit.register(peak)\n"
+    "from hierltl_cli.main import main; main()")]
 
 
 def _problem(tmp_path: Path, text: str, name: str = "problem.yaml") -> Path:
@@ -88,16 +98,17 @@ def test_time_limit_holds_inside_an_iteration(tmp_path: Path, jobs: int) -> None
 
 
 def _run_capped(args: list[str], cwd: Path, cap: int) -> tuple[int, str, str, int]:
-    """Run a command under RLIMIT_AS = cap; (exit code, stdout, stderr, peak RSS bytes)."""
+    """Run the CLI with ``args`` under RLIMIT_AS = cap; (exit code, stdout, stderr, peak RSS
+    bytes)."""
     def limit() -> None:
         resource.setrlimit(resource.RLIMIT_AS, (cap, cap))
 
-    out, err = cwd / "stdout", cwd / "stderr"
+    out, err, peak = cwd / "stdout", cwd / "stderr", cwd / "peak"
     with out.open("wb") as fo, err.open("wb") as fe:
-        proc = subprocess.Popen(args, cwd=cwd, stdout=fo, stderr=fe, preexec_fn=limit)
-        _, status, usage = os.wait4(proc.pid, 0)
-        proc.returncode = os.waitstatus_to_exitcode(status)
-    return proc.returncode, out.read_text(), err.read_text(), usage.ru_maxrss * 1024
+        proc = subprocess.run([*PEAK_CLI, *args], cwd=cwd, stdout=fo, stderr=fe,
+                              preexec_fn=limit, env={**os.environ, "HIERLTL_TEST_PEAK": str(peak)},
+                              timeout=170)
+    return proc.returncode, out.read_text(), err.read_text(), int(peak.read_text()) * 1024
 
 
 @pytest.mark.slow
@@ -108,7 +119,7 @@ def test_max_memory_stops_a_hopeless_route_under_its_budget(tmp_path: Path) -> N
     RLIMIT_AS of 3 GiB makes a regression fail here rather than take the machine."""
     path = _problem(tmp_path, HOPELESS)
     code, out, err, peak = _run_capped(
-        [*CLI, "--max-memory", "300M", "synthesize", str(path), "--jobs", "1", "--json",
+        ["--max-memory", "300M", "synthesize", str(path), "--jobs", "1", "--json",
          "-o", str(tmp_path / "run")], tmp_path, 3 * 2**30)
     assert code == 1, err
     routes = json.loads(out)["routes"]

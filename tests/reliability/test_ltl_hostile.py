@@ -34,7 +34,9 @@ except HierltError as exc:
     out = {{"ok": False, "error": type(exc).__name__, "budget": getattr(exc, "budget", None),
            "exit_code": exc.exit_code, "message": str(exc)[:300]}}
 out["seconds"] = time.monotonic() - t0
-out["peak_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+with open("/proc/self/status") as status:   # VmHWM: this program's peak RSS (ru_maxrss
+    hwm = next(line for line in status if line.startswith("VmHWM:"))   # starts from the parent's)
+out["peak_mb"] = int(hwm.split()[1]) / 1024
 print(json.dumps(out))
 """
 
