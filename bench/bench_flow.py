@@ -126,8 +126,8 @@ def main(argv: list[str] | None = None) -> None:
     z, u, d = points(N)
     _, wall = _best(lambda: dyn.flow(z, u, d, TAU, STEPS), args.repeats)
     print(f"all {threads} numba threads, N = {N}: {wall:.3f} s wall, {N / wall / 1e6:.2f} M points/s")
-    print("first call in a fresh process, CPU s (wall s): import numba | 10 points (serial kernel)"
-          " | 1e4 points (parallel kernel)")
+    print("first call in a fresh process, CPU s (wall s): import numba | 10 points (one thread)"
+          " | 1e4 points (row blocks on threads)")
     for label, t in first_calls():
         cols = " | ".join(f"{t[k][0]:.2f} ({t[k][1]:.2f})" for k in ("numba", "serial", "parallel"))
         print(f"  {label} kernel cache: {cols}")
