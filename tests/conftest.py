@@ -129,12 +129,16 @@ def toy2d_path() -> Path:
 @pytest.fixture(scope="session")
 def toy2d_cli(tmp_path_factory: pytest.TempPathFactory, toy2d_path: Path) -> tuple[Path, dict]:
     """``hierltl synthesize toy2d.yaml --jobs 1 --json`` run once per session (per xdist
-    worker): its output folder (read it, or copy it to edit) and its JSON."""
+    worker): its output folder (read it, or copy it to edit) and its JSON.
+
+    The folder is that of ``toy2d_shared``, so the toy is synthesized once per worker: by
+    this command, or by a :class:`Run` with ``jobs=1`` before it, whose synth.h5 the command
+    then loads (its JSON is the same either way)."""
     from typer.testing import CliRunner
 
     from hierltl_cli.main import app
 
-    out = tmp_path_factory.mktemp("toy2d-cli")
+    out = helpers.toy2d_shared(tmp_path_factory)
     # one process: on a small problem the pool costs more than it saves
     res = CliRunner().invoke(app, ["synthesize", str(toy2d_path), "--out", str(out), "--json",
                                    "--jobs", "1"])
