@@ -20,7 +20,7 @@ $(STAMP): pyproject.toml
 	  || echo "note: the 'dask' extra did not install; hierltl synthesize --scheduler needs it"
 	@touch $(STAMP)
 
-# The tests start about 100 Python processes (CLI runs, pool workers): with
+# The tests start about 50 Python processes (CLI runs, pool workers): with
 # PYTHONDONTWRITEBYTECODE set, each would compile hierlt again, and each pytest
 # process would rewrite the asserts of every test module again (12 s a worker).
 # --dist worksteal: an idle worker takes queued tests from the busy one (3 to 4 s
