@@ -89,12 +89,13 @@ def paper_reach(lo, hi, u, global_bounds=False):
     return out_lo, out_hi
 
 
-def timed(rs: ReachSystem, lo, hi, u, repeats: int) -> tuple[float, float]:
-    """Median wall-clock and CPU seconds of ``rs.reach`` (CPU time is robust to other load)."""
+def timed(reach, lo, hi, u, repeats: int) -> tuple[float, float]:
+    """Median wall-clock and CPU seconds of ``reach(lo, hi, u)`` (``ReachSystem.reach`` or
+    :func:`paper_reach`; CPU time is robust to other load)."""
     wall, cpu = [], []
     for _ in range(repeats):
         t, c = time.perf_counter(), time.process_time()
-        rs.reach(lo, hi, u)
+        reach(lo, hi, u)
         wall.append(time.perf_counter() - t)
         cpu.append(time.process_time() - c)
     return float(np.median(wall)), float(np.median(cpu))
@@ -125,20 +126,15 @@ def main(argv: list[str] | None = None) -> None:
         rs.reach(*office_boxes(1000, 99))  # warm up
         for N in args.sizes:
             lo, hi, u = office_boxes(N, 1)
-            t, c = timed(rs, lo, hi, u, args.repeats)
+            t, c = timed(rs.reach, lo, hi, u, args.repeats)
             print(f"| {N} | {k} | {t:.3f} | {N / t:,.0f} | {N / c:,.0f} |")
 
     # the target of issue 12: the general engine against the closed form, same boxes, same run
     N = max(args.sizes)
     lo, hi, u = office_boxes(N, 1)
     rs = make()
-    _, engine = timed(rs, lo, hi, u, args.repeats)
-    closed = []
-    for _ in range(args.repeats):
-        c = time.process_time()
-        paper_reach(lo, hi, u)
-        closed.append(time.process_time() - c)
-    form = float(np.median(closed))
+    _, engine = timed(rs.reach, lo, hi, u, args.repeats)
+    _, form = timed(paper_reach, lo, hi, u, args.repeats)
     print(f"\nthe paper's closed form (numpy) at N = {N}: {N / form:,.0f} pairs/s (CPU); "
           f"the general engine reaches {form / engine:.2f} times its throughput\n")
 
@@ -169,7 +165,7 @@ def main(argv: list[str] | None = None) -> None:
             print(f"| {name} | {r[0]:.4f} | {r[1]:.4f} | {r[2]:.4f} | - |")
             continue
         rs = make(substeps=k, global_bounds=glob)
-        _, t = timed(rs, lo, hi, u, args.repeats)
+        _, t = timed(rs.reach, lo, hi, u, args.repeats)
         rlo, rhi = rs.reach(lo, hi, u)
         r = ((rhi - rlo) / pw).mean(axis=0)
         base = t if base is None else base

@@ -63,8 +63,7 @@ PEAK_CLI = [sys.executable, "-c", (
     "def peak():\n"
     "    with open('/proc/self/status') as f, open(os.environ['HIERLTL_TEST_PEAK'], 'w') as o:\n"
     "        o.write(next(line for line in f if line.startswith('VmHWM:')).split()[1])\n"
-    "atexit.register(peak)\n"
-    "from hierltl_cli.main import main; main()")]
+    "atexit.register(peak)\n" + CLI[2])]
 
 
 def _problem(tmp_path: Path, text: str, name: str = "problem.yaml") -> Path:
