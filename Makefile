@@ -8,16 +8,21 @@ STAMP  := $(VENV)/.installed
 
 install: $(STAMP)
 
+# --no-compile, then compileall: the bytecode of every installed package once, on
+# every core, without the packages' own test suites (pip compiles each file in
+# turn: 53 s on this 2-core machine, against 20 s).
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install -q --upgrade pip
-	$(BIN)/python -m pip install -q -e '.[dev]'
+	$(BIN)/python -c 'import pip, sys; sys.exit(int(pip.__version__.split(".")[0]) < 23)' \
+	  || $(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q --no-compile -e '.[dev]'
 	@if [ "$$(uname -s)-$$(uname -m)" = "Linux-x86_64" ]; then \
-	  $(BIN)/python -m pip install -q -e '.[spot]' \
+	  $(BIN)/python -m pip install -q --no-compile -e '.[spot]' \
 	  || echo "note: the 'spot' extra did not install (its wheel needs glibc >= 2.34); hierltl uses its builtin LTL backend"; \
 	fi
-	$(BIN)/python -m pip install -q -e '.[dask]' \
+	$(BIN)/python -m pip install -q --no-compile -e '.[dask]' \
 	  || echo "note: the 'dask' extra did not install; hierltl synthesize --scheduler needs it"
+	$(BIN)/python -m compileall -q -j 0 -x '/tests?/' "$$($(BIN)/python -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')" > /dev/null
 	@touch $(STAMP)
 
 # The tests start about 50 Python processes (CLI runs, pool workers): with

@@ -157,7 +157,9 @@ def toy2d_made(tmp_path_factory: pytest.TempPathFactory, toy2d_path: Path) -> Pa
     from hierlt.problem import load_problem
 
     out = helpers.toy2d_shared(tmp_path_factory)
-    Run(load_problem(toy2d_path), out).simulate(runs=2)
+    run = Run(load_problem(toy2d_path), out)
+    run.synthesize(jobs=1)          # one process: on a small problem the pool costs more
+    run.simulate(runs=2)
     return out
 
 

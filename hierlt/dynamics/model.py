@@ -270,7 +270,10 @@ class Dynamics:
         local = {**symbols, **_CONSTANTS, **{f: getattr(sp, f) for f in ALLOWED_FUNCTIONS}}
         parsed = tuple(_parse(exprs[s], local, f"{field}.{s}") for s in states)
         args = [symbols[name] for name in names]
-        funcs = tuple(sp.lambdify(args, e, modules="numpy") for e in parsed)
+        # The module object, not "numpy": the same generated code and names, without
+        # lambdify's `from numpy import *`, which loads numpy.testing and numpy.f2py
+        # (about 0.15 s in every process that builds a model).
+        funcs = tuple(sp.lambdify(args, e, modules=[np]) for e in parsed)
         return cls(states, inputs, disturbances, parsed, funcs)
 
     # ------------------------------------------------------------ attributes
