@@ -224,7 +224,7 @@ def test_large_batches_run_on_numbas_thread_count(monkeypatch):
 
 
 _CHILD = textwrap.dedent("""
-    import json, sys, time
+    import json, shutil, sys, time
     import numpy as np
     from hierlt.dynamics import Dynamics
     exprs = json.loads(sys.argv[1])
@@ -234,12 +234,13 @@ _CHILD = textwrap.dedent("""
     seconds = time.perf_counter() - t0
     stats = dyn.kernels.module.rk4.stats
     print(json.dumps({"hits": sum(stats.cache_hits.values()), "misses": sum(stats.cache_misses.values()),
-                      "seconds": seconds, "out": out.tolist()}))
+                      "seconds": seconds, "out": out.tolist(),
+                      "compilers": [shutil.which(c) for c in ("cc", "gcc", "clang")]}))
 """)
 
 
-def _child(cache: Path, exprs: dict) -> dict:
-    env = {**os.environ, "HIERLTL_CACHE_DIR": str(cache), "NUMBA_CACHE_DIR": ""}
+def _child(cache: Path, exprs: dict, **extra: str) -> dict:
+    env = {**os.environ, "HIERLTL_CACHE_DIR": str(cache), "NUMBA_CACHE_DIR": "", **extra}
     env.pop("NUMBA_CACHE_DIR")
     res = subprocess.run([sys.executable, "-c", _CHILD, json.dumps(exprs)], env=env, capture_output=True,
                          text=True, timeout=240, check=True)
@@ -259,6 +260,24 @@ def test_disk_cache_across_processes(tmp_path):
     assert len(list((cache / "kernels").glob("*.py"))) == 1
     _child(cache, two)
     assert len(list((cache / "kernels").glob("*.py"))) == 2  # another model, another file
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_a_machine_without_a_c_compiler_compiles_the_kernels(tmp_path):
+    """numba brings LLVM in its wheel: with no cc, gcc or clang on PATH (and CC naming a
+    missing file), a new model compiles, caches and gives the numpy reference's flow."""
+    empty = tmp_path / "bin"
+    empty.mkdir()
+    exprs = {"x": "-x + u*sin(y)", "y": "x*y + d"}
+    got = _child(tmp_path / "cache", exprs, PATH=str(empty), CC=str(empty / "cc"),
+                 CXX=str(empty / "c++"))
+    assert got["compilers"] == [None, None, None]
+    assert got["misses"] == 1                                  # compiled here, not loaded
+    assert len(list((tmp_path / "cache" / "kernels").glob("*.py"))) == 1
+    dyn = Dynamics.from_expressions(["x", "y"], ["u"], ["d"], exprs)
+    want = reference_flow(dyn, np.ones((3, 2)), np.ones((3, 1)), np.zeros((3, 1)), 1.0, 8)
+    np.testing.assert_array_equal(np.array(got["out"]), want)
 
 
 def test_unwritable_cache_dir_falls_back_to_a_temporary_folder(tmp_path, monkeypatch):
