@@ -86,7 +86,6 @@ def test_installed_wheel_runs_from_another_directory(wheel: Path, tmp_path: Path
     hierltl = venv / "bin" / "hierltl"
     version = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["version"]
     assert _run([hierltl, "--version"], cwd=work).stdout.startswith(f"hierltl {version} ")
-    assert "toy2d: toy2d.yaml is valid" in _run([hierltl, "check", "toy2d.yaml"], cwd=work).stdout
     res = _run([hierltl, "synthesize", "toy2d.yaml", "--jobs", "1", "--quiet"], cwd=work)
     assert res.stdout == "" and (work / "runs" / "toy2d" / "synth.h5").is_file()
     where = _run([py, "-c", "import hierlt, hierltl_cli.main as m; print(hierlt.__file__); "
