@@ -240,8 +240,8 @@ _CHILD = textwrap.dedent("""
 
 
 def _child(cache: Path, exprs: dict, **extra: str) -> dict:
-    env = {**os.environ, "HIERLTL_CACHE_DIR": str(cache), "NUMBA_CACHE_DIR": "", **extra}
-    env.pop("NUMBA_CACHE_DIR")
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+    env |= {"HIERLTL_CACHE_DIR": str(cache), **extra}
     res = subprocess.run([sys.executable, "-c", _CHILD, json.dumps(exprs)], env=env, capture_output=True,
                          text=True, timeout=240, check=True)
     return json.loads(res.stdout.strip().splitlines()[-1])
