@@ -46,10 +46,13 @@ class ReachConfig:
         ``|delta| <= rtol * width + atol`` in every coordinate of both halves
         (``width`` of the resulting box), otherwise ``m`` is doubled for that
         box (up to ``max_steps``). The result is padded outward by
-        ``|delta| + atol + 64 eps |y|``: for a method of order 5 the error of
-        the finer solution is about ``|delta| / 31``, so the padding is ~31
-        times the asymptotic error estimate (measured ratio 32-39 on the
-        unicycle). ``rtol = 1e-4`` keeps the padding below 1e-4 box widths.
+        ``tol * max_j(|delta_j| / tol_j) + atol + 64 eps |y|`` with ``tol =
+        rtol * width + atol``: the weighted max norm of ``delta`` over the
+        box's coordinates (:func:`hierlt.reach.integrator.error_bound`). For a
+        method of order 5 the error of the finer solution is about
+        ``|delta| / 31``; the padding was at least 28 times the true error on
+        4,000 office boxes. ``rtol = 1e-4`` keeps the padding below 1e-4 box
+        widths.
     max_steps : int
         Largest number of steps per (sub)step; a box that does not meet the
         tolerance then is handled on two half steps.

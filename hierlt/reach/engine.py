@@ -56,7 +56,7 @@ from hierlt.dynamics.intervals import IntervalFunction, compile_interval_many
 from hierlt.dynamics.model import Dynamics
 from hierlt.errors import DomainError, InputError
 from hierlt.reach.config import ReachConfig, check_batch
-from hierlt.reach.integrator import integrate
+from hierlt.reach.integrator import error_bound, integrate
 
 __all__ = ["ReachSystem", "mixed_arguments"]
 
@@ -378,8 +378,10 @@ class ReachSystem:
         n, rows = self.n, self._jac_idx
         y, delta, hull_lo, hull_hi, conv = integrate(self._field, ctx, y0, self._length(parts),
                                                      self.config, rows)
-        pad = delta + self.config.atol
+        pad = error_bound(y, delta, self.config)
+        pad += self.config.atol
         pad += _ROUND_REL * np.abs(y)
+        # the hull at the stage points (a check, not a bound: the validated engine proves it)
         slack = np.maximum(delta[rows], delta[[n + j for j in rows]])
         slack += _ROUND_REL * (np.abs(hull_lo) + np.abs(hull_hi))
         return y[:n] - pad[:n], y[n:] + pad[n:], hull_lo - slack, hull_hi + slack, conv

@@ -18,14 +18,17 @@ from numpy.typing import NDArray
 
 from hierlt.reach.config import ReachConfig
 
-__all__ = ["dormand_prince", "integrate"]
+__all__ = ["dormand_prince", "error_bound", "integrate"]
 
 Array = NDArray[np.float64]
 #: ``field(y, ctx, out)``: the duplicated vector field, y (2n, M) -> out (2n, M).
 Field = Callable[[Array, Any, Array], None]
 
-# Dormand-Prince 5(4), fifth-order weights (the embedded pair is not used:
-# the error is estimated by step doubling, which also captures propagation).
+# Dormand-Prince 5(4), fifth-order weights. The embedded pair is not used: it
+# would save 10 of the 17 field evaluations of a box, but on 4,000 office boxes
+# (17 December) one step's embedded estimate was below the step's true error by
+# up to 560 times in single coordinates, and only 2.4 times above it at worst
+# in the weighted max norm (step doubling: 28 times).
 _DP_A = (
     (),
     (1 / 5,),
@@ -87,6 +90,34 @@ def dormand_prince(field: Field, ctx: Any, y0: Array, k0: Array, h: float, m: in
     return y, hlo, hhi
 
 
+def _tolerance(y: Array, config: ReachConfig) -> Array:
+    """``rtol * width + atol`` (n, M): the error allowed in each coordinate of both halves."""
+    n = y.shape[0] // 2
+    tol = np.abs(y[n:] - y[:n])
+    tol *= config.rtol
+    tol += config.atol
+    return tol
+
+
+def error_bound(y: Array, delta: Array, config: ReachConfig) -> Array:
+    """The padding (2n, M) of the finer solution y (2n, M) for its step-doubling ``delta``.
+
+    The weighted max norm of ``delta`` over the box's coordinates, in units of
+    the tolerance: ``tol * max_j delta_j / tol_j`` with ``tol = rtol * width
+    + atol``, the same in both halves. ``delta`` itself, coordinate by
+    coordinate, is not enough: the coarse and the fine solution can agree by
+    chance in one coordinate far beyond its error (on 4,000 office boxes, 36
+    coordinates had an error up to 24 times their ``delta``; the norm is at
+    least 28 times the error there, ``tests/unit/test_integration_error.py``).
+    A converged box has a padding of at most ``tol``.
+    """
+    n = y.shape[0] // 2
+    tol = _tolerance(y, config)
+    ratio = np.maximum(np.max(delta[:n] / tol, axis=0), np.max(delta[n:] / tol, axis=0))
+    tol *= ratio
+    return np.concatenate([tol, tol])
+
+
 def integrate(field: Field, ctx: Any, y0: Array, h: float, config: ReachConfig,
               rows: Sequence[int]) -> tuple[Array, Array, Array, Array, NDArray[np.bool_]]:
     """Step-doubling integration of the duplicated system over ``[0, h]``.
@@ -99,7 +130,7 @@ def integrate(field: Field, ctx: Any, y0: Array, h: float, config: ReachConfig,
     y : ndarray, shape (2n, M)
         The finer solution.
     delta : ndarray, shape (2n, M)
-        ``|fine - coarse|``.
+        ``|fine - coarse|``; :func:`error_bound` turns it into the padding.
     hull_lo, hull_hi : ndarray, shape (r, M)
         The stage-point hull in the states ``rows``.
     converged : ndarray of bool, shape (M,)
@@ -115,10 +146,8 @@ def integrate(field: Field, ctx: Any, y0: Array, h: float, config: ReachConfig,
     while True:
         fine, hl, hh = dormand_prince(field, ctx, y0, k0, h, 2 * m, rows)
         d = np.abs(fine - coarse, out=coarse)
-        width = np.abs(fine[n:] - fine[:n])
-        width *= config.rtol
-        width += config.atol
-        ok = np.all((d[:n] <= width) & (d[n:] <= width), axis=0)
+        tol = _tolerance(fine, config)
+        ok = np.all((d[:n] <= tol) & (d[n:] <= tol), axis=0)
         last = 4 * m > config.max_steps
         if out is None and (last or ok.all()):
             return fine, d, hl, hh, ok

@@ -178,7 +178,8 @@ def test_substeps_and_local_bounds_are_tighter(unicycle):
     mean = {k: w.mean(axis=0) for k, w in widths.items()}
     assert np.all(mean["k1"][:2] < 0.9 * mean["global"][:2])
     assert np.all(mean["k4"][:2] < 0.95 * mean["k1"][:2])
-    np.testing.assert_allclose(mean["k4"][2], mean["k1"][2], rtol=1e-6)  # theta is exact
+    # theta is exact up to the padding, at most rtol of the width per sub-step
+    np.testing.assert_allclose(mean["k4"][2], mean["k1"][2], rtol=4 * ReachConfig(tau=TAU).rtol)
 
 
 # ------------------------------------------------------------- exactness

@@ -1,0 +1,116 @@
+"""The padded integration of the duplicated system encloses its exact solution.
+
+Theorem 1 bounds the reachable set by the solution of the duplicated system
+``h``; the engine integrates ``h`` numerically and pads the result by its error
+estimate (:func:`hierlt.reach.integrator.integrate`). On a monotone system the
+reach box *is* that solution, so a pad below the true integration error leaves
+reachable states out. Here every call of the integration step is recorded, the
+same ODE (the engine's field and context, so only the integration is under
+test) is solved by scipy's DOP853 at rtol 1e-12, and that solution must lie
+inside the padded bounds in every coordinate of both halves.
+
+Until 17 December the pad was the step-doubling difference coordinate by
+coordinate. On 4,000 office boxes it was below the true error in 36
+coordinates (by up to 24 times): where the coarse and the fine solution agree
+by chance in one coordinate. It is now the weighted max norm of that
+difference over the box's coordinates, 28 times the error at worst there.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from hierlt.dynamics import Dynamics
+from hierlt.reach import ReachConfig, ReachSystem
+
+TAU = 4.0
+D_LO, D_HI = np.array([-0.05, -0.05, -0.03]), np.array([0.05, 0.05, 0.03])
+Z_LO, Z_HI = np.array([0.0, 0.0, -np.pi]), np.array([33.0, 20.0, np.pi])
+INPUTS = np.array([(v, w) for v in (-0.5, -0.25, 0, 0.25, 0.5) for w in (-0.3, -0.15, 0, 0.15, 0.3)])
+
+
+class Recording(ReachSystem):
+    """A reach system that keeps every integration step's data and result."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.calls: list = []
+
+    def _solve(self, ctx, y0, parts):
+        out = super()._solve(ctx, y0, parts)
+        self.calls.append((ctx, y0.copy(), self._length(parts), out))
+        return out
+
+
+def exact(rs: ReachSystem, ctx, y0: np.ndarray, h: float) -> np.ndarray:
+    """The duplicated system's solution at ``h`` from y0 (2n, M), by DOP853 on all boxes at once."""
+    shape = y0.shape
+
+    def rhs(_t, flat):
+        out = np.empty(shape)
+        rs._field(flat.reshape(shape), ctx, out)
+        return out.ravel()
+
+    sol = solve_ivp(rhs, (0.0, h), y0.ravel(), method="DOP853", rtol=1e-12, atol=1e-13)
+    assert sol.success
+    return sol.y[:, -1].reshape(shape)
+
+
+def office_boxes(N: int, seed: int):
+    """Boxes of the refinement sizes cell/2^k x (pi/2)/2^k, k = 0..6, with office inputs."""
+    rng = np.random.default_rng(seed)
+    k = rng.integers(0, 7, N)
+    w = np.stack([1.65 / 2.0**k, (20 / 12) / 2.0**k, (np.pi / 2) / 2.0**k], axis=1)
+    lo = rng.uniform(Z_LO, Z_HI - w)
+    return lo, lo + w, INPUTS[rng.integers(0, len(INPUTS), N)]
+
+
+def random_boxes(N: int, n: int, p: int, centre: float, log_width: tuple[float, float], seed: int):
+    rng = np.random.default_rng(seed)
+    c = rng.uniform(-centre, centre, (N, n))
+    w = 10.0 ** rng.uniform(*log_width, (N, n))
+    return c - w / 2, c + w / 2, rng.uniform(-1.0, 1.0, (N, p))
+
+
+SYSTEMS = {
+    "unicycle": (
+        (["x", "y", "theta"], ["v", "omega"], ["d1", "d2", "d3"],
+         {"x": "v*cos(theta) + d1", "y": "v*sin(theta) + d2", "theta": "omega + d3"}),
+        (D_LO, D_HI, Z_LO, Z_HI, TAU),
+        lambda N, seed: office_boxes(N, seed),
+    ),
+    "pendulum": (
+        (["th", "om"], ["u"], ["d"], {"th": "om", "om": "-sin(th) - 0.2*om + u + 0.5*d + 0.3*d**2"}),
+        (np.array([-1.0]), np.array([1.0]), -4 * np.ones(2), 4 * np.ones(2), 1.0),
+        lambda N, seed: random_boxes(N, 2, 1, 3.0, (-3.0, np.log10(0.5)), seed),
+    ),
+    "gain": (
+        (["x", "y"], ["u1", "u2"], ["d1", "d2"],
+         {"x": "(1 + 0.5*sin(y))*u1 + d1", "y": "u2 + 0.3*cos(x) - 0.1*y + d2"}),
+        (np.array([-0.1, -0.1]), np.array([0.1, 0.1]), -10 * np.ones(2), 10 * np.ones(2), 2.0),
+        lambda N, seed: random_boxes(N, 2, 2, 4.0, (-3.0, 0.0), seed),
+    ),
+}
+
+
+@pytest.mark.parametrize("name", sorted(SYSTEMS))
+def test_padded_integration_encloses_the_exact_solution(name):
+    model, (d_lo, d_hi, z_lo, z_hi, tau), boxes = SYSTEMS[name]
+    rs = Recording(Dynamics.from_expressions(*model), d_lo, d_hi, z_lo, z_hi, ReachConfig(tau=tau))
+    rs.reach(*boxes(2000, seed=1))
+    assert rs.calls
+    checked = 0
+    for ctx, y0, h, (lo, hi, _, _, ok) in rs.calls:
+        n = lo.shape[0]
+        ref = exact(rs, ctx, y0, h)
+        good = ok & np.all(np.isfinite(ref), axis=0)
+        below = (ref[:n] < lo) & good
+        above = (ref[n:] > hi) & good
+        assert not below.any() and not above.any(), (
+            f"{int(below.sum() + above.sum())} coordinates outside the padded bounds; worst excess "
+            f"{max(np.max(lo - ref[:n], initial=0), np.max(ref[n:] - hi, initial=0)):.3g}"
+        )
+        checked += int(good.sum())
+    assert checked >= 1000
