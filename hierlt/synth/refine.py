@@ -112,6 +112,38 @@ class _Refiner:
         self.reach_pairs = 0
         self.point_pairs = 0
         self.clock = 0
+        self._stats: dict[int, tuple[int, int, bool]] = {}  # see stats()
+        self._dirty: set[int] = set(range(len(self.steps)))
+        self._totals = (0, 0)
+
+    def stats(self, j: int) -> tuple[int, int, bool]:
+        """Step ``j``'s symbol count, valid count and whether it has a symbol to split.
+
+        Cached until the step changes: its symbols change only in a split and
+        its valid and pending sets only when its valid set grows, and both mark
+        the step (:meth:`_changed`). Without this, every iteration looked at
+        every symbol of every step (for :meth:`pick`, the budget and the
+        progress report): quadratic in the route's length.
+        """
+        if j in self._dirty or j not in self._stats:
+            s = self.steps[j]
+            live = s.cache.live & (s.depth[s.cache.ids] < self.l3.config.max_depth)
+            new = (s.size, int(s.valid.sum()), bool(live.any()))
+            old = self._stats.get(j, (0, 0, False))
+            self._totals = (self._totals[0] + new[0] - old[0], self._totals[1] + new[1] - old[1])
+            self._stats[j] = new
+            self._dirty.discard(j)
+        return self._stats[j]
+
+    def _changed(self, j: int) -> None:
+        """Step ``j``'s partition or valid set changed."""
+        self._dirty.add(j)
+
+    def totals(self) -> tuple[int, int]:
+        """Symbols and valid symbols over all steps."""
+        for j in list(self._dirty):
+            self.stats(j)
+        return self._totals
 
     def coverage(self, k: int) -> Coverage:
         """Coverage of step ``k`` (the target of the steps leading to it), cached until it
@@ -376,6 +408,7 @@ class _Refiner:
         step.control[ids] = choice[hit]
         step.cache.live[rows[hit]] = False
         step.version += 1
+        self._changed(k)
         self._coverage.pop(k, None)
         if self.l3.config.valid_set == "projection":
             # A symbol over positions that are all valid already cannot enlarge V_2D:
@@ -456,7 +489,7 @@ class _Refiner:
             return "max_iterations", f"ran out of {budget} iterations"
         if deadline is not None and time.monotonic() > deadline:
             return "time_limit", "ran out of time"
-        if sum(s.size for s in self.steps) > self.l3.config.max_symbols:
+        if self.totals()[0] > self.l3.config.max_symbols:
             return "max_symbols", (f"the partition exceeds synthesis.max_symbols "
                                    f"= {self.l3.config.max_symbols}")
         return None
@@ -465,9 +498,9 @@ class _Refiner:
         """The oldest among the least refined steps k..r-1 that still have invalid symbols."""
         best, key = None, None
         for j in range(k, len(self.steps)):
-            s = self.steps[j]
-            if not (s.cache.live & (s.depth[s.cache.ids] < self.l3.config.max_depth)).any():
+            if not self.stats(j)[2]:
                 continue
+            s = self.steps[j]
             cand = (s.refinements, s.touched)
             if key is None or cand < key:
                 best, key = j, cand
@@ -477,8 +510,8 @@ class _Refiner:
                t0: float) -> None:
         """Call ``progress`` (if any) with the state of the run."""
         if progress is not None:
-            progress(Progress(iterations, k, len(self.steps), sum(s.size for s in self.steps),
-                              sum(int(s.valid.sum()) for s in self.steps), self.reach_pairs,
+            symbols, valid = self.totals()
+            progress(Progress(iterations, k, len(self.steps), symbols, valid, self.reach_pairs,
                               time.perf_counter() - t0))
 
     def start(self, k: int) -> None:
@@ -503,6 +536,7 @@ class _Refiner:
         step = self.steps[j]
         step.split(self.l3.config.max_depth, self.l3.config.split)
         step.refinements += 1
+        self._changed(j)
         self.clock += 1
         step.touched = self.clock
         self._coverage.pop(j, None)

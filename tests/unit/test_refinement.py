@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+from pathlib import Path
 
 import helpers
 import numpy as np
@@ -288,3 +289,34 @@ def test_point_prefilter_changes_no_decision(line):
     a, b = refine_route(Layer3(line), route), refine_route(plain, route)
     assert a.reach_pairs < b.reach_pairs
     _same(a, b)
+
+
+@pytest.mark.parametrize("problem_file", ["toy2d.yaml", "corridor"])
+def test_cached_step_stats_match_the_partition(monkeypatch, problem_file):
+    """:meth:`_Refiner.stats` (symbol and valid counts, a symbol to split) is cached per step
+    state; at every iteration it must equal the counts taken from the partition itself
+    (toy2d: projection mode, where valid sets grow without a split, in cascades)."""
+    from hierlt.synth import refine
+
+    if problem_file == "corridor":
+        problem = parse_problem(helpers.corridor_text(5), file="corridor.yaml")
+        route = np.array([[c] for c in range(5)])
+    else:
+        path = Path(__file__).parents[2] / "problems" / problem_file
+        problem = helpers.cached_problem(path)
+        route = next(iter(helpers.cached_routes(path)[1].routes.values()))
+    seen = []
+    pick = refine._Refiner.pick
+
+    def checked(self, k):
+        for j, s in enumerate(self.steps):
+            live = s.cache.live & (s.depth[s.cache.ids] < self.l3.config.max_depth)
+            assert self.stats(j) == (s.size, int(s.valid.sum()), bool(live.any())), j
+        assert self.totals() == (sum(s.size for s in self.steps),
+                                 sum(int(s.valid.sum()) for s in self.steps))
+        seen.append(k)
+        return pick(self, k)
+
+    monkeypatch.setattr(refine._Refiner, "pick", checked)
+    res = refine_route(Layer3(problem), route, progress=lambda p: None)
+    assert res.success and len(seen) >= 4
