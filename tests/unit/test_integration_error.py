@@ -1,4 +1,9 @@
-"""The padded integration of the duplicated system encloses its exact solution.
+"""The integration of the duplicated system against DOP853 on the same ODE.
+
+Two claims of the engine that its numerical integration carries: the padded
+result encloses the exact solution, and a box accepted by the stage-point
+validity check has its exact duplicated trajectory inside the region of the
+Jacobian bounds for the whole step (where Kamke's condition is proven).
 
 Theorem 1 bounds the reachable set by the solution of the duplicated system
 ``h``; the engine integrates ``h`` numerically and pads the result by its error
@@ -32,20 +37,27 @@ INPUTS = np.array([(v, w) for v in (-0.5, -0.25, 0, 0.25, 0.5) for w in (-0.3, -
 
 
 class Recording(ReachSystem):
-    """A reach system that keeps every integration step's data and result."""
+    """A reach system that keeps every integration step's data, Jacobian region and result."""
 
     def __init__(self, *args, **kwargs) -> None:
         super().__init__(*args, **kwargs)
         self.calls: list = []
+        self._region_of_call = None
+
+    def _context(self, jlo, jhi, u):
+        self._region_of_call = (jlo.copy(), jhi.copy())
+        return super()._context(jlo, jhi, u)
 
     def _solve(self, ctx, y0, parts):
         out = super()._solve(ctx, y0, parts)
-        self.calls.append((ctx, y0.copy(), self._length(parts), out))
+        self.calls.append((ctx, y0.copy(), self._length(parts), out, self._region_of_call))
         return out
 
 
-def exact(rs: ReachSystem, ctx, y0: np.ndarray, h: float) -> np.ndarray:
-    """The duplicated system's solution at ``h`` from y0 (2n, M), by DOP853 on all boxes at once."""
+def exact(rs: ReachSystem, ctx, y0: np.ndarray, h: float, times: np.ndarray | None = None
+          ) -> np.ndarray:
+    """The duplicated system's solution from y0 (2n, M), by DOP853 on all boxes at once:
+    at ``h``, shape (2n, M), or at ``times``, shape (2n, M, T)."""
     shape = y0.shape
 
     def rhs(_t, flat):
@@ -53,9 +65,12 @@ def exact(rs: ReachSystem, ctx, y0: np.ndarray, h: float) -> np.ndarray:
         rs._field(flat.reshape(shape), ctx, out)
         return out.ravel()
 
-    sol = solve_ivp(rhs, (0.0, h), y0.ravel(), method="DOP853", rtol=1e-12, atol=1e-13)
+    sol = solve_ivp(rhs, (0.0, h), y0.ravel(), method="DOP853", rtol=1e-12, atol=1e-13,
+                    dense_output=times is not None)
     assert sol.success
-    return sol.y[:, -1].reshape(shape)
+    if times is None:
+        return sol.y[:, -1].reshape(shape)
+    return sol.sol(times).reshape(*shape, len(times))
 
 
 def office_boxes(N: int, seed: int):
@@ -102,7 +117,7 @@ def test_padded_integration_encloses_the_exact_solution(name):
     rs.reach(*boxes(2000, seed=1))
     assert rs.calls
     checked = 0
-    for ctx, y0, h, (lo, hi, _, _, ok) in rs.calls:
+    for ctx, y0, h, (lo, hi, _, _, ok), _ in rs.calls:
         n = lo.shape[0]
         ref = exact(rs, ctx, y0, h)
         good = ok & np.all(np.isfinite(ref), axis=0)
@@ -114,3 +129,26 @@ def test_padded_integration_encloses_the_exact_solution(name):
         )
         checked += int(good.sum())
     assert checked >= 1000
+
+
+@pytest.mark.parametrize("name", sorted(SYSTEMS))
+def test_duplicated_trajectory_stays_in_the_jacobian_region_between_stage_points(name):
+    """Kamke's condition holds on the region of the Jacobian bounds only; the engine checks
+    that both halves stay in it at the integrator's stage points (plus their error). Here
+    the exact duplicated trajectory, at 401 times per step, must stay in it too, for every
+    box the engine accepted."""
+    model, (d_lo, d_hi, z_lo, z_hi, tau), boxes = SYSTEMS[name]
+    rs = Recording(Dynamics.from_expressions(*model), d_lo, d_hi, z_lo, z_hi, ReachConfig(tau=tau))
+    rs.reach(*boxes(1000, seed=3))
+    n, rows, accepted = rs.n, rs._jac_idx, 0
+    for ctx, y0, h, (_, _, hull_lo, hull_hi, ok), (jlo, jhi) in rs.calls:
+        took = ok & np.all((hull_lo >= jlo[rows]) & (hull_hi <= jhi[rows]), axis=0)
+        if not took.any():
+            continue
+        path = exact(rs, ctx.take(took), y0[:, took], h, np.linspace(0.0, h, 401))
+        for j in rows:
+            low = np.minimum(path[j], path[n + j]).min(axis=1)
+            high = np.maximum(path[j], path[n + j]).max(axis=1)
+            assert np.all(low >= jlo[j, took]) and np.all(high <= jhi[j, took])
+        accepted += int(took.sum())
+    assert accepted >= 900
