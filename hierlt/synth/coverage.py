@@ -47,9 +47,13 @@ class SummedArea:
         """Sums over the index boxes ``[a, b]`` (inclusive), shapes (K, d) -> (K,)."""
         total = np.zeros(len(a), dtype=np.int64)
         d = a.shape[1]
+        low, high = a.T, (b + 1).T  # the table is padded by one row in front
         for corner in itertools.product((0, 1), repeat=d):
-            idx = tuple(np.where(c, b[:, i] + 1, a[:, i]) for i, c in enumerate(corner))
-            total += (-1) ** (d - sum(corner)) * self.table[idx]
+            idx = tuple(high[i] if c else low[i] for i, c in enumerate(corner))
+            if (d - sum(corner)) % 2:
+                total -= self.table[idx]
+            else:
+                total += self.table[idx]
         return total
 
 

@@ -11,6 +11,7 @@ import pytest
 
 from hierlt.problem import parse_problem
 from hierlt.synth import Coverage, Layer3, StepPartition, certify, refine_route
+from hierlt.synth.coverage import SummedArea
 
 LINE = helpers.line_text("{valid_set: full, max_iterations: 20}")
 
@@ -115,6 +116,19 @@ def test_coverage_matches_brute_force(seed):
     meets = ((lo[:, None, :] <= shi[None]) & (hi[:, None, :] >= slo[None])).all(axis=2)
     want = ~(meets & ~valid[None]).any(axis=1)
     assert (got == want).all()
+
+
+@pytest.mark.parametrize("d", [1, 2, 3])
+def test_summed_area_counts_match_direct_sums(d):
+    """Counts over random inclusive index boxes, against summing the grid directly."""
+    rng = np.random.default_rng(d)
+    shape = tuple(rng.integers(1, 7, d))
+    grid = rng.integers(0, 3, shape)
+    a = np.stack([rng.integers(0, k, 300) for k in shape], axis=1)
+    b = np.stack([rng.integers(a[:, i], k) for i, k in enumerate(shape)], axis=1)
+    want = [grid[tuple(slice(lo, hi + 1) for lo, hi in zip(x, y, strict=True))].sum()
+            for x, y in zip(a, b, strict=True)]
+    assert SummedArea(grid).count(a, b).tolist() == want
 
 
 def test_split_all_and_longest_tile_the_cell():
