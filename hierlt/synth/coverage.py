@@ -139,6 +139,9 @@ class Coverage:
         h = (self.hi - self.lo) / self.res
         a = np.ceil((lo[:, self.dims] - self.lo) / h - _EPS).astype(np.int64) - 1
         b = np.floor((hi[:, self.dims] - self.lo) / h + _EPS).astype(np.int64)
+        if not self.periodic.any():
+            top = self.res - 1
+            return self.invalid.count(np.clip(a, 0, top), np.clip(b, 0, top)) == 0
         # Ranges per dimension: up to two (a wrapped periodic range), as [start, stop] pairs.
         ranges: list[list[tuple[np.ndarray, np.ndarray, np.ndarray]]] = []
         for i in range(len(self.dims)):
