@@ -9,7 +9,10 @@ Prints three tables:
 2. peak memory at the largest N (tracemalloc: numpy buffers included);
 3. tightness and cost of sub-stepping: mean width ratio against the paper's
    analytic method (Section VI-A, closed form) for k = 1, 2, 4, 8 sub-steps and
-   the global Jacobian bounds, and the cost relative to k = 1.
+   the global Jacobian bounds, and the cost relative to k = 1;
+4. the integration pad against the true integration error of the duplicated
+   system (scipy's DOP853 on the same ODE), for the engine's weighted-norm pad
+   and for the coordinate-wise step-doubling difference it replaced.
 
 Run: ``python bench/bench_reach.py [--repeats 5] [--sizes 1000 10000 100000]``.
 """
@@ -23,9 +26,11 @@ import time
 import tracemalloc
 
 import numpy as np
+from scipy.integrate import solve_ivp
 
 from hierlt.dynamics import Dynamics
 from hierlt.reach import ReachConfig, ReachSystem
+from hierlt.reach.integrator import error_bound, integrate
 
 __all__ = ["office_boxes", "paper_reach", "main"]
 
@@ -106,6 +111,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--sizes", type=int, nargs="+", default=[1000, 10000, 100000])
     ap.add_argument("--tight-n", type=int, default=20000, help="boxes for the tightness table")
+    ap.add_argument("--pad-n", type=int, default=4000, help="boxes for the integration-pad table")
     args = ap.parse_args(argv)
     dyn = unicycle()
     default = ReachConfig(tau=TAU)
@@ -149,7 +155,7 @@ def main(argv: list[str] | None = None) -> None:
 
     print(f"## Tightness and cost of sub-stepping (N = {args.tight_n})\n")
     print("width ratio = mean over boxes of width / width of the paper's analytic method "
-          "(substeps = 1, local bounds); theta is exact in every row\n")
+          "(substeps = 1, local bounds); theta is exact up to the integration pad\n")
     lo, hi, u = office_boxes(args.tight_n, 3)
     plo, phi = paper_reach(lo, hi, u)
     pw = phi - plo
@@ -170,6 +176,48 @@ def main(argv: list[str] | None = None) -> None:
         r = ((rhi - rlo) / pw).mean(axis=0)
         base = t if base is None else base
         print(f"| {name} | {r[0]:.4f} | {r[1]:.4f} | {r[2]:.4f} | {t / base:.2f} |")
+
+    pad_table(make(), args.pad_n)
+
+
+def pad_table(rs: ReachSystem, N: int) -> None:
+    """Table 4: pads of every integration step of ``reach`` on N office boxes against the
+    true error of the finer solution (DOP853, rtol 1e-12, on the same duplicated ODE)."""
+    calls = []
+    solve = rs._solve
+
+    def recording(ctx, y0, parts):
+        calls.append((ctx, y0.copy(), rs._length(parts)))
+        return solve(ctx, y0, parts)
+
+    rs._solve = recording  # type: ignore[method-assign]
+    rs.reach(*office_boxes(N, 4))
+    rs._solve = solve  # type: ignore[method-assign]
+    ratios: dict[str, list] = {"weighted max norm + atol (the engine)": [],
+                               "coordinate-wise delta + atol (before 17 December)": []}
+    for ctx, y0, h in calls:
+        y, delta, _, _, ok = integrate(rs._field, ctx, y0, h, rs.config, rs._jac_idx)
+        shape = y0.shape
+
+        def rhs(_t, flat, ctx=ctx, shape=shape):
+            out = np.empty(shape)
+            rs._field(flat.reshape(shape), ctx, out)
+            return out.ravel()
+
+        exact = solve_ivp(rhs, (0.0, h), y0.ravel(), method="DOP853", rtol=1e-12,
+                          atol=1e-13).y[:, -1].reshape(shape)
+        err = np.abs(y - exact)[:, ok]
+        big = err > 1e-12  # below that the error is rounding, which atol covers
+        for name, pad in zip(ratios, (error_bound(y, delta, rs.config), delta), strict=True):
+            pad = pad[:, ok] + rs.config.atol  # as the engine pads (and a rounding term)
+            ratios[name].append(pad[big] / err[big])
+    print(f"\n## Integration pad over the true error ({N} boxes, coordinates with an error "
+          "above 1e-12)\n")
+    print("| pad | coordinates | below the error | smallest ratio | median ratio |")
+    print("|---|---:|---:|---:|---:|")
+    for name, parts in ratios.items():
+        r = np.concatenate(parts)
+        print(f"| {name} | {r.size:,} | {int((r < 1).sum())} | {r.min():.3g} | {np.median(r):.3g} |")
 
 
 if __name__ == "__main__":

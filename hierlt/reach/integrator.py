@@ -106,9 +106,9 @@ def error_bound(y: Array, delta: Array, config: ReachConfig) -> Array:
     the tolerance: ``tol * max_j delta_j / tol_j`` with ``tol = rtol * width
     + atol``, the same in both halves. ``delta`` itself, coordinate by
     coordinate, is not enough: the coarse and the fine solution can agree by
-    chance in one coordinate far beyond its error (on 4,000 office boxes, 36
-    coordinates had an error up to 24 times their ``delta``; the norm is at
-    least 28 times the error there, ``tests/unit/test_integration_error.py``).
+    chance in one coordinate far beyond its error (``bench/bench_reach.py``: on
+    4,000 office boxes, 24 coordinates had an error up to 34 times their
+    ``delta + atol``; the norm is at least 28 times the error there).
     A converged box has a padding of at most ``tol``.
     """
     n = y.shape[0] // 2

@@ -15,10 +15,10 @@ test) is solved by scipy's DOP853 at rtol 1e-12, and that solution must lie
 inside the padded bounds in every coordinate of both halves.
 
 Until 17 December the pad was the step-doubling difference coordinate by
-coordinate. On 4,000 office boxes it was below the true error in 36
-coordinates (by up to 24 times): where the coarse and the fine solution agree
-by chance in one coordinate. It is now the weighted max norm of that
-difference over the box's coordinates, 28 times the error at worst there.
+coordinate, and this test failed on the unicycle and the gain system: the
+coarse and the fine solution can agree by chance in one coordinate. It is now
+the weighted max norm of that difference over the box's coordinates
+(``bench/bench_reach.py`` prints both against DOP853).
 """
 
 from __future__ import annotations
