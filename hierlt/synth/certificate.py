@@ -19,9 +19,9 @@ from typing import Any
 import numpy as np
 
 from ..problem import Problem
+from .context import make_reach, reach_steps
 from .coverage import SummedArea, tube_admissible
 from .partition import StepController, step_box
-from .refine import make_reach
 from .steps import Goal, RouteSteps, route_steps, source_pads
 
 __all__ = ["Certificate", "certify", "symbol_margins"]
@@ -339,18 +339,16 @@ def certify(problem: Problem, route: np.ndarray, steps: Sequence[StepController]
                            (uncovered[0], 0))
     goal = Goal(problem, plan.goal)
     checked, reached, targets = 0, [], []
-    for k, step in enumerate(steps):
-        valid = np.flatnonzero(step.valid)
-        lo, hi, u = step.lower[valid], step.upper[valid], inputs[step.control[valid]]
-        if cfg.intersample:
-            rlo, rhi, tlo, thi = reach.reach_with_tube(lo, hi, u)
-        else:
-            rlo, rhi = reach.reach(lo, hi, u)
+    valids = [np.flatnonzero(step.valid) for step in steps]
+    fresh = reach_steps(reach, [(s.lower[v], s.upper[v], inputs[s.control[v]])
+                                for s, v in zip(steps, valids, strict=True)], cfg.intersample)
+    for k, (valid, boxes) in enumerate(zip(valids, fresh, strict=True)):
+        rlo, rhi = boxes[:2]
         reached.append((rlo, rhi))
         targets.append(_Target(problem, plan, goal, coverage, k))
         ok = targets[k].accepts(rlo, rhi)
         if cfg.intersample:
-            ok &= tube_admissible(problem, tlo, thi)
+            ok &= tube_admissible(problem, *boxes[2:])
         checked += len(valid)
         if not ok.all():
             bad = int(valid[np.flatnonzero(~ok)[0]])

@@ -5,6 +5,7 @@ Re-exported by :mod:`hierlt.synth.refine`, where Algorithm 1 uses them.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -13,7 +14,7 @@ from ..errors import InputError
 from ..problem import Problem
 from .rotation import rotation_bound
 
-__all__ = ["Layer3", "check_lookahead", "make_reach", "pads"]
+__all__ = ["Layer3", "check_lookahead", "make_reach", "pads", "reach_steps"]
 
 
 class Layer3:
@@ -121,3 +122,32 @@ def make_reach(problem: Problem) -> Any:
         kw["substeps"] = problem.synthesis.substeps
     return ReachSystem(dyn, problem.d_lower, problem.d_upper, problem.state_lower,
                        problem.state_upper, ReachConfig(**kw))
+
+
+def reach_steps(reach: Any, boxes: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]],
+                tube: bool = False) -> list[tuple[np.ndarray, ...]]:
+    """Reach boxes (and tubes) of several batches in one call of ``reach.reach`` (or
+    ``reach.reach_with_tube``).
+
+    A reach box does not depend on the batch it is computed in, so this gives the
+    boxes of separate calls; one call per route instead of one per step saves the
+    engine's cost per call (the 0.2 m maze: 305 steps of 128 symbols on average).
+
+    Parameters
+    ----------
+    reach : ReachSystem
+        Or anything with its ``reach`` (and ``reach_with_tube`` for ``tube``).
+    boxes : sequence of (lower, upper, inputs)
+        Arrays of shape (K_i, n), (K_i, n) and (K_i, p) per batch.
+    tube : bool
+        Also return the tubes.
+
+    Returns
+    -------
+    list of (lower, upper) or of (lower, upper, tube_lower, tube_upper)
+        Per batch, each of shape (K_i, n).
+    """
+    lo, hi, u = (np.concatenate(part) for part in zip(*boxes, strict=True))
+    cuts = np.cumsum([len(b[0]) for b in boxes])[:-1]
+    out = reach.reach_with_tube(lo, hi, u) if tube else reach.reach(lo, hi, u)
+    return list(zip(*(np.split(a, cuts) for a in out), strict=True))

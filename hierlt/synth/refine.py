@@ -51,7 +51,7 @@ from .budget import (
     rss_bytes,
     symbol_bytes,
 )
-from .context import Layer3, make_reach, pads
+from .context import Layer3, make_reach, pads, reach_steps
 from .coverage import Coverage, tube_admissible
 from .partition import PendingCache, StepController, StepPartition, _boxes, step_box
 from .result import RefinerState, RouteResult
@@ -421,19 +421,14 @@ class _Refiner:
     def margins(self) -> list[float]:
         """The smallest margin achieved per step by the final controller (NaN: no valid
         symbol), against the final valid sets."""
-        out = []
-        for k, st in enumerate(self.steps):
+        out, boxes = [], []
+        for st in self.steps:
             ids = np.flatnonzero(st.valid)
-            if len(ids) == 0:
-                out.append(float("nan"))
-                continue
-            lo, hi = self.inflated(st, st.lower[ids], st.upper[ids])
-            u = self.l3.inputs[st.control[ids]]
-            if self.l3.config.intersample:
-                rlo, rhi, _, _ = self.l3.reach.reach_with_tube(lo, hi, u)
-            else:
-                rlo, rhi = self.l3.reach.reach(lo, hi, u)
-            out.append(self._min_clearance(k, rlo, rhi))
+            boxes.append((*self.inflated(st, st.lower[ids], st.upper[ids]),
+                          self.l3.inputs[st.control[ids]]))
+        for k, (rlo, rhi, *_) in enumerate(reach_steps(self.l3.reach, boxes,
+                                                      self.l3.config.intersample)):
+            out.append(self._min_clearance(k, rlo, rhi) if len(rlo) else float("nan"))
         return out
 
     def snapshot(self, k: int, iterations: int, seconds: float) -> RefinerState:

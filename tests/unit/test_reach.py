@@ -408,3 +408,20 @@ def test_no_inputs_no_disturbances_is_the_exact_flow():
     assert np.all(rlo[0] <= want_lo) and np.all(rhi[0] >= want_hi)
     tol = tolerance(cfg, want_hi - want_lo)
     assert np.all(want_lo - rlo[0] <= tol) and np.all(rhi[0] - want_hi <= tol)
+
+
+@pytest.mark.parametrize("tube", [False, True])
+def test_reach_of_several_steps_in_one_call_equals_separate_calls(unicycle, tube):
+    """:func:`hierlt.synth.context.reach_steps` (margins and certificate: one call per route)."""
+    from hierlt.synth.context import reach_steps
+
+    rs = system(unicycle, ReachConfig(tau=TAU))
+    lo, hi, u = office_boxes(3, 6)
+    batches = [(lo[:30], hi[:30], u[:30]), (lo[:0], hi[:0], u[:0]), (lo[30:], hi[30:], u[30:])]
+    got = reach_steps(rs, batches, tube)
+    assert len(got) == 3
+    for (a, b, c), boxes in zip(batches, got, strict=True):
+        want = rs.reach_with_tube(a, b, c) if tube else rs.reach(a, b, c)
+        assert len(boxes) == len(want)
+        for x, y in zip(boxes, want, strict=True):
+            np.testing.assert_array_equal(x, y)
