@@ -279,9 +279,20 @@ class _Refiner:
         the 1e-9 cell-size precision of either."""
         good, bad = 0.0, float(self.l3.ws.cell_size.max())
         act = np.arange(len(rlo))
+        simple = len(self.plan.ahead(k)) == 1 and self.plan.target[k] >= 0
         for _ in range(32):
             mid = (good + bad) / 2
-            ok = self.target_ok(k, rlo[act], rhi[act], np.full(len(act), mid))
+            trial = np.full(len(act), mid)
+            if simple:
+                j, cell, _ = self._target_pads(k, trial)
+                if not self._in_cell(j, rlo[act], rhi[act], cell).all():
+                    # A box leaves the cell: the round fails without the coverage test.
+                    # ``act`` is not narrowed: it stays a superset of the boxes the full
+                    # test keeps, and the boxes it drops would pass every later (smaller)
+                    # trial margin, so later rounds decide the same.
+                    bad = mid
+                    continue
+            ok = self.target_ok(k, rlo[act], rhi[act], trial)
             if ok.all():
                 good = mid
             else:
@@ -299,24 +310,37 @@ class _Refiner:
         the cell pad they lie in its cell, grown by the cover pad they meet only valid places
         there; against the goal, grown by the final pad they lie in the goal's cells.
         ``extra`` (K,) grows them further along the workspace dimensions."""
+        j, cell, cover = self._target_pads(k, extra)
+        if len(self.plan.ahead(k)) > 1:
+            return self._ahead_ok(k, rlo, rhi, cell, cover)
+        if j < 0:
+            return self.goal.contains(rlo, rhi, cell)
+        ok = self._in_cell(j, rlo, rhi, cell)
+        if ok.any():
+            if np.ndim(cover) == 2:
+                cover = cover[ok]
+            ok[ok] = self.coverage(j).avoids_invalid(rlo[ok] - cover, rhi[ok] + cover)
+        return ok
+
+    def _target_pads(self, k: int, extra: np.ndarray | None
+                     ) -> tuple[int, np.ndarray, np.ndarray]:
+        """The step that step ``k`` leads to (-1: the goal) and the cell and cover pads of
+        :meth:`target_ok`, grown by ``extra`` (K,) along the workspace dimensions."""
         l3 = self.l3
         j = int(self.plan.target[k])
         cell, cover = (l3.cell_pad, l3.cover_pad) if j >= 0 else (l3.final_pad, l3.cover_pad)
         if extra is not None:
             grow = extra[:, None] * l3.is_ws
             cell, cover = cell + grow, cover + grow
-        if len(self.plan.ahead(k)) > 1:
-            return self._ahead_ok(k, rlo, rhi, cell, cover)
-        if j < 0:
-            return self.goal.contains(rlo, rhi, cell)
-        tgt, b = self.steps[j], l3.bounded
-        ok = ((rlo - cell)[:, b] >= tgt.box_lower[b]).all(axis=1) & \
+        return j, cell, cover
+
+    def _in_cell(self, j: int, rlo: np.ndarray, rhi: np.ndarray, cell: np.ndarray
+                 ) -> np.ndarray:
+        """Boxes (K, n) grown by ``cell`` inside step ``j``'s box along the bounded
+        dimensions, shape (K,)."""
+        tgt, b = self.steps[j], self.l3.bounded
+        return ((rlo - cell)[:, b] >= tgt.box_lower[b]).all(axis=1) & \
             ((rhi + cell)[:, b] <= tgt.box_upper[b]).all(axis=1)
-        if ok.any():
-            if np.ndim(cover) == 2:
-                cover = cover[ok]
-            ok[ok] = self.coverage(j).avoids_invalid(rlo[ok] - cover, rhi[ok] + cover)
-        return ok
 
     def _ahead_ok(self, k: int, rlo: np.ndarray, rhi: np.ndarray,
                   cell: np.ndarray, cover: np.ndarray) -> np.ndarray:

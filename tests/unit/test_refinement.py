@@ -334,3 +334,37 @@ def test_cached_step_stats_match_the_partition(monkeypatch, problem_file):
     monkeypatch.setattr(refine._Refiner, "pick", checked)
     res = refine_route(Layer3(problem), route, progress=lambda p: None)
     assert res.success and len(seen) >= 4
+
+
+def test_smallest_margin_equals_the_plain_bisection(monkeypatch):
+    """:meth:`_Refiner._min_clearance` skips the coverage test in rounds where a box leaves
+    the cell; on every step of a toy2d route it must give the plain bisection's value."""
+    from hierlt.synth import refine
+
+    path = Path(__file__).parents[2] / "problems" / "toy2d.yaml"
+    problem = helpers.cached_problem(path)
+    route = next(iter(helpers.cached_routes(path)[1].routes.values()))
+    fast = refine._Refiner._min_clearance
+    compared = []
+
+    def plain(self, k, rlo, rhi):
+        good, bad = 0.0, float(self.l3.ws.cell_size.max())
+        act = np.arange(len(rlo))
+        for _ in range(32):
+            mid = (good + bad) / 2
+            ok = self.target_ok(k, rlo[act], rhi[act], np.full(len(act), mid))
+            if ok.all():
+                good = mid
+            else:
+                bad, act = mid, act[~ok]
+        return good + float(self.l3.margin[self.l3.axes].min())
+
+    def both(self, k, rlo, rhi):
+        got = fast(self, k, rlo, rhi)
+        assert got == plain(self, k, rlo, rhi), k
+        compared.append(got)
+        return got
+
+    monkeypatch.setattr(refine._Refiner, "_min_clearance", both)
+    res = refine_route(Layer3(problem), route)
+    assert res.success and len(compared) == len(res.steps) and min(compared) > 0
