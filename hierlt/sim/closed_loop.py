@@ -573,8 +573,6 @@ class _Loop(_Results):
                                        *self._box)
                 entered = np.array([self._valid_at(step, zm[b]) for b in bs.tolist()])
             tnew = t[bs] + step_t
-            seg = np.stack([z0, z1])
-            acc.contact[bs] |= self._dense_check(seg)
             z[bs], t[bs] = z1, tnew
             if not self.noise.any():
                 zm[bs] = z1
@@ -597,6 +595,9 @@ class _Loop(_Results):
             if pts[i]:
                 acc.times[b].append(np.array(tms[i]))
                 acc.states[b].append(np.array(pts[i]))
+                # the rotation's points and chords, once: each step went from the last point
+                path = np.concatenate([start_z[i][None], acc.states[b][-1]])
+                acc.contact[b] |= bool(self._dense_check(path[:, None])[0])
             if np.isnan(done_at[i]):
                 violate(b, "reorient_failed", li, k,
                         f"did not reach a valid symbol within {self.max_reorient:g} s of rotation "

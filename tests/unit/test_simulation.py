@@ -445,3 +445,25 @@ def test_full_mode_does_not_reorient():
     res = simulate(full, plan, routes, synth, runs=1, initial=np.array([0.5, 1.0, 2.0]))
     assert not res.success and res.violations[0].kind == "no_valid_symbol"
     assert res.counts.reorientations == 0 and "no valid symbol" in res.message
+
+
+def test_a_contact_during_a_rotation_is_found(monkeypatch):
+    """The points and chords of a re-orientation go through the contact check: here a band
+    of headings that only the rotations pass through is made an obstacle."""
+    from hierlt.sim import checks
+
+    problem, plan, routes, synth = corridor()
+    band = (np.pi / 8, np.pi / 4)
+    plain = checks._Geometry.in_obstacle
+
+    def in_obstacle(self, z):
+        return plain(self, z) | ((z[..., 2] > band[0]) & (z[..., 2] < band[1]))
+
+    monkeypatch.setattr(checks._Geometry, "in_obstacle", in_obstacle)
+    rng = np.random.default_rng(2)
+    init = np.column_stack([np.full(8, 0.5), np.full(8, 1.0), rng.uniform(np.pi / 2, 3 * np.pi / 4, 8)])
+    res = simulate(problem, plan, routes, synth, initial=init)
+    assert res.counts.reorientations >= 8
+    assert res.counts.intersample_contacts >= 8
+    for tr in res.runs:  # each run turned through the band once, at its first sample
+        assert 0 in tr.reorient_sample.tolist()
