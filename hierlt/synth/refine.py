@@ -287,9 +287,9 @@ class _Refiner:
                 j, cell, _ = self._target_pads(k, trial)
                 if not self._in_cell(j, rlo[act], rhi[act], cell).all():
                     # A box leaves the cell: the round fails without the coverage test.
-                    # ``act`` is not narrowed: it stays a superset of the boxes the full
-                    # test keeps, and the boxes it drops would pass every later (smaller)
-                    # trial margin, so later rounds decide the same.
+                    # ``act`` is not narrowed, so it keeps the boxes the full test would
+                    # have dropped (those passing at ``mid``); they pass every later,
+                    # smaller trial margin too, so later rounds decide the same.
                     bad = mid
                     continue
             ok = self.target_ok(k, rlo[act], rhi[act], trial)
