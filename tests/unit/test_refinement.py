@@ -309,7 +309,7 @@ def test_point_prefilter_changes_no_decision(line):
 def test_cached_step_stats_match_the_partition(monkeypatch, problem_file):
     """:meth:`_Refiner.stats` (symbol and valid counts, a symbol to split) is cached per step
     state; at every iteration it must equal the counts taken from the partition itself
-    (toy2d: projection mode, where valid sets grow without a split, in cascades)."""
+    (on toy2d valid sets also grow without a split, in the cascades of ``refine``)."""
     from hierlt.synth import refine
 
     if problem_file == "corridor":

@@ -465,5 +465,5 @@ def test_a_contact_during_a_rotation_is_found(monkeypatch):
     res = simulate(problem, plan, routes, synth, initial=init)
     assert res.counts.reorientations >= 8
     assert res.counts.intersample_contacts >= 8
-    for tr in res.runs:  # each run turned through the band once, at its first sample
+    for tr in res.runs:  # each run starts with a rotation through the band
         assert 0 in tr.reorient_sample.tolist()
