@@ -114,7 +114,6 @@ class _Refiner:
         self.clock = 0
         self._stats: dict[int, tuple[int, int, bool]] = {}  # see stats()
         self._dirty: set[int] = set(range(len(self.steps)))
-        self._totals = (0, 0)
 
     def stats(self, j: int) -> tuple[int, int, bool]:
         """Step ``j``'s symbol count, valid count and whether it has a symbol to split.
@@ -125,13 +124,10 @@ class _Refiner:
         every symbol of every step (for :meth:`pick`, the budget and the
         progress report): quadratic in the route's length.
         """
-        if j in self._dirty or j not in self._stats:
+        if j in self._dirty:
             s = self.steps[j]
             live = s.cache.live & (s.depth[s.cache.ids] < self.l3.config.max_depth)
-            new = (s.size, int(s.valid.sum()), bool(live.any()))
-            old = self._stats.get(j, (0, 0, False))
-            self._totals = (self._totals[0] + new[0] - old[0], self._totals[1] + new[1] - old[1])
-            self._stats[j] = new
+            self._stats[j] = (s.size, int(s.valid.sum()), bool(live.any()))
             self._dirty.discard(j)
         return self._stats[j]
 
@@ -143,7 +139,8 @@ class _Refiner:
         """Symbols and valid symbols over all steps."""
         for j in list(self._dirty):
             self.stats(j)
-        return self._totals
+        return (sum(size for size, _, _ in self._stats.values()),
+                sum(valid for _, valid, _ in self._stats.values()))
 
     def coverage(self, k: int) -> Coverage:
         """Coverage of step ``k`` (the target of the steps leading to it), cached until it
