@@ -9,8 +9,10 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-__all__ = ["corridor_text", "line_text", "map_text", "plan_and_routes", "cached_problem",
-           "cached_routes"]
+import numpy as np
+
+__all__ = ["corridor_text", "line_text", "map_text", "office_boxes", "plan_and_routes",
+           "cached_problem", "cached_routes"]
 
 #: The inputs of the corridors: |u| in [0.7, 1.3], so that under d in [-0.2, 0.2] a step
 #: needs two refinements (quarters of a cell).
@@ -89,6 +91,19 @@ workspace:
   start: p1
 synthesis:
 {options}"""
+
+
+def office_boxes(n_per: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Office unicycle boxes (N = 25 n_per, 3) of the refinement sizes cell/2^k x (pi/2)/2^k,
+    k = 0..6, inside [0, 33] x [0, 20] x [-pi, pi], each with all 25 office inputs (N, 2)."""
+    rng = np.random.default_rng(seed)
+    N = 25 * n_per
+    k = rng.integers(0, 7, N)
+    w = np.stack([1.65 / 2.0**k, (20 / 12) / 2.0**k, (np.pi / 2) / 2.0**k], axis=1)
+    lo = rng.uniform(np.array([0.0, 0.0, -np.pi]), np.array([33.0, 20.0, np.pi]) - w)
+    speeds, turns = [-0.5, -0.25, 0.0, 0.25, 0.5], [-0.3, -0.15, 0.0, 0.15, 0.3]
+    u = np.array([(v, om) for v in speeds for om in turns] * n_per)
+    return lo, lo + w, u
 
 
 def plan_and_routes(path: Path) -> tuple[Any, Any]:

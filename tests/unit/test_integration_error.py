@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from helpers import office_boxes
 from scipy.integrate import solve_ivp
 
 from hierlt.dynamics import Dynamics
@@ -33,7 +34,6 @@ from hierlt.reach import ReachConfig, ReachSystem
 TAU = 4.0
 D_LO, D_HI = np.array([-0.05, -0.05, -0.03]), np.array([0.05, 0.05, 0.03])
 Z_LO, Z_HI = np.array([0.0, 0.0, -np.pi]), np.array([33.0, 20.0, np.pi])
-INPUTS = np.array([(v, w) for v in (-0.5, -0.25, 0, 0.25, 0.5) for w in (-0.3, -0.15, 0, 0.15, 0.3)])
 
 
 class Recording(ReachSystem):
@@ -73,15 +73,6 @@ def exact(rs: ReachSystem, ctx, y0: np.ndarray, h: float, times: np.ndarray | No
     return sol.sol(times).reshape(*shape, len(times))
 
 
-def office_boxes(N: int, seed: int):
-    """Boxes of the refinement sizes cell/2^k x (pi/2)/2^k, k = 0..6, with office inputs."""
-    rng = np.random.default_rng(seed)
-    k = rng.integers(0, 7, N)
-    w = np.stack([1.65 / 2.0**k, (20 / 12) / 2.0**k, (np.pi / 2) / 2.0**k], axis=1)
-    lo = rng.uniform(Z_LO, Z_HI - w)
-    return lo, lo + w, INPUTS[rng.integers(0, len(INPUTS), N)]
-
-
 def random_boxes(N: int, n: int, p: int, centre: float, log_width: tuple[float, float], seed: int):
     rng = np.random.default_rng(seed)
     c = rng.uniform(-centre, centre, (N, n))
@@ -94,7 +85,7 @@ SYSTEMS = {
         (["x", "y", "theta"], ["v", "omega"], ["d1", "d2", "d3"],
          {"x": "v*cos(theta) + d1", "y": "v*sin(theta) + d2", "theta": "omega + d3"}),
         (D_LO, D_HI, Z_LO, Z_HI, TAU),
-        lambda N, seed: office_boxes(N, seed),
+        lambda N, seed: office_boxes(N // 25, seed),
     ),
     "pendulum": (
         (["th", "om"], ["u"], ["d"], {"th": "om", "om": "-sin(th) - 0.2*om + u + 0.5*d + 0.3*d**2"}),

@@ -7,6 +7,7 @@ import itertools
 
 import numpy as np
 import pytest
+from helpers import office_boxes
 from scipy.integrate import quad_vec, solve_ivp
 from scipy.linalg import expm
 
@@ -18,7 +19,6 @@ from hierlt.reach.engine import _cases
 TAU = 4.0
 D_LO, D_HI = np.array([-0.05, -0.05, -0.03]), np.array([0.05, 0.05, 0.03])
 Z_LO, Z_HI = np.array([0.0, 0.0, -np.pi]), np.array([33.0, 20.0, np.pi])
-V_SET, W_SET = [-0.5, -0.25, 0.0, 0.25, 0.5], [-0.3, -0.15, 0.0, 0.15, 0.3]
 
 
 @pytest.fixture(scope="module")
@@ -27,17 +27,6 @@ def unicycle() -> Dynamics:
         ["x", "y", "theta"], ["v", "omega"], ["d1", "d2", "d3"],
         {"x": "v*cos(theta) + d1", "y": "v*sin(theta) + d2", "theta": "omega + d3"},
     )
-
-
-def office_boxes(n_per: int, seed: int):
-    """Boxes of the refinement sizes cell/2^k x (pi/2)/2^k, k = 0..6, with all 25 inputs."""
-    rng = np.random.default_rng(seed)
-    N = 25 * n_per
-    k = rng.integers(0, 7, N)
-    w = np.stack([1.65 / 2.0**k, (20 / 12) / 2.0**k, (np.pi / 2) / 2.0**k], axis=1)
-    lo = rng.uniform(Z_LO, Z_HI - w)
-    u = np.array([(v, om) for v in V_SET for om in W_SET] * n_per)
-    return lo, lo + w, u
 
 
 # ------------------------------------------------ the paper's analytic method
