@@ -11,8 +11,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["corridor_text", "line_text", "map_text", "office_boxes", "plan_and_routes",
-           "cached_problem", "cached_routes"]
+__all__ = ["PEAK_KIB", "corridor_text", "line_text", "map_text", "office_boxes",
+           "plan_and_routes", "cached_problem", "cached_routes"]
 
 #: The inputs of the corridors: |u| in [0.7, 1.3], so that under d in [-0.2, 0.2] a step
 #: needs two refinements (quarters of a cell).
@@ -91,6 +91,13 @@ workspace:
   start: p1
 synthesis:
 {options}"""
+
+
+#: Python source of an expression: this process's peak RSS in KiB (VmHWM), for child programs.
+#: Their ru_maxrss would not do: on Linux a forked child starts from its parent's high-water
+#: mark (the pytest process, over 1 GiB late in make test-slow).
+PEAK_KIB = ("int(next(line for line in open('/proc/self/status') "
+            "if line.startswith('VmHWM:')).split()[1])")
 
 
 def office_boxes(n_per: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -55,14 +55,13 @@ synthesis:
 
 
 CLI = [sys.executable, "-c", "from hierltl_cli.main import main; main()"]
-#: The CLI, writing its peak RSS (VmHWM, KiB) at exit to the file $HIERLTL_TEST_PEAK. The
-#: ru_maxrss of wait4 would not do: on Linux a forked child starts from its parent's
-#: high-water mark (the pytest process, over 1 GiB late in make test-slow).
+#: The CLI, writing its peak RSS (KiB, :data:`helpers.PEAK_KIB`) at exit to the file
+#: $HIERLTL_TEST_PEAK.
 PEAK_CLI = [sys.executable, "-c", (
     "import atexit, os\n"
     "def peak():\n"
-    "    with open('/proc/self/status') as f, open(os.environ['HIERLTL_TEST_PEAK'], 'w') as o:\n"
-    "        o.write(next(line for line in f if line.startswith('VmHWM:')).split()[1])\n"
+    "    with open(os.environ['HIERLTL_TEST_PEAK'], 'w') as o:\n"
+    f"        o.write(str({helpers.PEAK_KIB}))\n"
     "atexit.register(peak)\n" + CLI[2])]
 
 

@@ -14,6 +14,7 @@ import sys
 import textwrap
 import time
 
+import helpers
 import pytest
 
 from hierlt.ltl import available_backends
@@ -34,16 +35,14 @@ except HierltError as exc:
     out = {{"ok": False, "error": type(exc).__name__, "budget": getattr(exc, "budget", None),
            "exit_code": exc.exit_code, "message": str(exc)[:300]}}
 out["seconds"] = time.monotonic() - t0
-with open("/proc/self/status") as status:   # VmHWM: this program's peak RSS (ru_maxrss
-    hwm = next(line for line in status if line.startswith("VmHWM:"))   # starts from the parent's)
-out["peak_mb"] = int(hwm.split()[1]) / 1024
+out["peak_mb"] = {peak} / 1024
 print(json.dumps(out))
 """
 
 
 def run_translate(formula: str, backend: str, *, spot_timeout: float = 30.0,
                   time_limit: float = 20.0, timeout: float = 90.0) -> dict:
-    code = textwrap.dedent(_CHILD).format(cap=MEMORY_CAP, backend=backend,
+    code = textwrap.dedent(_CHILD).format(cap=MEMORY_CAP, backend=backend, peak=helpers.PEAK_KIB,
                                           spot_timeout=spot_timeout, time_limit=time_limit)
     env = {**os.environ, "HIERLTL_TEST_FORMULA": formula}
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
