@@ -285,8 +285,9 @@ _FUNCS: dict[type, Callable] = {
 SUPPORTED_FUNCTIONS: tuple[str, ...] = tuple(f.__name__ for f in _FUNCS) + ("sqrt",)
 
 #: The sympy function class of each name in :data:`SUPPORTED_FUNCTIONS` but ``sqrt``, to its
-#: name (also the name of its scalar primitive in :mod:`hierlt.reach._interval_nb`).
+#: name; its position is its number in ``OP_FUNC`` codes.
 FUNCTION_NAMES: dict[type, str] = {f: f.__name__ for f in _FUNCS}
+_FUNC_IDS: dict[type, int] = {f: i for i, f in enumerate(_FUNCS)}
 
 
 def constant_interval(expr: sp.Expr) -> tuple[float, float]:
@@ -312,12 +313,25 @@ def constant_interval(expr: sp.Expr) -> tuple[float, float]:
     return float(_down(x)), float(_up(x))
 
 
+#: Operation codes of :attr:`_Tape.codes`, read by the compiled reach engine
+#: (:mod:`hierlt.reach._kernel`): ``(op, a, b, k, p1, p2)`` with argument slots
+#: ``a, b``, an integer ``k`` (the power of ``IPOW``, the function of ``FUNC``, an
+#: index into :data:`FUNCTION_NAMES`) and floats ``p1, p2`` (the bounds of ``CONST``,
+#: the factor of ``SCALE``, the exponents of ``RPOW``).
+OP_CONST, OP_ADD, OP_MUL, OP_SCALE, OP_IPOW, OP_RPOW, OP_SQRT, OP_FUNC = range(8)
+
+
 class _Tape:
-    """Post-order list of operations with shared subexpressions."""
+    """Post-order list of operations with shared subexpressions.
+
+    ``ops`` holds the numpy operation of each slot, ``codes`` the same
+    operation as numbers (``OP_*``) for the compiled engine.
+    """
 
     def __init__(self, symbols: Sequence[sp.Symbol]) -> None:
         self.slots: dict[sp.Basic, int] = {}
         self.ops: list[tuple[Callable | None, tuple[int, ...], str]] = []
+        self.codes: list[tuple[int, int, int, int, float, float]] = []
         self.consts: dict[int, tuple[float, float]] = {}
         self.nsym = len(symbols)
         for k, s in enumerate(symbols):
@@ -326,15 +340,21 @@ class _Tape:
             self.slots[s] = k
         self.size = self.nsym
 
-    def _new(self, fn: Callable | None, args: tuple[int, ...], what: str) -> int:
+    def _new(self, fn: Callable | None, args: tuple[int, ...], what: str, op: int,
+             k: int = 0, p1: float = 0.0, p2: float = 0.0) -> int:
         self.ops.append((fn, args, what))
+        a, b = (*args, -1, -1)[:2]
+        self.codes.append((op, a, b, k, p1, p2))
         self.size += 1
         return self.size - 1
 
     def const(self, lo: float, hi: float) -> int:
-        k = self._new(None, (), "")
+        k = self._new(None, (), "", OP_CONST, p1=lo, p2=hi)
         self.consts[k] = (lo, hi)
         return k
+
+    def _func(self, f: type, arg: int, what: str) -> int:
+        return self._new(_FUNCS[f], (arg,), what, OP_FUNC, k=_FUNC_IDS[f])
 
     def node(self, expr: sp.Basic) -> int:
         if expr in self.slots:
@@ -353,25 +373,26 @@ class _Tape:
             args = [self.node(a) for a in e.args]
             k = args[0]
             for a in args[1:]:
-                k = self._new(lambda x, y, dom, w: _add(x, y), (k, a), what)
+                k = self._new(lambda x, y, dom, w: _add(x, y), (k, a), what, OP_ADD)
             return k
         if isinstance(e, sp.Mul):
             coeff, factors = e.as_coeff_mul()
             k = self.node(factors[0])
             for f in factors[1:]:
-                k = self._new(lambda x, y, dom, w: _mul(x, y), (k, self.node(f)), what)
+                k = self._new(lambda x, y, dom, w: _mul(x, y), (k, self.node(f)), what, OP_MUL)
             if coeff != 1:
                 clo, chi = constant_interval(coeff)
                 if clo == chi:
-                    k = self._new(lambda x, dom, w, c=clo: _scale(c, x), (k,), what)
+                    k = self._new(lambda x, dom, w, c=clo: _scale(c, x), (k,), what, OP_SCALE,
+                                  p1=clo)
                 else:
                     c = self.const(clo, chi)
-                    k = self._new(lambda x, y, dom, w: _mul(x, y), (c, k), what)
+                    k = self._new(lambda x, y, dom, w: _mul(x, y), (c, k), what, OP_MUL)
             return k
         if isinstance(e, sp.Pow):
             return self._pow(e, what)
         if isinstance(e, sp.Function) and type(e) in _FUNCS and len(e.args) == 1:
-            return self._new(_FUNCS[type(e)], (self.node(e.args[0]),), what)
+            return self._func(type(e), self.node(e.args[0]), what)
         name = getattr(getattr(e, "func", None), "__name__", type(e).__name__)
         raise ProblemFileError(
             f"unsupported function or operation {name!r} in {what}; supported: "
@@ -383,21 +404,23 @@ class _Tape:
         if ex.is_Integer:
             b = self.node(base)
             kk = int(ex)
-            return self._new(lambda x, dom, w, k=kk: _ipow(x, k, dom, w), (b,), what)
+            return self._new(lambda x, dom, w, k=kk: _ipow(x, k, dom, w), (b,), what, OP_IPOW, k=kk)
         if ex == sp.Rational(1, 2):
-            return self._new(_sqrt, (self.node(base),), what)
+            return self._new(_sqrt, (self.node(base),), what, OP_SQRT)
         if ex.is_number and ex.is_real:
             r1, r2 = constant_interval(ex)
             b = self.node(base)
             if r1 == r2 and float(r1).is_integer():
                 kk = int(r1)
-                return self._new(lambda x, dom, w, k=kk: _ipow(x, k, dom, w), (b,), what)
+                return self._new(lambda x, dom, w, k=kk: _ipow(x, k, dom, w), (b,), what, OP_IPOW,
+                                 k=kk)
             if r1 * r2 > 0:
-                return self._new(lambda x, dom, w, r1=r1, r2=r2: _rpow(x, r1, r2, dom, w), (b,), what)
+                return self._new(lambda x, dom, w, r1=r1, r2=r2: _rpow(x, r1, r2, dom, w), (b,),
+                                 what, OP_RPOW, p1=r1, p2=r2)
         # symbolic exponent: b**x = exp(x * log(b))
-        lg = self._new(_FUNCS[sp.log], (self.node(base),), what)
-        prod = self._new(lambda x, y, dom, w: _mul(x, y), (self.node(ex), lg), what)
-        return self._new(_FUNCS[sp.exp], (prod,), what)
+        lg = self._func(sp.log, self.node(base), what)
+        prod = self._new(lambda x, y, dom, w: _mul(x, y), (self.node(ex), lg), what, OP_MUL)
+        return self._func(sp.exp, prod, what)
 
     def run(self, bounds: Sequence[Interval], dom: _Domain) -> list[Interval]:
         vals: list[Interval | None] = list(bounds) + [None] * len(self.ops)
@@ -439,6 +462,24 @@ class IntervalFunction:
         with np.errstate(invalid="ignore"):
             vals = self._tape.run(list(zip(lower, upper)), self._dom)
         return [vals[o] for o in self._outputs]
+
+    def tape(self) -> tuple[NDArray[np.int64], Array, NDArray[np.int64]]:
+        """The operations as arrays, for the compiled reach engine.
+
+        Returns
+        -------
+        code : ndarray of int64, shape (K, 4)
+            ``(op, a, b, k)`` of each operation (``OP_*``); operation ``i``
+            writes slot ``len(symbols) + i``, slots below are the symbols.
+        param : ndarray, shape (K, 2)
+            Its floats ``p1, p2``.
+        outputs : ndarray of int64, shape (m,)
+            The slot of each expression.
+        """
+        codes = self._tape.codes
+        code = np.array([c[:4] for c in codes], dtype=np.int64).reshape(-1, 4)
+        param = np.array([c[4:] for c in codes], dtype=np.float64).reshape(-1, 2)
+        return code, param, np.array(self._outputs, dtype=np.int64)
 
     def __call__(self, *bounds: Bound):
         k = len(self.symbols)
