@@ -68,8 +68,13 @@ class ReachConfig:
         ``docs/validated-integration.md``). ``steps``, ``rtol``, ``atol`` and
         ``max_steps`` then drive its sub-stepping rule. Slower (numpy).
     chunk : int
-        Boxes processed at a time (keeps the working
+        Boxes processed at a time by the numpy engine (keeps the working
         set in cache).
+    compiled : bool
+        Run the compiled engine (:mod:`hierlt.reach.kernel`, the default).
+        False runs the numpy reference that the tests compare it with; the
+        two agree to the last bits of the libm functions. The validated
+        engine is numpy only.
     """
 
     tau: float
@@ -82,6 +87,7 @@ class ReachConfig:
     max_splits: int = 8
     validated: bool = False
     chunk: int = 8192
+    compiled: bool = True
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.tau) and self.tau > 0):

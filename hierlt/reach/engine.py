@@ -223,6 +223,7 @@ class ReachSystem:
         self._J_all: IntervalFunction | None = None  # all Jacobian entries, compiled on first use
         self._dl = [float(x) for x in self.d_lower]
         self._dh = [float(x) for x in self.d_upper]
+        self._kernel: Any = False  # the compiled engine: not built yet
 
     @staticmethod
     def _vec(x, m: int, name: str) -> Array:
@@ -255,9 +256,36 @@ class ReachSystem:
     ) -> tuple[Array, Array, Array, Array]:
         """:meth:`reach` and the tube (hull of the a priori enclosures) in one pass."""
         lower, upper, inputs = self._check(lower, upper, inputs)
+        kernel = self._compiled()
+        if kernel is None:
+            return self._reference(lower, upper, inputs)
+        out, status = kernel.run(lower, upper, inputs)
+        back = np.flatnonzero(status)
+        if back.size:  # f unbounded on a box: the reference raises the DomainError
+            for o, v in zip(out, self._reference(lower[back], upper[back], inputs[back])):
+                o[back] = v
+        return out[0], out[1], out[2], out[3]
+
+    def _compiled(self) -> Any:
+        """The compiled engine of this system (None: the numpy one runs), built on first use."""
+        if self._kernel is False:
+            self._kernel = None
+            same = type(self)._solve is ReachSystem._solve and type(self)._length is ReachSystem._length
+            if self.config.compiled and same:
+                from hierlt.reach.kernel import ReachKernel, Unsupported
+
+                try:
+                    self._kernel = ReachKernel(self)
+                except Unsupported as err:
+                    log.debug("numpy reach engine: %s", err)
+        return self._kernel
+
+    def _reference(self, lower: Array, upper: Array, inputs: Array
+                   ) -> tuple[Array, Array, Array, Array]:
+        """:meth:`reach_with_tube` by the numpy engine, on a checked batch."""
         N, n = lower.shape
-        out = [np.empty((N, n)) for _ in range(4)]
         cfg = self.config
+        out = [np.empty((N, n)) for _ in range(4)]
         for start in range(0, N, cfg.chunk):
             sl = slice(start, min(N, start + cfg.chunk))
             lo = np.ascontiguousarray(lower[sl].T)

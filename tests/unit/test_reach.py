@@ -360,9 +360,8 @@ def test_validity_check_widens_the_jacobian_region(monkeypatch):
     dyn = Dynamics.from_expressions(
         ["th", "om"], ["u"], ["d"], {"th": "om", "om": "-sin(th) - 0.2*om + u + 0.5*d + 0.3*d**2"}
     )
-    cfg = ReachConfig(tau=1.0, substeps=1)
-    args = (dyn, np.array([-1.0]), np.array([1.0]), np.array([-4.0, -4.0]), np.array([4.0, 4.0]), cfg)
-    rs = ReachSystem(*args)  # its steps can be spied on
+    args = (dyn, np.array([-1.0]), np.array([1.0]), np.array([-4.0, -4.0]), np.array([4.0, 4.0]))
+    rs = ReachSystem(*args, ReachConfig(tau=1.0, compiled=False))  # its steps can be spied on
     sizes = []
     context = rs._context
 
@@ -374,9 +373,9 @@ def test_validity_check_widens_the_jacobian_region(monkeypatch):
     lo, hi, u = np.array([[1.88, 2.47]]), np.array([[2.03, 2.49]]), np.array([[0.42]])
     rlo, rhi = rs.reach(lo, hi, u)
     assert sizes == [1, 1]  # one widening round, no halving
-    clo, chi = ReachSystem(*args).reach(lo, hi, u)
-    np.testing.assert_allclose(clo, rlo, atol=1e-6)
-    np.testing.assert_allclose(chi, rhi, atol=1e-6)
+    clo, chi = ReachSystem(*args, ReachConfig(tau=1.0)).reach(lo, hi, u)  # the compiled engine
+    np.testing.assert_allclose(clo, rlo, rtol=1e-12)
+    np.testing.assert_allclose(chi, rhi, rtol=1e-12)
     rlo, rhi = np.maximum(rlo, clo), np.minimum(rhi, chi)  # both engines: the narrower bounds
     for z0 in itertools.product(*zip(lo[0], hi[0], strict=True)):
         for d in (-1.0, 1.0, -0.5 / 0.6):
