@@ -3,6 +3,7 @@ PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
+KERNEL := $(VENV)/.kernel
 
 .PHONY: install test test-slow demo bench lint clean
 
@@ -25,6 +26,12 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m compileall -q -j 0 -x '/tests?/' "$$($(BIN)/python -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')" > /dev/null
 	@touch $(STAMP)
 
+# The compiled reach engine: one numba kernel for all models, compiled once per machine
+# (about a minute) into numba's cache, here rather than in each test worker.
+$(KERNEL): $(STAMP) hierlt/reach/_kernel.py hierlt/reach/_tapes.py hierlt/dynamics/intervals.py
+	$(BIN)/python -c 'from hierlt.reach.kernel import warm; print(f"reach kernel ready in {warm():.0f} s")'
+	@touch $(KERNEL)
+
 # The tests start about 50 Python processes (CLI runs, pool workers): with
 # PYTHONDONTWRITEBYTECODE set, each would compile hierlt again, and each pytest
 # process would rewrite the asserts of every test module again (12 s a worker).
@@ -32,18 +39,18 @@ $(STAMP): pyproject.toml
 # shorter than the default on this 2-core machine, in two A/B pairs).
 PYTEST := env -u PYTHONDONTWRITEBYTECODE $(BIN)/python -m pytest -q -p no:cacheprovider
 
-test: install
+test: install $(KERNEL)
 	$(PYTEST) -m "not slow" -n 2 --dist worksteal   # with the doctests: tests/unit/test_doctests.py
 
-test-slow: install
+test-slow: install $(KERNEL)
 	$(PYTEST) -m slow
 
-demo: install
+demo: install $(KERNEL)
 	$(BIN)/hierltl simulate problems/office.yaml
 	$(BIN)/hierltl plot problems/office.yaml --route 'p3->p2' --runs 3 --image runs/office/p3-p2.png
 	$(BIN)/hierltl plot problems/office.yaml --image runs/office/mission.png
 
-bench: install
+bench: install $(KERNEL)
 	@for b in bench/bench_*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done
 
 lint: install

@@ -12,7 +12,10 @@ Prints three tables:
    the global Jacobian bounds, and the cost relative to k = 1;
 4. the integration pad against the true integration error of the duplicated
    system (scipy's DOP853 on the same ODE), for the engine's weighted-norm pad
-   and for the coordinate-wise step-doubling difference it replaced.
+   and for the coordinate-wise step-doubling difference it replaced;
+5. the compiled engine against the numpy reference on one thread, per box and
+   per call, by batch size; whether their answers are bit-identical; and the
+   kernel's first-call compile time and its load time in a new process.
 
 Run: ``python bench/bench_reach.py [--repeats 5] [--sizes 1000 10000 100000]``.
 """
@@ -22,6 +25,9 @@ from __future__ import annotations
 import argparse
 import os
 import resource
+import subprocess
+import sys
+import tempfile
 import time
 import tracemalloc
 
@@ -177,7 +183,42 @@ def main(argv: list[str] | None = None) -> None:
         base = t if base is None else base
         print(f"| {name} | {r[0]:.4f} | {r[1]:.4f} | {r[2]:.4f} | {t / base:.2f} |")
 
-    pad_table(make(), args.pad_n)
+    pad_table(make(compiled=False), args.pad_n)
+    kernel_table(make, args.repeats)
+
+
+def kernel_table(make, repeats: int) -> None:
+    """Table 5: the compiled engine and the numpy reference, one thread, same boxes."""
+    import numba
+
+    compiled, reference = make(), make(compiled=False)
+    print("\n## The compiled engine against the numpy reference (one thread, CPU time)\n")
+    print("| boxes per call | reference us/box | compiled us/box | ratio | bit-identical |")
+    print("|---:|---:|---:|---:|---|")
+    before = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        for N in (16, 64, 256, 1024, 8192):
+            lo, hi, u = office_boxes(N, 5)
+            calls = max(1, 8192 // N)
+            cpu = []
+            for rs in (reference, compiled):
+                def many(lo, hi, u, rs=rs, calls=calls):
+                    return [rs.reach_with_tube(lo, hi, u) for _ in range(calls)]
+                cpu.append(timed(many, lo, hi, u, repeats)[1] / (calls * N) * 1e6)
+            same = all(np.array_equal(a, b) for a, b in zip(
+                reference.reach_with_tube(lo, hi, u), compiled.reach_with_tube(lo, hi, u)))
+            print(f"| {N} | {cpu[0]:.2f} | {cpu[1]:.2f} | {cpu[0] / cpu[1]:.1f} | {same} |")
+    finally:
+        numba.set_num_threads(before)
+    code = "from hierlt.reach.kernel import warm; print(warm())"
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "HIERLTL_CACHE_DIR": cache}
+        first, again = (float(subprocess.run([sys.executable, "-c", code], env=env, check=True,
+                                             capture_output=True, text=True).stdout.split()[-1])
+                        for _ in range(2))
+    print(f"\nthe kernel (one for all models): compiled in {first:.0f} s on its first call on a "
+          f"machine, then loaded from numba's cache in {again:.1f} s per process\n")
 
 
 def pad_table(rs: ReachSystem, N: int) -> None:

@@ -509,12 +509,27 @@ def simulate(
 
 def _synthesize_with(run: Any, quiet: bool, progress: bool, **kw: Any) -> Any:
     """``run.synthesize(**kw)`` under the progress bar, with the global budgets."""
+    _compile_reach(run, quiet)
     bar, update = _progress_display(quiet, progress)
     kw.update(_budget())
     if bar is None:
         return run.synthesize(**kw)
     with bar:
         return run.synthesize(progress=update, **kw)
+
+
+def _compile_reach(run: Any, quiet: bool) -> None:
+    """Compile the reach kernel once per machine, before the routes start: said on the
+    terminal, and done here rather than in each pool worker."""
+    from hierlt.reach import kernel
+
+    if run.problem.synthesis.validated or kernel.is_cached():
+        return  # (loading it is part of the first reach call)
+    if not quiet:
+        out.print("[dim]compiling the reach kernel: once per machine, about a minute ...[/]")
+    seconds = kernel.warm()
+    if not quiet:
+        out.print(f"[dim]compiled in {seconds:.0f} s[/]")
 
 
 @app.command()

@@ -120,3 +120,22 @@ def test_adversarial_option(runner, tmp_path, synthesized):
     assert res.exit_code == 1, res.output
     data = json.loads(res.stdout)
     assert not data["success"] and data["runs_ok"] < 10 and data["counts"]["left_cell"] > 0
+
+
+def test_the_reach_kernel_is_compiled_first_and_said_so_where_it_is_not_cached(
+        runner, tmp_path, monkeypatch):
+    from hierlt.reach import kernel
+
+    calls: list[int] = []
+    monkeypatch.setattr(kernel, "warm", lambda: calls.append(1) or 61.0)
+    monkeypatch.setattr(kernel, "is_cached", lambda: False)
+    res = runner.invoke(app, ["synthesize", str(TOY), "--out", str(tmp_path / "a"), "--jobs", "1"])
+    assert res.exit_code == 0, res.output
+    assert "compiling the reach kernel: once per machine" in res.output
+    assert "compiled in 61 s" in res.output and calls == [1]
+    res = runner.invoke(app, ["synthesize", str(TOY), "--out", str(tmp_path / "b"), "--json"])
+    assert res.exit_code == 0 and "compiling" not in res.stdout and calls == [1, 1]
+    json.loads(res.stdout)
+    monkeypatch.setattr(kernel, "is_cached", lambda: True)
+    res = runner.invoke(app, ["synthesize", str(TOY), "--out", str(tmp_path / "c"), "--jobs", "1"])
+    assert res.exit_code == 0 and "compiling" not in res.output and calls == [1, 1]
