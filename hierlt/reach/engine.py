@@ -31,6 +31,13 @@ The method, per (sub)step ``[0, h]`` and fully vectorized over the batch:
    :class:`ReachConfig`. :mod:`hierlt.reach.validated` replaces this step
    (the hook :meth:`ReachSystem._solve`) by a proven enclosure.
 
+This module is the numpy implementation, vectorized over the batch. By
+default :meth:`ReachSystem.reach_with_tube` runs the compiled engine
+(:mod:`hierlt.reach.kernel`), which repeats these operations box by box in
+the same order and gives the same boxes (to the last bit where numba's libm
+and numpy agree); ``ReachConfig(compiled=False)`` runs this one, the
+reference the tests compare it with.
+
 Deviation from the paper: for a *diagonal* entry ``df_i/dz_i`` Kamke's
 condition puts no sign requirement, so the own variable ``z_i`` is always used
 with ``alpha = 0`` (never looser than cases C1-C4, still sound). Inputs are
