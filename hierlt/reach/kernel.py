@@ -9,13 +9,15 @@ operations in numpy's order.
 
 The kernel's source is loaded through :func:`hierlt.dynamics.codegen.load_module`,
 under a name keyed by its text and by the values of the constants it imports
-(the engine's iteration counts, the interval arithmetic's widening): numba's
+(the interval arithmetic's widening and operation codes; the engine's
+iteration counts and the configuration are passed as an array): numba's
 cache then holds machine code for exactly that text, compiled once per
-machine, and a changed constant gives a new file rather than stale code.
+machine (:func:`warm`), and a changed constant gives a new file rather than
+stale code.
 
-A large batch is split into row blocks on Python threads (the kernel
-releases the GIL); each box is computed by one thread, so the result does
-not depend on the number of threads.
+A batch of at least :data:`THREADS_FROM` boxes is split into row blocks on
+Python threads (the kernel releases the GIL); each box is computed by one
+thread, so the result does not depend on the number of threads.
 """
 
 from __future__ import annotations
@@ -55,6 +57,9 @@ __all__ = ["ReachKernel", "Unsupported", "is_cached", "point_tape", "warm"]
 Array = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
+#: boxes from which a batch is split over numba's threads (chosen, not tuned: about 4 ms of
+#: work at 8 us a box, far more than handing a block to a thread costs)
+THREADS_FROM = PARALLEL_MIN_ROWS // 8
 _HERE = Path(__file__).parent
 _TAPES_IMPORT = "from hierlt.reach._tapes import"
 _MODULE: ModuleType | None = None
@@ -313,7 +318,7 @@ class ReachKernel:
             kernel(lower, upper, inputs, a, b, out, status, self._model, self._cfg, self._dpa,
                    self._dpb)
 
-        count = 1 if N < PARALLEL_MIN_ROWS // 8 else min(numba.get_num_threads(), N)
+        count = 1 if N < THREADS_FROM else min(numba.get_num_threads(), N)
         if count <= 1:
             rows(0, N)
             return out, status
