@@ -116,7 +116,11 @@ def _module() -> ModuleType:
 def is_cached() -> bool:
     """Whether numba's cache holds the kernel's machine code (a first call then loads it
     in about a second instead of compiling it in about a minute)."""
-    mod = _module()
+    return _has_cache(_module())
+
+
+def _has_cache(mod: Any) -> bool:
+    """Whether numba's index of ``mod.reach_rows`` is beside the module's file."""
     folder = Path(mod.__file__ or "").parent / "__pycache__"
     return any(folder.glob(f"{mod.__name__}.reach_rows-*.nbi"))
 

@@ -10,6 +10,7 @@ closed form, the certificate) runs on the compiled engine, the default.
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 
 import numba
 import numpy as np
@@ -213,3 +214,13 @@ def test_a_changed_constant_is_a_new_kernel_file(monkeypatch):
     monkeypatch.setattr(intervals, "_REL", intervals._REL * 2)
     assert K._sources()[0] != first[0]
     assert first[1].count(K._TAPES_IMPORT) == 1
+
+
+def test_the_cache_test_looks_for_numbas_index_of_the_kernel(tmp_path):
+    K.warm()
+    assert K.is_cached()
+    fake = SimpleNamespace(__file__=str(tmp_path / "m.py"), __name__="hierltl_kernel_reach_x")
+    assert not K._has_cache(fake)
+    (tmp_path / "__pycache__").mkdir()
+    (tmp_path / "__pycache__" / "hierltl_kernel_reach_x.reach_rows-479.py311.nbi").write_text("")
+    assert K._has_cache(fake)
