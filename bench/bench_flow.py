@@ -5,8 +5,10 @@ Prints:
 
 1. throughput, points per second per core (CPU time of one thread, best of
    the repeats, pinned to core 0 like ``taskset -c 0``), of the numpy
-   reference (the former body of ``hierlt.reach.flow``) and of the compiled
-   kernel ``Dynamics.flow``, for N = 1e5 and 1e6;
+   reference (the former body of ``hierlt.reach.flow``), of the compiled
+   kernel with libm's sine and cosine (``rk4_libm``: the kernel before
+   17 December, one row at a time) and of ``Dynamics.flow`` (its own sine and
+   cosine, several rows per SIMD instruction), for N = 1e5 and 1e6;
 2. the wall time of the compiled kernel with every numba thread at the largest N;
 3. the first-call time in a fresh process, with a cold kernel cache (code
    generation and compilation) and with a warm one (load from the cache),
@@ -111,14 +113,19 @@ def main(argv: list[str] | None = None) -> None:
         os.sched_setaffinity(0, {min(all_cpus)})  # as taskset -c 0
     numba.set_num_threads(1)
     print(f"point flow, office unicycle, {STEPS} RK4 steps over tau = {TAU} s; one core, CPU time")
-    print(f"{'N':>9} {'numpy Mpts/s':>13} {'compiled Mpts/s':>16} {'speed-up':>9} {'max |diff|':>11}")
+    print(f"{'N':>9} {'numpy':>7} {'libm kernel':>12} {'Dynamics.flow':>14} {'flow/numpy':>11}"
+          f" {'flow/libm':>10} {'max |diff|':>11}   (M points/s)")
     for N in args.sizes:
         z, u, d = points(N)
         want = reference_flow(dyn, z, u, d, TAU, STEPS)
         diff = float(np.abs(dyn.flow(z, u, d, TAU, STEPS) - want).max())
         ref, _ = _best(lambda z=z, u=u, d=d: reference_flow(dyn, z, u, d, TAU, STEPS), args.repeats)
+        out, ok, hs = np.empty_like(z), np.empty(N, dtype=bool), np.array([TAU / STEPS])
+        libm, _ = _best(lambda z=z, u=u, d=d, out=out, ok=ok, hs=hs: dyn.kernels.module.rk4_libm(
+            z, u, d, hs, 0, STEPS, out, ok, 0, len(z)), args.repeats)
         com, _ = _best(lambda z=z, u=u, d=d: dyn.flow(z, u, d, TAU, STEPS), args.repeats)
-        print(f"{N:>9} {N / ref / 1e6:>13.3f} {N / com / 1e6:>16.3f} {ref / com:>8.1f}x {diff:>11.1e}")
+        print(f"{N:>9} {N / ref / 1e6:>7.3f} {N / libm / 1e6:>12.3f} {N / com / 1e6:>14.3f}"
+              f" {ref / com:>10.1f}x {libm / com:>9.2f}x {diff:>11.1e}")
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, all_cpus)
     numba.set_num_threads(threads)

@@ -14,13 +14,18 @@ process then).
 many points under constant inputs (the prefilter of the refinement) and one
 RK4 step with a step size per row (the closed loop of the simulator). They
 repeat the floating-point operations of the numpy reference in the same order
-(no fast-math, no fused multiply-add), so they match it up to the last bits
-of the libm functions. A large batch is split into contiguous row blocks, run
-on Python threads (the kernel releases the GIL), as many as numba's thread
-count (``numba.set_num_threads``); each point is computed by one thread, so
-results are bit-identical for any number of threads. This costs one compiled
-function per model, not a second ``parallel=True`` variant, whose compile
-took as long again.
+(no fast-math, no fused multiply-add). Sine and cosine are the kernels' own,
+branch-free (fdlibm's polynomials), so that LLVM puts several rows in the
+SIMD lanes of one loop: within 2**-53 of libm's, about 3 times the
+throughput of calls into libm on the office unicycle; rows with an argument
+beyond :data:`TRIG_MAX` are computed again with libm's. Other functions
+(exp, log, ...) call libm, and their loop runs one row at a time. A large batch is split into
+contiguous row blocks, run on Python threads (the kernel releases the GIL),
+as many as numba's thread count (``numba.set_num_threads``); each point is
+computed by one thread with the same operations whatever its lane, so results
+are bit-identical for any number of threads. This costs one compiled function
+per model, not a second ``parallel=True`` variant, whose compile took as long
+again.
 """
 
 from __future__ import annotations
@@ -128,11 +133,18 @@ def _threads(count: int) -> ThreadPoolExecutor:
 
 
 class _Printer(PythonCodePrinter):
-    """Python code for numba: ``math`` functions, symbols renamed to kernel locals."""
+    """Python code for numba: ``math`` functions, symbols renamed to kernel locals.
 
-    def __init__(self, names: dict[sp.Symbol, str]) -> None:
+    With ``fast``, ``sin`` and ``cos`` print as the branch-free ``_sin`` and
+    ``_cos`` of :data:`_TRIG` (which the loop vectorizer can put in SIMD
+    lanes, unlike calls into libm), and their arguments are kept in ``args``.
+    """
+
+    def __init__(self, names: dict[sp.Symbol, str], fast: bool = False) -> None:
         super().__init__({"fully_qualified_modules": True, "standard": "python3", "strict": True})
         self._names = names
+        self._fast = fast
+        self.args: list[str] = []
 
     def _print_Symbol(self, expr: sp.Symbol) -> str:
         try:
@@ -140,13 +152,27 @@ class _Printer(PythonCodePrinter):
         except KeyError:
             raise InputError(f"symbol {expr} is not a declared variable of the model") from None
 
+    def _trig(self, expr: sp.Expr, name: str) -> str:
+        if not self._fast:
+            return f"math.{name}({self._print(expr.args[0])})"
+        arg = self._print(expr.args[0])
+        self.args.append(arg)
+        return f"_{name}({arg})"
 
-def _expression_code(dynamics: Dynamics) -> list[str]:
-    """One line of code per ``f_i``, in the locals ``w0.., u0.., d0..``."""
+    def _print_sin(self, expr: sp.Expr) -> str:
+        return self._trig(expr, "sin")
+
+    def _print_cos(self, expr: sp.Expr) -> str:
+        return self._trig(expr, "cos")
+
+
+def _expression_code(dynamics: Dynamics, fast: bool = False) -> tuple[list[str], list[str]]:
+    """One line of code per ``f_i``, in the locals ``w0.., u0.., d0..``, and the
+    arguments of its ``_sin`` and ``_cos`` (with ``fast``; see :class:`_Printer`)."""
     names = {s: f"w{i}" for i, s in enumerate(dynamics.state_symbols)}
     names |= {s: f"u{i}" for i, s in enumerate(dynamics.input_symbols)}
     names |= {s: f"d{i}" for i, s in enumerate(dynamics.disturbance_symbols)}
-    printer = _Printer(names)
+    printer = _Printer(names, fast)
     lines = []
     for expr in dynamics.exprs:
         try:
@@ -154,14 +180,17 @@ def _expression_code(dynamics: Dynamics) -> list[str]:
         except sp.printing.codeprinter.PrintMethodNotImplementedError as err:
             raise InputError(f"cannot compile {expr}: {err}") from err
         lines.append(f"float({code})" if expr.is_number else code)
-    return lines
+    return lines, list(dict.fromkeys(printer.args))
 
 
-def _rk4_lines(exprs: Sequence[str], indent: str) -> list[str]:
+def _rk4_lines(exprs: Sequence[str], indent: str, checks: Sequence[str] = ()) -> list[str]:
     """One RK4 step of the locals ``z0..`` with ``hh = 0.5 h`` and ``h6 = h / 6``.
 
     The operations are those of the numpy reference, in its order:
     ``k2 = f(z + (0.5 h) k1)``, ..., ``z + (h/6)(((k1 + 2 k2) + 2 k3) + k4)``.
+    After each stage, ``good`` becomes False if one of the ``checks`` (the
+    arguments of ``_sin`` and ``_cos``) is outside ``[-TRIG_MAX, TRIG_MAX]``
+    or NaN.
     """
     n = len(exprs)
     lines = []
@@ -169,8 +198,102 @@ def _rk4_lines(exprs: Sequence[str], indent: str) -> list[str]:
         for i in range(n):
             lines.append(f"w{i} = z{i}" if scale is None else f"w{i} = z{i} + {scale} * k{prev}_{i}")
         lines += [f"k{stage}_{i} = {code}" for i, code in enumerate(exprs)]
+        lines += [f"good = good & (abs({arg}) <= TRIG_MAX)" for arg in checks]
     lines += [f"z{i} = z{i} + h6 * (k1_{i} + 2.0 * k2_{i} + 2.0 * k3_{i} + k4_{i})" for i in range(n)]
     return [indent + line for line in lines] or [indent + "pass"]
+
+
+#: Rows per block of the vectorized point kernel (its scratch columns).
+POINT_BLOCK = 128
+
+#: Largest argument of the kernels' own sine and cosine: ``q * PIO2_1`` is
+#: exact for ``|q| < 2**20``; rows with a larger (or NaN) argument are computed
+#: again with libm's.
+TRIG_MAX = 2.0**19
+
+# fdlibm's kernels (__kernel_sin, __kernel_cos, |r| <= pi/4) after a
+# Cody-Waite reduction by pi/2 in three parts (33 + 33 + 53 bits); the
+# quadrant is picked by arithmetic, not branches, so that LLVM vectorizes the
+# loop. For |x| <= TRIG_MAX they differ from libm's by at most 2**-53 (one
+# rounding of a value near 1; relatively more only near the zeros, by under
+# 1e-25 there), tested in tests/unit/test_codegen.py.
+_TRIG = f"""
+TRIG_MAX = {TRIG_MAX!r}
+_INV_PIO2 = 6.36619772367581382433e-01
+_PIO2_1, _PIO2_2, _PIO2_3 = 1.57079632673412561417e+00, 6.07710050630396597660e-11, 2.02226624871116645580e-21
+_ROUND = 6755399441055744.0  # 1.5 * 2**52: x + _ROUND - _ROUND rounds x to an integer
+_S1, _S2, _S3 = -1.66666666666666324348e-01, 8.33333333332248946124e-03, -1.98412698298579493134e-04
+_S4, _S5, _S6 = 2.75573137070700676789e-06, -2.50507602534068634195e-08, 1.58969099521155010221e-10
+_C1, _C2, _C3 = 4.16666666666666019037e-02, -1.38888888888741095749e-03, 2.48015872894767294178e-05
+_C4, _C5, _C6 = -2.75573143513906633035e-07, 2.08757232129817482790e-09, -1.13596475577881948265e-11
+
+
+@njit(inline="always", error_model="numpy")
+def _sincos(x):
+    q = (x * _INV_PIO2 + _ROUND) - _ROUND
+    r = ((x - q * _PIO2_1) - q * _PIO2_2) - q * _PIO2_3
+    z = r * r
+    s = r + z * r * (_S1 + z * (_S2 + z * (_S3 + z * (_S4 + z * (_S5 + z * _S6)))))
+    hz = 0.5 * z
+    w = 1.0 - hz
+    c = w + (((1.0 - w) - hz) + z * z * (_C1 + z * (_C2 + z * (_C3 + z * (_C4 + z * (_C5 + z * _C6))))))
+    quadrant = q - 4.0 * math.floor(0.25 * q)  # 0, 1, 2 or 3
+    half = math.floor(0.5 * quadrant)          # 1 in quadrants 2 and 3
+    odd = quadrant - 2.0 * half                # 1 in quadrants 1 and 3
+    sign = 1.0 - 2.0 * half
+    return sign * (s * (1.0 - odd) + c * odd), sign * (c * (1.0 - odd) - s * odd)
+
+
+@njit(inline="always", error_model="numpy")
+def _sin(x):
+    return _sincos(x)[0]
+
+
+@njit(inline="always", error_model="numpy")
+def _cos(x):
+    return _sincos(x)[1]
+"""
+
+
+def _kernel_lines(name: str, exprs: Sequence[str], checks: Sequence[str], n: int, p: int, q: int
+                  ) -> list[str]:
+    """The RK4 kernel ``name``: rows are copied, by blocks of :data:`POINT_BLOCK`, into
+    scratch columns (one per variable), so that the inner loop runs over rows with unit
+    stride and no index wraparound, the shape LLVM's loop vectorizer takes."""
+    cols = [f"z{i}" for i in range(n)] + [f"u{i}" for i in range(p)] + [f"d{i}" for i in range(q)]
+    src = [("z", i) for i in range(n)] + [("u", i) for i in range(p)] + [("d", i) for i in range(q)]
+    return [
+        "",
+        "",
+        "@njit(cache=True, nogil=True, error_model='numpy')",
+        f"def {name}(z, u, d, hs, hstride, steps, out, ok, start, stop):",
+        f"    buf = np.empty(({len(cols) + 1}, {POINT_BLOCK}))",
+        "    bad = 0",
+        f"    oks = np.empty({POINT_BLOCK}, dtype=np.bool_)",
+        f"    for b in range(start, stop, {POINT_BLOCK}):",
+        f"        m = min(stop, b + {POINT_BLOCK}) - b",
+        *[f"        c_{c} = buf[{k}, :m]" for k, c in enumerate(cols)],
+        f"        c_h = buf[{len(cols)}, :m]",
+        "        for j in range(m):",
+        *[f"            c_{c}[j] = {a}[b + j, {i}]" for c, (a, i) in zip(cols, src)],
+        "            c_h[j] = hs[(b + j) * hstride]",
+        "            oks[j] = True",
+        "        for _ in range(steps):",
+        "            for j in range(m):",
+        *[f"                {c} = c_{c}[j]" for c in cols],
+        "                h = c_h[j]",
+        "                hh = 0.5 * h",
+        "                h6 = h / 6.0",
+        "                good = oks[j]",
+        *_rk4_lines(exprs, " " * 16, checks),
+        *[f"                c_z{i}[j] = z{i}" for i in range(n)],
+        "                oks[j] = good",
+        "        for j in range(m):",
+        *[f"            out[b + j, {i}] = c_z{i}[j]" for i in range(n)],
+        "            ok[b + j] = oks[j]",
+        "            bad += not oks[j]",
+        "    return bad",
+    ]
 
 
 def point_source(dynamics: Dynamics) -> str:
@@ -183,10 +306,15 @@ def point_source(dynamics: Dynamics) -> str:
     Returns
     -------
     str
-        A module with ``rk4(z, u, d, hs, hstride, steps, out, start, stop)``:
-        ``steps`` RK4 steps of size ``hs[i * hstride]`` from each row ``i`` in
-        ``[start, stop)``, written to ``out[i]``, without the GIL. The text
-        depends only on the expressions and the variable counts.
+        A module with two functions of the signature ``(z, u, d, hs, hstride,
+        steps, out, ok, start, stop)``, ``rk4`` and ``rk4_libm``: ``steps``
+        RK4 steps of size ``hs[i * hstride]`` from each row ``i`` in ``[start,
+        stop)``, written to ``out[i]``, without the GIL; they return the
+        number of rows with ``ok[i]`` False. ``rk4`` uses the sine and cosine
+        of :data:`_TRIG` and sets ``ok[i]`` False where one of their arguments
+        was outside ``[-TRIG_MAX, TRIG_MAX]`` or NaN; ``rk4_libm`` uses libm's
+        (and sets ``ok[i]`` True). The text depends only on the expressions and
+        the variable counts.
 
     Raises
     ------
@@ -194,36 +322,23 @@ def point_source(dynamics: Dynamics) -> str:
         If an expression uses a function that has no Python ``math`` code.
     """
     n, p, q = dynamics.n, dynamics.p, dynamics.q
-    exprs = _expression_code(dynamics)
-    load = [f"        z{i} = z[i, {i}]" for i in range(n)]
-    load += [f"        u{i} = u[i, {i}]" for i in range(p)]
-    load += [f"        d{i} = d[i, {i}]" for i in range(q)]
-    store = [f"        out[i, {i}] = z{i}" for i in range(n)]
-    body = [
-        "    for i in range(start, stop):",
-        "        h = hs[i * hstride]",
-        "        hh = 0.5 * h",
-        "        h6 = h / 6.0",
-        *load,
-        "        for _ in range(steps):",
-        *_rk4_lines(exprs, " " * 12),
-        *store,
-    ]
+    fast, checks = _expression_code(dynamics, fast=True)
+    exact, _ = _expression_code(dynamics)
     header = [
         '"""Point kernels generated by hierlt.dynamics.codegen. Do not edit.',
         "",
         f"n={n} p={p} q={q}",
-        *[f"f{i} = {code}" for i, code in enumerate(exprs)],
+        *[f"f{i} = {code}" for i, code in enumerate(exact)],
         '"""',
         "",
         "import math  # noqa: F401",
         "",
+        "import numpy as np",
         "from numba import njit",
         "",
-        "",
-        "@njit(cache=True, nogil=True, error_model='numpy')",
-        "def rk4(z, u, d, hs, hstride, steps, out, start, stop):",
+        _TRIG,
     ]
+    body = _kernel_lines("rk4", fast, checks, n, p, q) + _kernel_lines("rk4_libm", exact, (), n, p, q)
     return "\n".join(header + body) + "\n"
 
 
@@ -252,16 +367,22 @@ class PointKernels:
         import numba
 
         z, u, d = (np.ascontiguousarray(a, dtype=np.float64) for a in (z, u, d))
-        N, kernel = len(z), self.module.rk4
-        out = np.empty_like(z)
+        N, kernel, steps = len(z), self.module.rk4, int(steps)
+        out, ok = np.empty_like(z), np.empty(N, dtype=bool)
         count = 1 if N < PARALLEL_MIN_ROWS else min(numba.get_num_threads(), N)
-        if count <= 1:
-            kernel(z, u, d, hs, hstride, int(steps), out, 0, N)
-            return out
-        cuts = [N * k // count for k in range(count + 1)]
-        blocks = _threads(count).map(
-            lambda a, b: kernel(z, u, d, hs, hstride, int(steps), out, a, b), cuts[:-1], cuts[1:])
-        list(blocks)  # waits, and raises a block's error
+        if count == 1:
+            redo = kernel(z, u, d, hs, hstride, steps, out, ok, 0, N)
+        else:
+            cuts = [N * k // count for k in range(count + 1)]
+            redo = sum(_threads(count).map(  # waits, and raises a block's error
+                lambda a, b: kernel(z, u, d, hs, hstride, steps, out, ok, a, b), cuts[:-1], cuts[1:]))
+        if redo:  # rows with a sine or cosine argument beyond TRIG_MAX (or NaN): libm's
+            rows = np.flatnonzero(~ok)
+            h = hs if hstride == 0 else np.ascontiguousarray(hs[rows])
+            part = np.empty((len(rows), z.shape[1]))
+            self.module.rk4_libm(z[rows], u[rows], d[rows], h, hstride, steps, part, ok[rows], 0,
+                                 len(rows))
+            out[rows] = part
         return out
 
 

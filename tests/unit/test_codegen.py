@@ -141,7 +141,9 @@ def test_edge_batches_and_bad_shapes():
     assert dyn.flow(np.zeros((0, 3)), np.zeros((0, 2)), np.zeros((0, 3)), 4.0).shape == (0, 3)
     z = np.asfortranarray(np.ones((5, 3)))  # any layout is accepted
     u, d = np.ones((5, 2)), np.broadcast_to(np.zeros(3), (5, 3))
-    np.testing.assert_array_equal(dyn.flow(z, u, d, 4.0), reference_flow(dyn, z, u, d, 4.0))
+    np.testing.assert_array_equal(dyn.flow(z, u, d, 4.0), dyn.flow(np.ones((5, 3)), np.ones((5, 2)),
+                                                                np.zeros((5, 3)), 4.0))
+    np.testing.assert_allclose(dyn.flow(z, u, d, 4.0), reference_flow(dyn, z, u, d, 4.0), rtol=RTOL)
     for bad in ((np.ones((5, 2)), u, d), (z, np.ones((4, 2)), d), (z, u, np.ones(3))):
         with pytest.raises(InputError, match="shape|batch"):
             dyn.flow(*bad, 4.0)
@@ -277,7 +279,7 @@ def test_a_machine_without_a_c_compiler_compiles_the_kernels(tmp_path):
     assert len(list((tmp_path / "cache" / "kernels").glob("*.py"))) == 1
     dyn = Dynamics.from_expressions(["x", "y"], ["u"], ["d"], exprs)
     want = reference_flow(dyn, np.ones((3, 2)), np.ones((3, 1)), np.zeros((3, 1)), 1.0, 8)
-    np.testing.assert_array_equal(np.array(got["out"]), want)
+    np.testing.assert_allclose(np.array(got["out"]), want, rtol=RTOL)
 
 
 def test_unwritable_cache_dir_falls_back_to_a_temporary_folder(tmp_path, monkeypatch):
@@ -309,3 +311,59 @@ def test_concurrent_calls_from_python_threads():
         outs = list(pool.map(lambda m: dyn.flow(z[:m], u[:m], d[:m], tau), sizes))
     for m, out in zip(sizes, outs):
         np.testing.assert_array_equal(out, want[:m])
+
+
+def _trig_of(module, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    from numba import njit
+
+    @njit
+    def both(x, s, c):  # the kernels' own functions, inlined as in the kernels
+        for i in range(x.size):
+            s[i], c[i] = module._sin(x[i]), module._cos(x[i])
+
+    s, c = np.empty_like(x), np.empty_like(x)
+    both(x, s, c)
+    return s, c
+
+
+def test_the_kernels_sine_and_cosine_are_within_2_pow_minus_53_of_libm():
+    import math
+
+    from hierlt.dynamics.codegen import TRIG_MAX
+
+    module = point_kernels(MODELS["problem:office"][0]).module
+    rng = np.random.default_rng(3)
+    for top in (1.0, 4.0, 1e3, TRIG_MAX):
+        x = rng.uniform(-top, top, 20_000)
+        near = np.round(x / (np.pi / 2)) * (np.pi / 2)  # the zeros, where cancellation is worst
+        x = np.concatenate([x, near, np.nextafter(near, np.inf), [0.0, -0.0, top, -top]])
+        s, c = _trig_of(module, x)
+        np.testing.assert_array_less(np.abs(s - [math.sin(v) for v in x]), 2.0**-53 * (1 + 1e-9))
+        np.testing.assert_array_less(np.abs(c - [math.cos(v) for v in x]), 2.0**-53 * (1 + 1e-9))
+
+
+def test_rows_with_huge_or_nan_trig_arguments_are_computed_with_libm():
+    """Beyond TRIG_MAX the kernels' reduction is not exact: those rows (and NaN ones) get
+    the libm kernel's bits; the other rows of the batch keep their own."""
+    dyn = MODELS["problem:office"][0]
+    module = dyn.kernels.module
+    z, u, d = _points(MODELS["problem:office"], 300)
+    z[::7, 2] = 1e7 * np.linspace(-1, 1, len(z[::7]))
+    z[5, 2] = np.nan
+    huge = np.abs(z[:, 2]) > 2.0**19
+    huge[5] = True
+    got = dyn.flow(z, u, d, 4.0)
+    libm = np.empty_like(z)
+    module.rk4_libm(z, u, d, np.array([0.5]), 0, 8, libm, np.empty(len(z), dtype=bool), 0, len(z))
+    np.testing.assert_array_equal(got[huge], libm[huge])
+    np.testing.assert_array_equal(got[~huge], dyn.flow(z[~huge], u[~huge], d[~huge], 4.0))
+    fast = np.empty_like(z)
+    ok = np.empty(len(z), dtype=bool)
+    assert module.rk4(z, u, d, np.array([0.5]), 0, 8, fast, ok, 0, len(z)) == huge.sum()
+    np.testing.assert_array_equal(~ok, huge)
+    assert not np.array_equal(fast[huge & np.isfinite(z[:, 2])], libm[huge & np.isfinite(z[:, 2])])
+    h = np.linspace(0.1, 0.4, len(z))  # per-row step sizes take the same way
+    step = dyn.rk4_step(z, u, d, h)
+    np.testing.assert_allclose(step[huge & np.isfinite(z[:, 2])],
+                               reference_rk4(dyn, z, u, d, h[:, None])[huge & np.isfinite(z[:, 2])],
+                               rtol=RTOL)
