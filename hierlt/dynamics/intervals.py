@@ -288,6 +288,7 @@ SUPPORTED_FUNCTIONS: tuple[str, ...] = tuple(f.__name__ for f in _FUNCS) + ("sqr
 #: name; its position is its number in ``OP_FUNC`` codes.
 FUNCTION_NAMES: dict[type, str] = {f: f.__name__ for f in _FUNCS}
 _FUNC_IDS: dict[type, int] = {f: i for i, f in enumerate(_FUNCS)}
+_BY_ID: tuple[Callable, ...] = tuple(_FUNCS.values())
 
 
 def constant_interval(expr: sp.Expr) -> tuple[float, float]:
@@ -324,37 +325,33 @@ OP_CONST, OP_ADD, OP_MUL, OP_SCALE, OP_IPOW, OP_RPOW, OP_SQRT, OP_FUNC = range(8
 class _Tape:
     """Post-order list of operations with shared subexpressions.
 
-    ``ops`` holds the numpy operation of each slot, ``codes`` the same
-    operation as numbers (``OP_*``) for the compiled engine.
+    Each operation is a row of numbers ``(op, a, b, k, p1, p2)`` (``OP_*``):
+    :meth:`run` interprets them with numpy, the compiled reach engine with
+    numba (:meth:`IntervalFunction.tape`). ``whats`` holds the expression
+    each one computes, for the error messages.
     """
 
     def __init__(self, symbols: Sequence[sp.Symbol]) -> None:
         self.slots: dict[sp.Basic, int] = {}
-        self.ops: list[tuple[Callable | None, tuple[int, ...], str]] = []
         self.codes: list[tuple[int, int, int, int, float, float]] = []
-        self.consts: dict[int, tuple[float, float]] = {}
+        self.whats: list[str] = []
         self.nsym = len(symbols)
         for k, s in enumerate(symbols):
             if s in self.slots:
                 raise InputError(f"symbol {s} given twice")
             self.slots[s] = k
-        self.size = self.nsym
 
-    def _new(self, fn: Callable | None, args: tuple[int, ...], what: str, op: int,
-             k: int = 0, p1: float = 0.0, p2: float = 0.0) -> int:
-        self.ops.append((fn, args, what))
-        a, b = (*args, -1, -1)[:2]
+    def _new(self, op: int, what: str, a: int = -1, b: int = -1, k: int = 0,
+             p1: float = 0.0, p2: float = 0.0) -> int:
         self.codes.append((op, a, b, k, p1, p2))
-        self.size += 1
-        return self.size - 1
+        self.whats.append(what)
+        return self.nsym + len(self.codes) - 1
 
     def const(self, lo: float, hi: float) -> int:
-        k = self._new(None, (), "", OP_CONST, p1=lo, p2=hi)
-        self.consts[k] = (lo, hi)
-        return k
+        return self._new(OP_CONST, "", p1=lo, p2=hi)
 
     def _func(self, f: type, arg: int, what: str) -> int:
-        return self._new(_FUNCS[f], (arg,), what, OP_FUNC, k=_FUNC_IDS[f])
+        return self._new(OP_FUNC, what, arg, k=_FUNC_IDS[f])
 
     def node(self, expr: sp.Basic) -> int:
         if expr in self.slots:
@@ -373,21 +370,20 @@ class _Tape:
             args = [self.node(a) for a in e.args]
             k = args[0]
             for a in args[1:]:
-                k = self._new(lambda x, y, dom, w: _add(x, y), (k, a), what, OP_ADD)
+                k = self._new(OP_ADD, what, k, a)
             return k
         if isinstance(e, sp.Mul):
             coeff, factors = e.as_coeff_mul()
             k = self.node(factors[0])
             for f in factors[1:]:
-                k = self._new(lambda x, y, dom, w: _mul(x, y), (k, self.node(f)), what, OP_MUL)
+                k = self._new(OP_MUL, what, k, self.node(f))
             if coeff != 1:
                 clo, chi = constant_interval(coeff)
                 if clo == chi:
-                    k = self._new(lambda x, dom, w, c=clo: _scale(c, x), (k,), what, OP_SCALE,
-                                  p1=clo)
+                    k = self._new(OP_SCALE, what, k, p1=clo)
                 else:
                     c = self.const(clo, chi)
-                    k = self._new(lambda x, y, dom, w: _mul(x, y), (c, k), what, OP_MUL)
+                    k = self._new(OP_MUL, what, c, k)
             return k
         if isinstance(e, sp.Pow):
             return self._pow(e, what)
@@ -404,32 +400,44 @@ class _Tape:
         if ex.is_Integer:
             b = self.node(base)
             kk = int(ex)
-            return self._new(lambda x, dom, w, k=kk: _ipow(x, k, dom, w), (b,), what, OP_IPOW, k=kk)
+            return self._new(OP_IPOW, what, b, k=kk)
         if ex == sp.Rational(1, 2):
-            return self._new(_sqrt, (self.node(base),), what, OP_SQRT)
+            return self._new(OP_SQRT, what, self.node(base))
         if ex.is_number and ex.is_real:
             r1, r2 = constant_interval(ex)
             b = self.node(base)
             if r1 == r2 and float(r1).is_integer():
                 kk = int(r1)
-                return self._new(lambda x, dom, w, k=kk: _ipow(x, k, dom, w), (b,), what, OP_IPOW,
-                                 k=kk)
+                return self._new(OP_IPOW, what, b, k=kk)
             if r1 * r2 > 0:
-                return self._new(lambda x, dom, w, r1=r1, r2=r2: _rpow(x, r1, r2, dom, w), (b,),
-                                 what, OP_RPOW, p1=r1, p2=r2)
+                return self._new(OP_RPOW, what, b, p1=r1, p2=r2)
         # symbolic exponent: b**x = exp(x * log(b))
         lg = self._func(sp.log, self.node(base), what)
-        prod = self._new(lambda x, y, dom, w: _mul(x, y), (self.node(ex), lg), what, OP_MUL)
+        prod = self._new(OP_MUL, what, self.node(ex), lg)
         return self._func(sp.exp, prod, what)
 
     def run(self, bounds: Sequence[Interval], dom: _Domain) -> list[Interval]:
-        vals: list[Interval | None] = list(bounds) + [None] * len(self.ops)
-        for k, (fn, args, what) in enumerate(self.ops, start=self.nsym):
-            if fn is None:
-                vals[k] = self.consts[k]
+        vals: list[Any] = list(bounds) + [None] * len(self.codes)
+        for s, ((op, a, b, k, p1, p2), what) in enumerate(zip(self.codes, self.whats),
+                                                           start=self.nsym):
+            x = vals[a]
+            if op == OP_CONST:
+                vals[s] = (p1, p2)
+            elif op == OP_ADD:
+                vals[s] = _add(x, vals[b])
+            elif op == OP_MUL:
+                vals[s] = _mul(x, vals[b])
+            elif op == OP_SCALE:
+                vals[s] = _scale(p1, x)
+            elif op == OP_IPOW:
+                vals[s] = _ipow(x, k, dom, what)
+            elif op == OP_RPOW:
+                vals[s] = _rpow(x, p1, p2, dom, what)
+            elif op == OP_SQRT:
+                vals[s] = _sqrt(x, dom, what)
             else:
-                vals[k] = fn(*(vals[a] for a in args), dom, what)
-        return vals  # type: ignore[return-value]
+                vals[s] = _BY_ID[k](x, dom, what)
+        return vals
 
 
 class IntervalFunction:
