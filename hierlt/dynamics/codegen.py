@@ -36,11 +36,11 @@ import os
 import sys
 import tempfile
 import threading
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from types import ModuleType
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, TypeVar
 
 import numpy as np
 import sympy as sp
@@ -52,9 +52,10 @@ from hierlt.errors import InputError
 if TYPE_CHECKING:
     from hierlt.dynamics.model import Dynamics
 
-__all__ = ["PointKernels", "cache_dir", "load_module", "point_kernels", "point_source"]
+__all__ = ["PointKernels", "cache_dir", "in_blocks", "load_module", "point_kernels", "point_source"]
 
 Array = NDArray[np.float64]
+T = TypeVar("T")
 
 _LOADED: dict[str, ModuleType] = {}
 
@@ -130,6 +131,19 @@ def _threads(count: int) -> ThreadPoolExecutor:
         if count not in _THREADS:
             _THREADS[count] = ThreadPoolExecutor(count, thread_name_prefix="hierlt-kernel")
         return _THREADS[count]
+
+
+def in_blocks(rows: Callable[[int, int], T], N: int, threads_from: int = PARALLEL_MIN_ROWS) -> list[T]:
+    """``rows(a, b)`` over contiguous blocks of ``[0, N)``: one block on the calling
+    thread below ``threads_from`` rows, else one per numba thread (``rows`` releases
+    the GIL). Returns the results of the blocks, in order; a block's error is raised."""
+    import numba
+
+    count = 1 if N < threads_from else min(numba.get_num_threads(), N)
+    if count <= 1:
+        return [rows(0, N)]
+    cuts = [N * k // count for k in range(count + 1)]
+    return list(_threads(count).map(rows, cuts[:-1], cuts[1:]))
 
 
 class _Printer(PythonCodePrinter):
@@ -364,19 +378,11 @@ class PointKernels:
         return self._run(z, u, d, hs, 0 if hs.size == 1 else 1, 1)
 
     def _run(self, z: Array, u: Array, d: Array, hs: Array, hstride: int, steps: int) -> Array:
-        import numba
-
         z, u, d = (np.ascontiguousarray(a, dtype=np.float64) for a in (z, u, d))
         N, kernel, steps = len(z), self.module.rk4, int(steps)
         out, ok = np.empty_like(z), np.empty(N, dtype=bool)
-        count = 1 if N < PARALLEL_MIN_ROWS else min(numba.get_num_threads(), N)
-        if count == 1:
-            redo = kernel(z, u, d, hs, hstride, steps, out, ok, 0, N)
-        else:
-            cuts = [N * k // count for k in range(count + 1)]
-            redo = sum(_threads(count).map(  # waits, and raises a block's error
-                lambda a, b: kernel(z, u, d, hs, hstride, steps, out, ok, a, b), cuts[:-1], cuts[1:]))
-        if redo:  # rows with a sine or cosine argument beyond TRIG_MAX (or NaN): libm's
+        if sum(in_blocks(lambda a, b: kernel(z, u, d, hs, hstride, steps, out, ok, a, b), N)):
+            # rows with a sine or cosine argument beyond TRIG_MAX (or NaN): libm's
             rows = np.flatnonzero(~ok)
             h = hs if hstride == 0 else np.ascontiguousarray(hs[rows])
             part = np.empty((len(rows), z.shape[1]))

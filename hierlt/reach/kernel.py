@@ -35,7 +35,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hierlt.dynamics import intervals
-from hierlt.dynamics.codegen import PARALLEL_MIN_ROWS, _threads, load_module
+from hierlt.dynamics.codegen import PARALLEL_MIN_ROWS, in_blocks, load_module
 from hierlt.reach._tapes import (
     F_SQRT,
     P_ADD,
@@ -310,23 +310,10 @@ class ReachKernel:
             0 where ``out`` holds the box's answer, 1 where the numpy
             reference must compute it (it raises the DomainError there).
         """
-        import numba
-
         lower, upper, inputs = (np.ascontiguousarray(a, dtype=np.float64) for a in (lower, upper, inputs))
-        N = len(lower)
         out = np.empty((4, *lower.shape))
-        status = np.zeros(N, dtype=np.int8)
+        status = np.zeros(len(lower), dtype=np.int8)
         kernel = _module().reach_rows
-
-        def rows(a: int, b: int) -> None:
-            kernel(lower, upper, inputs, a, b, out, status, self._model, self._cfg, self._dpa,
-                   self._dpb)
-
-        count = 1 if N < THREADS_FROM else min(numba.get_num_threads(), N)
-        if count <= 1:
-            rows(0, N)
-            return out, status
-        cuts = [N * k // count for k in range(count + 1)]
-        blocks = _threads(count).map(rows, cuts[:-1], cuts[1:])
-        list(blocks)
+        in_blocks(lambda a, b: kernel(lower, upper, inputs, a, b, out, status, self._model,
+                                      self._cfg, self._dpa, self._dpb), len(lower), THREADS_FROM)
         return out, status
