@@ -132,8 +132,9 @@ class _Refiner:
         return self._stats[j]
 
     def _changed(self, j: int) -> None:
-        """Step ``j``'s partition or valid set changed."""
+        """Step ``j``'s partition or valid set changed: its counts and its coverage are stale."""
         self._dirty.add(j)
+        self._coverage.pop(j, None)
 
     def totals(self) -> tuple[int, int]:
         """Symbols and valid symbols over all steps."""
@@ -433,7 +434,6 @@ class _Refiner:
         step.cache.live[rows[hit]] = False
         step.version += 1
         self._changed(k)
-        self._coverage.pop(k, None)
         if self.l3.config.valid_set == "projection":
             # A symbol over positions that are all valid already cannot enlarge V_2D:
             # never check or split it again.
@@ -558,7 +558,6 @@ class _Refiner:
         self._changed(j)
         self.clock += 1
         step.touched = self.clock
-        self._coverage.pop(j, None)
         grown = {j}
         for l in range(j, k - 1, -1):  # a step changes only if the step it leads to grew
             if (l == j or not grown.isdisjoint(self.plan.ahead(l))) and self.valid_set(l) \
