@@ -20,7 +20,7 @@ from helpers import office_boxes
 
 from hierlt.dynamics import Dynamics, intervals
 from hierlt.errors import DomainError
-from hierlt.reach import ReachConfig, ReachSystem
+from hierlt.reach import ReachConfig, ReachSystem, _tapes
 from hierlt.reach import kernel as K
 
 D3 = (np.array([-0.05, -0.05, -0.03]), np.array([0.05, 0.05, 0.03]))
@@ -202,6 +202,7 @@ def test_the_function_numbers_agree_with_the_interval_arithmetic():
                                 "asinh": "arcsinh", "acosh": "arccosh",
                                 "atanh": "arctanh"}.get(name, name))
         assert K._FUNCS[numpy_fn] == intervals._FUNC_IDS[f]
+        assert getattr(_tapes, f"F_{name.upper()}") == intervals._FUNC_IDS[f]  # the kernel's
     x = sp.Symbol("x")
     code, _, _ = intervals.compile_interval(sp.cos(x) + sp.exp(x), [x]).tape()
     assert [c[3] for c in code if c[0] == intervals.OP_FUNC] == [
