@@ -21,6 +21,7 @@ from ..synth.partition import step_box
 from ..synth.steps import route_steps, source_pads
 from .checks import _TOL, _fmt_state, _Geometry
 from .disturbance import disturbance_signal
+from .kernel import ENTERED, LIMIT, PASSED, SIGNAL, Rotation, loop_kernels
 from .result import RunTrace, Violation
 from .sensor import Adversary, worst_measurement
 from .words import _Acc, _Results
@@ -81,6 +82,7 @@ class _Loop(_Results):
         self.periodic = problem.periodic
         self.z_lo, self.z_hi = problem.state_lower, problem.state_upper
         self.period = np.where(self.periodic, self.z_hi - self.z_lo, np.inf)
+        self.kernels = loop_kernels(self.dyn, self.periodic, self.z_lo, self.period)
         cfg = problem.synthesis
         self.projection = cfg.valid_set == "projection"
         self.intersample = cfg.intersample
@@ -133,16 +135,6 @@ class _Loop(_Results):
             z[..., p] = self.z_lo[p] + np.mod(z[..., p] - self.z_lo[p], self.period[p])
         return z
 
-
-    def wrapdiff(self, a: np.ndarray) -> np.ndarray:
-        """Differences with periodic components folded into [-P/2, P/2)."""
-        p = self.periodic
-        if not p.any():
-            return a
-        a = a.copy()
-        P = self.period[p]
-        a[..., p] = np.mod(a[..., p] + P / 2, P) - P / 2
-        return a
 
     def measured(self, z: np.ndarray, rows: np.ndarray, noise_gens: list[np.random.Generator],
                  step_lo: np.ndarray, step_hi: np.ndarray) -> np.ndarray:
@@ -430,13 +422,8 @@ class _Loop(_Results):
                 D[:, i] = self.adversary.worst_corner(z[b], int(ctrl[i]), target)
             else:
                 D[:, i] = disturbance_signal(gens[b], self.dlo, self.dhi, N).values
-        u = self.inputs[ctrl]
-        pts = np.empty((N + 1, m, self.n))
-        pts[0] = zz = z[act]
-        for s in range(N):
-            zz = self.wrap(self.dyn.rk4_step(zz, u, D[s], self.h))
-            pts[s + 1] = zz
-        z[act] = zz
+        pts = self.kernels.hold(z[act], self.inputs[ctrl], D, self.h)
+        z[act] = pts[N]
         times = t[act][None, :] + self.h * np.arange(1, N + 1)[:, None]
         t[act] += self.problem.tau
         for i, b in enumerate(act):
@@ -474,40 +461,11 @@ class _Loop(_Results):
             return None
         return int(over[best]), direction, int(cand[i])
 
-    def _rotation_disturbance(self, ia: np.ndarray, bs: np.ndarray,
-                              signals: dict[int, tuple[np.ndarray, int]],
-                              gens: list[np.random.Generator]) -> np.ndarray:
-        """The disturbance of one integration step of rotating runs ``bs``, shape (len(bs), q).
-
-        Each rotation ``i`` draws a signal over ``N`` substeps (with the
-        re-orientation's fixed components) and steps through it, drawing the
-        next one when it runs out.
-        """
-        d = np.empty((len(ia), len(self.dlo)))
-        for r, (i, b) in enumerate(zip(ia.tolist(), bs.tolist())):
-            entry = signals.get(int(i))
-            if entry is None or entry[1] >= self.N:
-                sig = disturbance_signal(gens[b], self.dlo, self.dhi, self.N).values
-                sig, pos = np.where(self.d_fix, self.d_val, sig), 0
-            else:
-                sig, pos = entry
-            d[r] = sig[pos]
-            signals[int(i)] = (sig, pos + 1)
-        return d
-
-    def _crossing(self, z0: np.ndarray, u: np.ndarray, d: np.ndarray, centre: np.ndarray,
-                  aim: np.ndarray) -> np.ndarray:
-        """Bisection for the time in ``(0, h]`` at which rotations (m, n) pass their target's
-        centre along ``aim`` (they stepped over a thin target), shape (m,)."""
-        o = self.other
-        s_lo, s_hi = np.zeros(len(z0)), np.full(len(z0), self.h)
-        for _ in range(_BISECT):
-            mid = (s_lo + s_hi) / 2
-            zm = self.dyn.rk4_step(z0, u, d, mid[:, None])
-            past = (self.wrapdiff(centre - zm)[:, o] * aim).sum(axis=1) <= 0
-            s_hi = np.where(past, mid, s_hi)
-            s_lo = np.where(past, s_lo, mid)
-        return s_hi
+    def _signal(self, gen: np.random.Generator) -> np.ndarray:
+        """A re-orientation's disturbance over ``N`` substeps, with its fixed components,
+        shape (N, q); a rotation draws the next one when it runs out."""
+        sig = disturbance_signal(gen, self.dlo, self.dhi, self.N).values
+        return np.where(self.d_fix, self.d_val, sig)
 
     def _aim_all(self, rot: list[tuple[int, np.ndarray]], step: Any, z: np.ndarray,
                  fail: Callable[[int], None]
@@ -541,60 +499,58 @@ class _Loop(_Results):
             return
         runs_a, tgt, aim_a, u_a, over = aimed
         start_z, start_t = z[runs_a].copy(), t[runs_a].copy()
-        signals: dict[int, tuple[np.ndarray, int]] = {}
+        rows = Rotation(start_z, start_t, self.inputs[u_a], step.lower[tgt], step.upper[tgt],
+                        self._tol(step), aim_a, o, self.N, len(self.dlo))
+        noisy = bool(self.noise.any())
         active = np.ones(len(runs_a), dtype=bool)
         done_at = np.full(len(runs_a), np.nan)
         pts: list[list[np.ndarray]] = [[] for _ in runs_a]
-        tms: list[list[float]] = [[] for _ in runs_a]
-        elapsed = 0.0
-        while active.any() and elapsed < self.max_reorient:
-            ia = np.flatnonzero(active)
-            bs = runs_a[ia]
-            d = self._rotation_disturbance(ia, bs, signals, gens)
-            z0 = z[bs]
-            u = self.inputs[u_a[ia]]
-            z1 = self.wrap(self.dyn.rk4_step(z0, u, d, self.h))
-            lo, hi = step.lower[tgt[ia]], step.upper[tgt[ia]]
-            centre = (lo + hi) / 2
-            tol = self._tol(step)
-            entered = ((z1 >= lo - tol) & (z1 <= hi + tol)).all(axis=1)
-            ahead = (self.wrapdiff(centre - z1)[:, o] * aim_a[ia]).sum(axis=1)
-            crossed = ~entered & (ahead <= 0)
-            step_t = np.full(len(ia), self.h)
-            if crossed.any():  # stepped over the target: bisect for the centre crossing
-                c = np.flatnonzero(crossed)
-                s_hi = self._crossing(z0[c], u[c], d[c], centre[c], aim_a[ia[c]])
-                zc = self.wrap(self.dyn.rk4_step(z0[c], u[c], d[c], s_hi[:, None]))
-                z1[c] = zc
-                step_t[c] = s_hi
-                entered[c] = ((zc >= lo[c] - tol) & (zc <= hi[c] + tol)).all(axis=1)
-            if self.noise.any():  # the controller sees only the measured state
-                zm[bs] = self.measured(z1, np.arange(len(bs)), [self.noise_gens[b] for b in bs],
-                                       *self._box)
-                entered = np.array([self._valid_at(step, zm[b]) for b in bs.tolist()])
-            tnew = t[bs] + step_t
-            z[bs], t[bs] = z1, tnew
-            if not self.noise.any():
-                zm[bs] = z1
-            for r, i in enumerate(ia.tolist()):
-                pts[i].append(z1[r])
-                tms[i].append(float(tnew[r]))
-            elapsed += self.h
-            for r in np.flatnonzero(entered).tolist():
-                active[ia[r]] = False
-                done_at[ia[r]] = tnew[r] - start_t[ia[r]]
-            for r in np.flatnonzero(crossed & ~entered).tolist():  # drifted off: aim again
-                i = int(ia[r])
-                b = int(runs_a[i])
-                a = self._aim(zm[b], step, over[b])
-                if a is None:
+        tms: list[list[np.ndarray]] = [[] for _ in runs_a]
+        while active.any():
+            # each row runs until it needs Python: a new signal, a new aim, the noise, the end
+            new_pts, new_t, count, why = self.kernels.rotate(rows, active, self.h,
+                                                             self.max_reorient, _BISECT, noisy)
+            stepped = []
+            for i in np.flatnonzero(active).tolist():
+                if count[i]:
+                    pts[i].append(new_pts[i, :count[i]])
+                    tms[i].append(new_t[i, :count[i]])
+                if why[i] == LIMIT:
                     active[i] = False
+                elif why[i] == SIGNAL:
+                    rows.sig[i], rows.pos[i] = self._signal(gens[runs_a[i]]), 0
                 else:
-                    tgt[i], aim_a[i], u_a[i] = a
+                    stepped.append(i)
+            if not stepped:
+                continue
+            st = np.array(stepped)
+            bs = runs_a[st]
+            if noisy:  # the controller sees only the measured state
+                zm[bs] = self.measured(rows.z[st], np.arange(len(st)),
+                                       [self.noise_gens[b] for b in bs.tolist()], *self._box)
+                entered = np.array([self._valid_at(step, zm[b]) for b in bs.tolist()])
+            else:
+                zm[bs] = rows.z[st]
+                entered = why[st] == ENTERED
+            for r, i in enumerate(stepped):
+                if entered[r]:
+                    active[i] = False
+                    done_at[i] = rows.t[i] - start_t[i]
+                elif why[i] == PASSED:  # drifted off: aim again
+                    a = self._aim(zm[runs_a[i]], step, over[int(runs_a[i])])
+                    if a is None:
+                        active[i] = False
+                    else:
+                        tgt[i], rows.aim[i], u_a[i] = a
+                        rows.lo[i], rows.hi[i] = step.lower[a[0]], step.upper[a[0]]
+                        rows.u[i] = self.inputs[a[2]]
+        z[runs_a], t[runs_a] = rows.z, rows.t
+        if not noisy:
+            zm[runs_a] = rows.z
         for i, b in enumerate(runs_a.tolist()):
             if pts[i]:
-                acc.times[b].append(np.array(tms[i]))
-                acc.states[b].append(np.array(pts[i]))
+                acc.times[b].append(np.concatenate(tms[i]))
+                acc.states[b].append(np.concatenate(pts[i]))
                 # the rotation's points and chords, once: each step went from the last point
                 path = np.concatenate([start_z[i][None], acc.states[b][-1]])
                 acc.contact[b] |= bool(self._dense_check(path[:, None])[0])

@@ -1,0 +1,268 @@
+"""The compiled closed loop: holding an input for a period, and re-orienting.
+
+The loops of :mod:`hierlt.sim.closed_loop` that step the true ODE many times
+per sample run here in numba, on the RK4 step generated from the model
+(:func:`hierlt.dynamics.codegen.step_source`), with the same floating-point
+operations as the numpy code they replace, so trajectories are bit-identical:
+
+* :meth:`LoopKernels.hold`: one sampling period under a disturbance signal,
+  every substep folded into the periodic ranges;
+* :meth:`LoopKernels.rotate`: a re-orientation toward a target symbol,
+  integration step after integration step, until the state enters the target
+  (a thin target that is stepped over is hit by bisection on the last step),
+  passes it, or runs out of its disturbance signal or of time. What needs
+  random numbers or the symbol look-up (a new signal, measurement noise, a
+  new aim) stays in Python, between calls.
+
+The generated module is cached on disk like the point kernels, keyed by the
+hash of its text.
+"""
+
+from __future__ import annotations
+
+from types import ModuleType
+from typing import TYPE_CHECKING
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..dynamics.codegen import load_module, step_source
+
+if TYPE_CHECKING:
+    from ..dynamics import Dynamics
+
+__all__ = ["ENTERED", "LIMIT", "LoopKernels", "PASSED", "Rotation", "SIGNAL", "STEPPED", "loop_kernels"]
+
+Array = NDArray[np.float64]
+
+#: Why :meth:`LoopKernels.rotate` stopped a row.
+LIMIT, SIGNAL, ENTERED, PASSED, STEPPED = range(5)
+
+# The loops, appended to the model's step. ``_fold`` is numpy's float
+# remainder (sign of the divisor), ``_wrap`` the simulator's ``wrap`` and
+# ``_ahead`` the signed progress ``wrapdiff(centre - z)[o] . aim``.
+_LOOPS = f"""
+
+LIMIT, SIGNAL, ENTERED, PASSED, STEPPED = {LIMIT}, {SIGNAL}, {ENTERED}, {PASSED}, {STEPPED}
+
+
+@njit(error_model='numpy')
+def _fold(x, P):
+    r = np.fmod(x, P)
+    if r != 0.0:
+        if (P < 0.0) != (r < 0.0):
+            r += P
+    else:
+        r = math.copysign(0.0, P)
+    return r
+
+
+@njit(error_model='numpy')
+def _wrap(z, periodic, lo, period):
+    for k in range(z.shape[0]):
+        if periodic[k]:
+            z[k] = lo[k] + _fold(z[k] - lo[k], period[k])
+
+
+@njit(error_model='numpy')
+def _ahead(z, centre, aim, other, periodic, period):
+    s = 0.0
+    for j in range(other.shape[0]):
+        o = other[j]
+        a = centre[o] - z[o]
+        if periodic[o]:
+            a = _fold(a + period[o] / 2, period[o]) - period[o] / 2
+        s += a * aim[j]
+    return s
+
+
+@njit(error_model='numpy')
+def _inside(z, lo, hi, tol):
+    for k in range(z.shape[0]):
+        if not (z[k] >= lo[k] - tol[k] and z[k] <= hi[k] + tol[k]):
+            return False
+    return True
+
+
+@njit(cache=True, nogil=True, error_model='numpy')
+def hold(z, u, D, h, periodic, lo, period, pts):
+    N, m = D.shape[0], D.shape[1]
+    for i in range(m):
+        pts[0, i] = z[i]
+        for s in range(N):
+            advance(pts[s, i], u[i], D[s, i], h, pts[s + 1, i])
+            _wrap(pts[s + 1, i], periodic, lo, period)
+
+
+@njit(cache=True, nogil=True, error_model='numpy')
+def rotate(z, t, u, sig, pos, elapsed, lo, hi, tol, aim, other, active, periodic, zlo,
+           period, h, limit, bisect, one_step, pts, tms, count, status):
+    m, n = z.shape
+    N = sig.shape[1]
+    z0 = np.empty(n)
+    zb = np.empty(n)
+    centre = np.empty(n)
+    for i in range(m):
+        if not active[i]:
+            continue
+        for k in range(n):
+            centre[k] = (lo[i, k] + hi[i, k]) / 2
+        c = 0
+        why = LIMIT
+        while elapsed[i] < limit:
+            if pos[i] >= N:
+                why = SIGNAL
+                break
+            d = sig[i, pos[i]]
+            pos[i] += 1
+            z0[:] = z[i]
+            z1 = pts[i, c]
+            advance(z0, u[i], d, h, z1)
+            _wrap(z1, periodic, zlo, period)
+            entered = _inside(z1, lo[i], hi[i], tol)
+            passed = not entered and _ahead(z1, centre, aim[i], other, periodic, period) <= 0.0
+            dt = h
+            if passed:  # stepped over the target: bisect for the time it passes the centre
+                s_lo, s_hi = 0.0, h
+                for _ in range(bisect):
+                    mid = (s_lo + s_hi) / 2
+                    advance(z0, u[i], d, mid, zb)
+                    if _ahead(zb, centre, aim[i], other, periodic, period) <= 0.0:
+                        s_hi = mid
+                    else:
+                        s_lo = mid
+                advance(z0, u[i], d, s_hi, z1)
+                _wrap(z1, periodic, zlo, period)
+                dt = s_hi
+                entered = _inside(z1, lo[i], hi[i], tol)
+            t[i] = t[i] + dt
+            tms[i, c] = t[i]
+            z[i] = z1
+            c += 1
+            elapsed[i] += h
+            if entered:
+                why = ENTERED
+                break
+            if passed:
+                why = PASSED
+                break
+            if one_step:
+                why = STEPPED
+                break
+        count[i] = c
+        status[i] = why
+"""
+
+
+class LoopKernels:
+    """The compiled loops of one model's closed loop (see :func:`loop_kernels`).
+
+    Parameters
+    ----------
+    module : module
+        The generated module.
+    periodic : ndarray of bool, shape (n,)
+    lower, period : ndarray, shape (n,)
+        The lower bound and the period of each periodic state (the simulator's
+        ``wrap``; other entries are not read).
+    """
+
+    def __init__(self, module: ModuleType, periodic: np.ndarray, lower: np.ndarray,
+                 period: np.ndarray) -> None:
+        self.module = module
+        self.periodic = np.ascontiguousarray(periodic, dtype=np.bool_)
+        self.lower = np.ascontiguousarray(lower, dtype=np.float64)
+        self.period = np.ascontiguousarray(period, dtype=np.float64)
+
+    def hold(self, z: Array, u: Array, D: Array, h: float) -> Array:
+        """Hold the inputs ``u`` (m, p) from the states ``z`` (m, n) for ``N`` RK4 steps of
+        size ``h`` under the disturbances ``D`` (N, m, q), each step wrapped; returns the
+        points, shape (N + 1, m, n), the first being ``z``."""
+        z, u, D = (np.ascontiguousarray(a, dtype=np.float64) for a in (z, u, D))
+        pts = np.empty((D.shape[0] + 1, *z.shape))
+        self.module.hold(z, u, D, float(h), self.periodic, self.lower, self.period, pts)
+        return pts
+
+    def rotate(self, rows: Rotation, active: np.ndarray, h: float, limit: float, bisect: int,
+               one_step: bool) -> tuple[Array, Array, np.ndarray, np.ndarray]:
+        """Step the ``active`` (m,) rotations of ``rows`` (updated in place) until each stops.
+
+        A row stops when it enters its target box (``ENTERED``), passes the
+        target's centre along its aim without entering (``PASSED``), needs a
+        new disturbance signal (``SIGNAL``), has rotated for ``limit`` seconds
+        (``LIMIT``), or, with ``one_step``, after each step (``STEPPED``).
+
+        Returns
+        -------
+        pts : ndarray, shape (m, N, n)
+            The points after each step (``count[i]`` of them in row ``i``).
+        tms : ndarray, shape (m, N)
+            Their times.
+        count : ndarray of int, shape (m,)
+        status : ndarray of int, shape (m,)
+            -1 where not ``active``.
+        """
+        m, N = rows.z.shape[0], rows.sig.shape[1]
+        pts, tms = np.empty((m, N, rows.z.shape[1])), np.empty((m, N))
+        count, status = np.zeros(m, dtype=np.int64), np.full(m, -1, dtype=np.int64)
+        self.module.rotate(rows.z, rows.t, rows.u, rows.sig, rows.pos, rows.elapsed, rows.lo,
+                           rows.hi, rows.tol, rows.aim, rows.other,
+                           np.ascontiguousarray(active, dtype=np.bool_), self.periodic, self.lower,
+                           self.period, float(h), float(limit), int(bisect), bool(one_step),
+                           pts, tms, count, status)
+        return pts, tms, count, status
+
+
+class Rotation:
+    """The state of m re-orientations, as contiguous arrays :meth:`LoopKernels.rotate`
+    updates in place.
+
+    Attributes
+    ----------
+    z : ndarray, shape (m, n)
+        True states.
+    t, elapsed : ndarray, shape (m,)
+        Times, and the time spent rotating (in whole integration steps).
+    u : ndarray, shape (m, p)
+        The rotation inputs.
+    sig : ndarray, shape (m, N, q)
+        Each rotation's disturbance signal, ``pos`` (m,) its next substep.
+    lo, hi : ndarray, shape (m, n)
+        The target symbols.
+    tol : ndarray, shape (n,)
+        Closed-box tolerance of the target test.
+    aim : ndarray, shape (m, r)
+        Directions of the targets along the ``other`` (r,) dimensions.
+    """
+
+    def __init__(self, z: Array, t: Array, u: Array, lo: Array, hi: Array, tol: Array,
+                 aim: Array, other: np.ndarray, substeps: int, q: int) -> None:
+        def c(a: np.ndarray, dtype: type = np.float64) -> np.ndarray:
+            return np.array(a, dtype=dtype, order="C")  # a copy, written in place
+
+        m = len(z)
+        self.z, self.t, self.u = c(z), c(t), c(u)
+        self.lo, self.hi, self.tol, self.aim = c(lo), c(hi), c(tol), c(aim)
+        self.other = c(other, np.int64)
+        self.sig = np.zeros((m, substeps, q))
+        self.pos = np.full(m, substeps, dtype=np.int64)  # every row draws a signal first
+        self.elapsed = np.zeros(m)
+
+
+def loop_kernels(dynamics: Dynamics, periodic: np.ndarray, lower: np.ndarray,
+                 period: np.ndarray) -> LoopKernels:
+    """Compile (or load from the cache) the closed-loop kernels of ``dynamics``.
+
+    Parameters
+    ----------
+    dynamics : Dynamics
+    periodic : ndarray of bool, shape (n,)
+    lower, period : ndarray, shape (n,)
+        As in :class:`LoopKernels`.
+
+    Returns
+    -------
+    LoopKernels
+    """
+    source = step_source(dynamics) + _LOOPS
+    return LoopKernels(load_module(source, "loop"), periodic, lower, period)
