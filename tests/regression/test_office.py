@@ -73,6 +73,7 @@ def test_one_route_is_synthesized_and_certified(office, office_routes):
 
 _CHILD = textwrap.dedent("""
     import sys
+    import time
     import numpy as np
     import hierlt
     from hierlt.pipeline import plan, route
@@ -80,8 +81,13 @@ _CHILD = textwrap.dedent("""
     p = hierlt.load_problem(sys.argv[1])
     rs = route(p, plan(p))
     names = sys.argv[3].split(",")
+
+    def slow(name, progress):  # the second route lasts long enough to be caught running
+        if name == names[1]:
+            time.sleep(0.05)
+
     synthesize_routes(p, {n: rs.routes[n] for n in names}, jobs=1, checkpoint_dir=sys.argv[2],
-                      checkpoint_every=0.05)
+                      checkpoint_every=0.05, progress=slow)
     print("finished", flush=True)
 """)
 
