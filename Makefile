@@ -27,9 +27,14 @@ $(STAMP): pyproject.toml
 	@touch $(STAMP)
 
 # The compiled reach engine: one numba kernel for all models, compiled once per machine
-# (about a minute) into numba's cache, here rather than in each test worker.
-$(KERNEL): $(STAMP) hierlt/reach/_kernel.py hierlt/reach/_tapes.py hierlt/dynamics/intervals.py
+# (about a minute) into numba's cache, here rather than in each test worker; and the
+# closed-loop kernels of the office unicycle (about 10 s), which most tests simulate.
+$(KERNEL): $(STAMP) hierlt/reach/_kernel.py hierlt/reach/_tapes.py hierlt/dynamics/intervals.py \
+           hierlt/dynamics/codegen.py hierlt/sim/kernel.py
 	$(BIN)/python -c 'from hierlt.reach.kernel import warm; print(f"reach kernel ready in {warm():.0f} s")'
+	$(BIN)/python -c 'import hierlt, hierlt.sim.kernel as k; \
+	  office = k.problem_kernels(hierlt.load_problem("problems/office.yaml")); \
+	  print(f"closed-loop kernels of the office ready in {office.warm():.0f} s")'
 	@touch $(KERNEL)
 
 # The tests start about 50 Python processes (CLI runs, pool workers): with

@@ -447,11 +447,20 @@ class Run:
                                          ("adversarial", adversarial)) if v is not None}
             problem = self.problem.with_changes("simulation", **changes) if changes else self.problem
             view = self if problem is self.problem else self._view(problem)
-            res = view._load_or(
-                "sim", lambda: simulate(problem, planned, routes, synth, initial=initial,
-                                        progress=progress),
-                (self.force if force is None else force) or initial is not None)
-            return res
+
+            def compute() -> Any:
+                from .sim.kernel import problem_kernels
+
+                kernels = problem_kernels(problem)
+                if not kernels.is_cached():
+                    self.notify("compiling the closed-loop kernels of this model: once per "
+                                "model, about 10 s")
+                    kernels.warm()
+                return simulate(problem, planned, routes, synth, initial=initial,
+                                progress=progress)
+
+            return view._load_or("sim", compute,
+                                 (self.force if force is None else force) or initial is not None)
 
     def simulation_on_disk(self) -> Any:
         """``sim.h5`` if it was made from the current controllers (whatever its run options)."""

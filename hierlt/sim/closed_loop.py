@@ -21,7 +21,7 @@ from ..synth.partition import step_box
 from ..synth.steps import route_steps, source_pads
 from .checks import _TOL, _fmt_state, _Geometry
 from .disturbance import disturbance_signal
-from .kernel import ENTERED, LIMIT, PASSED, SIGNAL, Rotation, loop_kernels
+from .kernel import ENTERED, LIMIT, PASSED, SIGNAL, Rotation, problem_kernels
 from .result import RunTrace, Violation
 from .sensor import Adversary, worst_measurement
 from .words import _Acc, _Results
@@ -82,7 +82,7 @@ class _Loop(_Results):
         self.periodic = problem.periodic
         self.z_lo, self.z_hi = problem.state_lower, problem.state_upper
         self.period = np.where(self.periodic, self.z_hi - self.z_lo, np.inf)
-        self.kernels = loop_kernels(self.dyn, self.periodic, self.z_lo, self.period)
+        self.kernels = problem_kernels(problem)
         cfg = problem.synthesis
         self.projection = cfg.valid_set == "projection"
         self.intersample = cfg.intersample

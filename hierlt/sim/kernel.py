@@ -20,6 +20,8 @@ hash of its text.
 
 from __future__ import annotations
 
+import time
+from pathlib import Path
 from types import ModuleType
 from typing import TYPE_CHECKING
 
@@ -30,8 +32,10 @@ from ..dynamics.codegen import load_module, step_source
 
 if TYPE_CHECKING:
     from ..dynamics import Dynamics
+    from ..problem import Problem
 
-__all__ = ["ENTERED", "LIMIT", "LoopKernels", "PASSED", "Rotation", "SIGNAL", "STEPPED", "loop_kernels"]
+__all__ = ["ENTERED", "LIMIT", "LoopKernels", "PASSED", "Rotation", "SIGNAL", "STEPPED", "loop_kernels",
+           "problem_kernels"]
 
 Array = NDArray[np.float64]
 
@@ -174,6 +178,24 @@ class LoopKernels:
         self.lower = np.ascontiguousarray(lower, dtype=np.float64)
         self.period = np.ascontiguousarray(period, dtype=np.float64)
 
+    def is_cached(self) -> bool:
+        """Whether numba's cache holds both loops' machine code (else the first call compiles
+        them, about 10 s)."""
+        folder = Path(self.module.__file__ or "").parent / "__pycache__"
+        return all(any(folder.glob(f"{self.module.__name__}.{f}-*.nbi")) for f in ("hold", "rotate"))
+
+    def warm(self) -> float:
+        """Compile both loops, or load them from the cache; returns the seconds it took."""
+        t0 = time.perf_counter()
+        n = len(self.periodic)
+        p, q = self.module.P, self.module.Q
+        z = np.zeros((1, n))
+        self.hold(z, np.zeros((1, p)), np.zeros((1, 1, q)), 1e-3)
+        rows = Rotation(z, np.zeros(1), np.zeros((1, p)), z, z, np.zeros(n), np.zeros((1, 0)),
+                        np.zeros(0, dtype=np.int64), 1, q)
+        self.rotate(rows, np.ones(1, dtype=bool), 1e-3, 1e-3, 1, False)
+        return time.perf_counter() - t0
+
     def hold(self, z: Array, u: Array, D: Array, h: float) -> Array:
         """Hold the inputs ``u`` (m, p) from the states ``z`` (m, n) for ``N`` RK4 steps of
         size ``h`` under the disturbances ``D`` (N, m, q), each step wrapped; returns the
@@ -264,5 +286,12 @@ def loop_kernels(dynamics: Dynamics, periodic: np.ndarray, lower: np.ndarray,
     -------
     LoopKernels
     """
-    source = step_source(dynamics) + _LOOPS
+    source = step_source(dynamics) + f"\nP, Q = {dynamics.p}, {dynamics.q}\n" + _LOOPS
     return LoopKernels(load_module(source, "loop"), periodic, lower, period)
+
+
+def problem_kernels(problem: Problem) -> LoopKernels:
+    """The closed-loop kernels of ``problem``: its model, folded into its periodic ranges."""
+    periodic, lower = problem.periodic, problem.state_lower
+    period = np.where(periodic, problem.state_upper - lower, np.inf)
+    return loop_kernels(problem.vector_field, periodic, lower, period)

@@ -177,3 +177,33 @@ def test_rotate_leaves_inactive_rows_alone(unicycle):
     kernels.rotate(rows, active, 0.01, 1.0, 10, False)
     np.testing.assert_array_equal(rows.z[~active], before[~active])
     assert (rows.pos[~active] == 0).all() and (rows.pos[active] > 0).all()
+
+
+def test_warm_compiles_both_loops_into_the_disk_cache(tmp_path, monkeypatch):
+    """A model new to the cache: not cached, then warmed, then cached (its loops load)."""
+    from hierlt.dynamics import Dynamics
+    from hierlt.sim.kernel import loop_kernels
+
+    monkeypatch.setenv("HIERLTL_CACHE_DIR", str(tmp_path))
+    dyn = Dynamics.from_expressions(["x", "a"], ["u"], ["d"],
+                                    {"x": f"u*cos(a) + d + {tmp_path.stat().st_ino % 997}e-9",
+                                     "a": "u"})
+    kernels = loop_kernels(dyn, np.array([False, True]), np.array([0.0, -np.pi]),
+                           np.array([np.inf, 2 * np.pi]))
+    assert str(tmp_path) in kernels.module.__file__
+    assert not kernels.is_cached()
+    assert kernels.warm() > 0
+    assert kernels.is_cached()
+
+
+def test_simulate_says_when_it_compiles_the_closed_loop(toy2d_folder, toy2d_path, monkeypatch):
+    from hierlt.pipeline import Run
+    from hierlt.sim.kernel import LoopKernels
+
+    warmed = []
+    monkeypatch.setattr(LoopKernels, "is_cached", lambda self: False)
+    monkeypatch.setattr(LoopKernels, "warm", lambda self: warmed.append(self) or 0.0)
+    messages: list[str] = []
+    Run(load_problem(toy2d_path), toy2d_folder, notify=messages.append).simulate(runs=1, force=True)
+    assert len(warmed) == 1
+    assert any("compiling the closed-loop kernels" in m for m in messages), messages
