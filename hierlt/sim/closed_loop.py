@@ -112,6 +112,8 @@ class _Loop(_Results):
             self.d_fix[dnames.index(name)] = True
             self.d_val[dnames.index(name)] = value
         self._cols: dict[int, tuple[Any, ...]] = {}
+        self._valid_rows: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._all_dims = np.arange(self.n, dtype=np.int64)
         self.prefix_steps, self.loop_steps, self.cycles = prefix_steps, loop_steps, cycles
         self.plans = [route_steps(problem.workspace, leg.route, cfg.lookahead) for leg in legs]
         #: One-cell regions: every run takes the same steps (the paper's layout of samples).
@@ -188,9 +190,23 @@ class _Loop(_Results):
             self._cols[key] = (step, lo, hi, tol, lo - tol[:, None], hi + tol[:, None])
         return self._cols[key]
 
+    def _first_valid(self, step: Any, z: np.ndarray, dims: Any = None) -> int:
+        """The first valid symbol of ``step`` whose closed box contains ``z`` (n,) (along
+        ``dims``), -1 if none."""
+        key = id(step)
+        if key not in self._valid_rows:
+            ids = np.flatnonzero(step.valid)
+            tol = self._tol(step)
+            self._valid_rows[key] = (ids, np.ascontiguousarray(step.lower[ids] - tol),
+                                     np.ascontiguousarray(step.upper[ids] + tol))
+        ids, lo, hi = self._valid_rows[key]
+        j = self.kernels.first_inside(lo, hi, np.ascontiguousarray(z, dtype=np.float64),
+                                      self._all_dims if dims is None else dims)
+        return int(ids[j]) if j >= 0 else -1
+
     def _valid_at(self, step: Any, z: np.ndarray, dims: Any = None) -> bool:
         """True if some valid symbol of ``step`` contains ``z`` (n,) (along ``dims``)."""
-        return bool(step.valid[self._inside(step, z, dims)].any())
+        return self._first_valid(step, z, dims) >= 0
 
     def _tol(self, step: Any) -> np.ndarray:
         return self._columns(step)[2]
@@ -377,11 +393,11 @@ class _Loop(_Results):
         ctrl = np.full(len(z), -1, dtype=np.int64)
         rot: list[tuple[int, np.ndarray]] = []
         for b in np.flatnonzero(alive).tolist():
-            inside = self._inside(step, z[b])
-            good = inside[step.valid[inside]]
-            if len(good):
-                ctrl[b] = step.control[good[0]]
+            good = self._first_valid(step, z[b])
+            if good >= 0:
+                ctrl[b] = step.control[good]
                 continue
+            inside = self._inside(step, z[b])
             if not self.projection or len(self.other) == 0:
                 violate(b, "no_valid_symbol", li, k,
                         "is in no valid symbol" if len(inside) else "is in no symbol")
@@ -559,11 +575,10 @@ class _Loop(_Results):
                         f"did not reach a valid symbol within {self.max_reorient:g} s of rotation "
                         f"(started at {_fmt_state(start_z[i], self.problem.state_names)})")
                 continue
-            good = self._inside(step, zm[b])
-            good = good[step.valid[good]]
-            if len(good) == 0:  # cannot happen: the target is valid and contains z
+            good = self._first_valid(step, zm[b])
+            if good < 0:  # cannot happen: the target is valid and contains z
                 violate(b, "reorient_failed", li, k, "ended the rotation in no valid symbol")
                 continue
-            ctrl[b] = step.control[good[0]]
+            ctrl[b] = step.control[good]
             acc.reorient[b].append((int(jb[b]), float(start_t[i]), float(done_at[i]), start_z[i],
                                     z[b].copy(), int(u_a[i])))

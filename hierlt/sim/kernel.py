@@ -89,6 +89,19 @@ def _inside(z, lo, hi, tol):
 
 
 @njit(cache=True, nogil=True, error_model='numpy')
+def first_inside(lo, hi, z, dims):
+    for j in range(lo.shape[0]):
+        inside = True
+        for k in dims:
+            if not (lo[j, k] <= z[k] and z[k] <= hi[j, k]):
+                inside = False
+                break
+        if inside:
+            return j
+    return -1
+
+
+@njit(cache=True, nogil=True, error_model='numpy')
 def hold(z, u, D, h, periodic, lo, period, pts):
     N, m = D.shape[0], D.shape[1]
     for i in range(m):
@@ -179,13 +192,14 @@ class LoopKernels:
         self.period = np.ascontiguousarray(period, dtype=np.float64)
 
     def is_cached(self) -> bool:
-        """Whether numba's cache holds both loops' machine code (else the first call compiles
+        """Whether numba's cache holds the kernels' machine code (else the first call compiles
         them, about 10 s)."""
         folder = Path(self.module.__file__ or "").parent / "__pycache__"
-        return all(any(folder.glob(f"{self.module.__name__}.{f}-*.nbi")) for f in ("hold", "rotate"))
+        return all(any(folder.glob(f"{self.module.__name__}.{f}-*.nbi"))
+                   for f in ("hold", "rotate", "first_inside"))
 
     def warm(self) -> float:
-        """Compile both loops, or load them from the cache; returns the seconds it took."""
+        """Compile the kernels, or load them from the cache; returns the seconds it took."""
         t0 = time.perf_counter()
         n = len(self.periodic)
         p, q = self.module.P, self.module.Q
@@ -194,7 +208,13 @@ class LoopKernels:
         rows = Rotation(z, np.zeros(1), np.zeros((1, p)), z, z, np.zeros(n), np.zeros((1, 0)),
                         np.zeros(0, dtype=np.int64), 1, q)
         self.rotate(rows, np.ones(1, dtype=bool), 1e-3, 1e-3, 1, False)
+        self.first_inside(z, z, z[0], np.arange(n))
         return time.perf_counter() - t0
+
+    def first_inside(self, lo: Array, hi: Array, z: Array, dims: np.ndarray) -> int:
+        """The first row ``j`` of the boxes ``[lo, hi]`` (K, n) whose closed box holds ``z``
+        (n,) along ``dims`` (int64), or -1."""
+        return int(self.module.first_inside(lo, hi, z, dims))
 
     def hold(self, z: Array, u: Array, D: Array, h: float) -> Array:
         """Hold the inputs ``u`` (m, p) from the states ``z`` (m, n) for ``N`` RK4 steps of

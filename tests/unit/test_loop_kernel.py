@@ -207,3 +207,15 @@ def test_simulate_says_when_it_compiles_the_closed_loop(toy2d_folder, toy2d_path
     Run(load_problem(toy2d_path), toy2d_folder, notify=messages.append).simulate(runs=1, force=True)
     assert len(warmed) == 1
     assert any("compiling the closed-loop kernels" in m for m in messages), messages
+
+
+def test_first_inside_is_the_first_closed_box_holding_the_point(unicycle):
+    _, kernels = unicycle
+    rng = np.random.default_rng(5)
+    lo = rng.uniform(0, 1, (300, 3))
+    hi = lo + rng.uniform(0, 0.5, (300, 3))
+    pts = np.concatenate([rng.uniform(0, 1.5, (200, 3)), lo[:20], hi[20:40]])  # and on facets
+    for dims in (np.arange(3), np.array([0, 1]), np.array([2])):
+        for z in pts:
+            holds = np.flatnonzero(((lo[:, dims] <= z[dims]) & (z[dims] <= hi[:, dims])).all(axis=1))
+            assert kernels.first_inside(lo, hi, z, dims) == (holds[0] if len(holds) else -1)
