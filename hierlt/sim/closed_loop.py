@@ -21,9 +21,9 @@ from ..synth.partition import step_box
 from ..synth.steps import route_steps, source_pads
 from .checks import _TOL, _fmt_state, _Geometry
 from .disturbance import disturbance_signal
-from .kernel import ENTERED, LIMIT, PASSED, SIGNAL, Rotation, problem_kernels
+from .kernel import ENTERED, NOISE, PASSED, SIGNAL, Rotation, problem_kernels
 from .result import RunTrace, Violation
-from .sensor import Adversary, worst_measurement
+from .sensor import Adversary, NoiseStream, worst_measurement
 from .words import _Acc, _Results
 
 __all__: list[str] = []  # internal: the closed loop behind hierlt.sim.simulate
@@ -138,7 +138,7 @@ class _Loop(_Results):
         return z
 
 
-    def measured(self, z: np.ndarray, rows: np.ndarray, noise_gens: list[np.random.Generator],
+    def measured(self, z: np.ndarray, rows: np.ndarray, streams: list[NoiseStream],
                  step_lo: np.ndarray, step_hi: np.ndarray) -> np.ndarray:
         """What the controller sees of runs ``rows``: ``z`` plus uniform noise within
         ``simulation.measurement_noise``, clipped to the step's box along the bounded
@@ -147,7 +147,7 @@ class _Loop(_Results):
         if not self.noise.any():
             return zm
         for i, b in enumerate(np.asarray(rows).tolist()):
-            zm[i] += self.noise * (2 * noise_gens[b].random(self.n) - 1)
+            zm[i] += self.noise * (2 * streams[b].draw() - 1)
         b = ~self.periodic
         zm[:, b] = np.clip(zm[:, b], step_lo[b], step_hi[b])
         return self.wrap(zm)
@@ -190,16 +190,20 @@ class _Loop(_Results):
             self._cols[key] = (step, lo, hi, tol, lo - tol[:, None], hi + tol[:, None])
         return self._cols[key]
 
-    def _first_valid(self, step: Any, z: np.ndarray, dims: Any = None) -> int:
-        """The first valid symbol of ``step`` whose closed box contains ``z`` (n,) (along
-        ``dims``), -1 if none."""
+    def _valid_boxes(self, step: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The valid symbols of ``step`` and their closed boxes, (V,), (V, n), (V, n)."""
         key = id(step)
         if key not in self._valid_rows:
             ids = np.flatnonzero(step.valid)
             tol = self._tol(step)
             self._valid_rows[key] = (ids, np.ascontiguousarray(step.lower[ids] - tol),
                                      np.ascontiguousarray(step.upper[ids] + tol))
-        ids, lo, hi = self._valid_rows[key]
+        return self._valid_rows[key]
+
+    def _first_valid(self, step: Any, z: np.ndarray, dims: Any = None) -> int:
+        """The first valid symbol of ``step`` whose closed box contains ``z`` (n,) (along
+        ``dims``), -1 if none."""
+        ids, lo, hi = self._valid_boxes(step)
         j = self.kernels.first_inside(lo, hi, np.ascontiguousarray(z, dtype=np.float64),
                                       self._all_dims if dims is None else dims)
         return int(ids[j]) if j >= 0 else -1
@@ -263,8 +267,8 @@ class _Loop(_Results):
         B, n = len(run_ids), self.n
         gens = [np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(int(r),)))
                 for r in run_ids]
-        self.noise_gens = [np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(
-            int(r), 1))) for r in run_ids]
+        self.streams = [NoiseStream(np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(
+            int(r), 1))), n) for r in run_ids]
         z = self._initial(gens, initial)
         t = np.zeros(B)
         alive = np.ones(B, dtype=bool)
@@ -364,7 +368,7 @@ class _Loop(_Results):
         if target is not None and self.noise.any():
             zm[live] = self._worst(step, z, live, slo, shi, target)
         else:
-            zm[live] = self.measured(z, live, self.noise_gens, slo, shi)
+            zm[live] = self.measured(z, live, self.streams, slo, shi)
         ctrl, rot = self._lookup(step, zm, here, violate, li, k)
         acc.contact[:] = False
         if rot:
@@ -517,52 +521,47 @@ class _Loop(_Results):
         start_z, start_t = z[runs_a].copy(), t[runs_a].copy()
         rows = Rotation(start_z, start_t, self.inputs[u_a], step.lower[tgt], step.upper[tgt],
                         self._tol(step), aim_a, o, self.N, len(self.dlo))
-        noisy = bool(self.noise.any())
+        streams = [self.streams[b] for b in runs_a.tolist()]
+        if self.noise.any():  # the controller sees only the measured state
+            for s in streams:
+                if s.pos >= len(s.buf):
+                    s.refill()
+            _, vlo, vhi = self._valid_boxes(step)
+            rows.sense(self.noise, *self._box, vlo, vhi, np.array([s.buf for s in streams]),
+                       np.array([s.pos for s in streams]))
         active = np.ones(len(runs_a), dtype=bool)
         done_at = np.full(len(runs_a), np.nan)
         pts: list[list[np.ndarray]] = [[] for _ in runs_a]
         tms: list[list[np.ndarray]] = [[] for _ in runs_a]
         while active.any():
-            # each row runs until it needs Python: a new signal, a new aim, the noise, the end
+            # each row runs until it needs Python: a new signal, noise block or aim, or the end
             new_pts, new_t, count, why = self.kernels.rotate(rows, active, self.h,
-                                                             self.max_reorient, _BISECT, noisy)
-            stepped = []
+                                                             self.max_reorient, _BISECT)
             for i in np.flatnonzero(active).tolist():
                 if count[i]:
                     pts[i].append(new_pts[i, :count[i]])
                     tms[i].append(new_t[i, :count[i]])
-                if why[i] == LIMIT:
-                    active[i] = False
-                elif why[i] == SIGNAL:
+                if why[i] == SIGNAL:
                     rows.sig[i], rows.pos[i] = self._signal(gens[runs_a[i]]), 0
-                else:
-                    stepped.append(i)
-            if not stepped:
-                continue
-            st = np.array(stepped)
-            bs = runs_a[st]
-            if noisy:  # the controller sees only the measured state
-                zm[bs] = self.measured(rows.z[st], np.arange(len(st)),
-                                       [self.noise_gens[b] for b in bs.tolist()], *self._box)
-                entered = np.array([self._valid_at(step, zm[b]) for b in bs.tolist()])
-            else:
-                zm[bs] = rows.z[st]
-                entered = why[st] == ENTERED
-            for r, i in enumerate(stepped):
-                if entered[r]:
-                    active[i] = False
-                    done_at[i] = rows.t[i] - start_t[i]
+                elif why[i] == NOISE:
+                    streams[i].refill()
+                    rows.nbuf[i], rows.npos[i] = streams[i].buf, 0
                 elif why[i] == PASSED:  # drifted off: aim again
-                    a = self._aim(zm[runs_a[i]], step, over[int(runs_a[i])])
+                    a = self._aim(rows.zm[i], step, over[int(runs_a[i])])
                     if a is None:
                         active[i] = False
                     else:
                         tgt[i], rows.aim[i], u_a[i] = a
                         rows.lo[i], rows.hi[i] = step.lower[a[0]], step.upper[a[0]]
                         rows.u[i] = self.inputs[a[2]]
-        z[runs_a], t[runs_a] = rows.z, rows.t
-        if not noisy:
-            zm[runs_a] = rows.z
+                else:
+                    active[i] = False
+                    if why[i] == ENTERED:
+                        done_at[i] = rows.t[i] - start_t[i]
+        if rows.noisy:
+            for s, pos in zip(streams, rows.npos.tolist(), strict=True):
+                s.pos = pos
+        z[runs_a], t[runs_a], zm[runs_a] = rows.z, rows.t, rows.zm
         for i, b in enumerate(runs_a.tolist()):
             if pts[i]:
                 acc.times[b].append(np.concatenate(tms[i]))

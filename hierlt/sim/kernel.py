@@ -8,11 +8,11 @@ operations as the numpy code they replace, so trajectories are bit-identical:
 * :meth:`LoopKernels.hold`: one sampling period under a disturbance signal,
   every substep folded into the periodic ranges;
 * :meth:`LoopKernels.rotate`: a re-orientation toward a target symbol,
-  integration step after integration step, until the state enters the target
-  (a thin target that is stepped over is hit by bisection on the last step),
-  passes it, or runs out of its disturbance signal or of time. What needs
-  random numbers or the symbol look-up (a new signal, measurement noise, a
-  new aim) stays in Python, between calls.
+  integration step after integration step, until the (measured) state enters
+  the target (a thin target that is stepped over is hit by bisection on the
+  last step), passes it, or runs out of its disturbance signal, of its block
+  of noise draws or of time. Drawing the random numbers and aiming again
+  stay in Python, between calls.
 
 The generated module is cached on disk like the point kernels, keyed by the
 hash of its text.
@@ -34,20 +34,20 @@ if TYPE_CHECKING:
     from ..dynamics import Dynamics
     from ..problem import Problem
 
-__all__ = ["ENTERED", "LIMIT", "LoopKernels", "PASSED", "Rotation", "SIGNAL", "STEPPED", "loop_kernels",
+__all__ = ["ENTERED", "LIMIT", "LoopKernels", "NOISE", "PASSED", "Rotation", "SIGNAL", "loop_kernels",
            "problem_kernels"]
 
 Array = NDArray[np.float64]
 
 #: Why :meth:`LoopKernels.rotate` stopped a row.
-LIMIT, SIGNAL, ENTERED, PASSED, STEPPED = range(5)
+LIMIT, SIGNAL, NOISE, ENTERED, PASSED = range(5)
 
 # The loops, appended to the model's step. ``_fold`` is numpy's float
 # remainder (sign of the divisor), ``_wrap`` the simulator's ``wrap`` and
 # ``_ahead`` the signed progress ``wrapdiff(centre - z)[o] . aim``.
 _LOOPS = f"""
 
-LIMIT, SIGNAL, ENTERED, PASSED, STEPPED = {LIMIT}, {SIGNAL}, {ENTERED}, {PASSED}, {STEPPED}
+LIMIT, SIGNAL, NOISE, ENTERED, PASSED = {LIMIT}, {SIGNAL}, {NOISE}, {ENTERED}, {PASSED}
 
 
 @njit(error_model='numpy')
@@ -112,13 +112,15 @@ def hold(z, u, D, h, periodic, lo, period, pts):
 
 
 @njit(cache=True, nogil=True, error_model='numpy')
-def rotate(z, t, u, sig, pos, elapsed, lo, hi, tol, aim, other, active, periodic, zlo,
-           period, h, limit, bisect, one_step, pts, tms, count, status):
+def rotate(z, t, u, sig, pos, elapsed, lo, hi, tol, aim, other, active, periodic, zlo, period,
+           h, limit, bisect, noisy, noise, box_lo, box_hi, vlo, vhi, nbuf, npos, zm,
+           pts, tms, count, status):
     m, n = z.shape
-    N = sig.shape[1]
+    N, B = sig.shape[1], nbuf.shape[1]
     z0 = np.empty(n)
     zb = np.empty(n)
     centre = np.empty(n)
+    dims = np.arange(n)
     for i in range(m):
         if not active[i]:
             continue
@@ -129,6 +131,9 @@ def rotate(z, t, u, sig, pos, elapsed, lo, hi, tol, aim, other, active, periodic
         while elapsed[i] < limit:
             if pos[i] >= N:
                 why = SIGNAL
+                break
+            if noisy and npos[i] >= B:
+                why = NOISE
                 break
             d = sig[i, pos[i]]
             pos[i] += 1
@@ -157,14 +162,27 @@ def rotate(z, t, u, sig, pos, elapsed, lo, hi, tol, aim, other, active, periodic
             z[i] = z1
             c += 1
             elapsed[i] += h
+            if noisy:  # the controller sees the measured state, in the step's box
+                r = nbuf[i, npos[i]]
+                npos[i] += 1
+                for k in range(n):
+                    v = z1[k] + noise[k] * (2.0 * r[k] - 1.0)
+                    if periodic[k]:
+                        v = zlo[k] + _fold(v - zlo[k], period[k])
+                    else:
+                        if v < box_lo[k]:
+                            v = box_lo[k]
+                        if v > box_hi[k]:
+                            v = box_hi[k]
+                    zm[i, k] = v
+                entered = first_inside(vlo, vhi, zm[i], dims) >= 0
+            else:
+                zm[i] = z1
             if entered:
                 why = ENTERED
                 break
             if passed:
                 why = PASSED
-                break
-            if one_step:
-                why = STEPPED
                 break
         count[i] = c
         status[i] = why
@@ -207,7 +225,9 @@ class LoopKernels:
         self.hold(z, np.zeros((1, p)), np.zeros((1, 1, q)), 1e-3)
         rows = Rotation(z, np.zeros(1), np.zeros((1, p)), z, z, np.zeros(n), np.zeros((1, 0)),
                         np.zeros(0, dtype=np.int64), 1, q)
-        self.rotate(rows, np.ones(1, dtype=bool), 1e-3, 1e-3, 1, False)
+        self.rotate(rows, np.ones(1, dtype=bool), 1e-3, 1e-3, 1)
+        rows.sense(np.ones(n), z[0], z[0], z, z, np.zeros((1, 1, n)), np.zeros(1, dtype=np.int64))
+        self.rotate(rows, np.ones(1, dtype=bool), 1e-3, 1e-3, 1)
         self.first_inside(z, z, z[0], np.arange(n))
         return time.perf_counter() - t0
 
@@ -225,19 +245,24 @@ class LoopKernels:
         self.module.hold(z, u, D, float(h), self.periodic, self.lower, self.period, pts)
         return pts
 
-    def rotate(self, rows: Rotation, active: np.ndarray, h: float, limit: float, bisect: int,
-               one_step: bool) -> tuple[Array, Array, np.ndarray, np.ndarray]:
+    def rotate(self, rows: Rotation, active: np.ndarray, h: float, limit: float, bisect: int
+               ) -> tuple[Array, Array, np.ndarray, np.ndarray]:
         """Step the ``active`` (m,) rotations of ``rows`` (updated in place) until each stops.
 
-        A row stops when it enters its target box (``ENTERED``), passes the
-        target's centre along its aim without entering (``PASSED``), needs a
-        new disturbance signal (``SIGNAL``), has rotated for ``limit`` seconds
-        (``LIMIT``), or, with ``one_step``, after each step (``STEPPED``).
+        After each integration step the measured state ``rows.zm`` is the true
+        one, or with :meth:`Rotation.sense` the true one plus the next noise
+        draw, clipped to the step's box along the bounded dimensions and
+        wrapped; it has entered when it lies in the target box (without
+        noise) or in a valid symbol (with noise). A row stops when it has
+        entered (``ENTERED``), when the true state passes the target's centre
+        along its aim without entering (``PASSED``), before a step that needs
+        a new disturbance signal (``SIGNAL``) or noise block (``NOISE``), and
+        after ``limit`` seconds of rotation (``LIMIT``).
 
         Returns
         -------
         pts : ndarray, shape (m, N, n)
-            The points after each step (``count[i]`` of them in row ``i``).
+            The true states after each step (``count[i]`` of them in row ``i``).
         tms : ndarray, shape (m, N)
             Their times.
         count : ndarray of int, shape (m,)
@@ -250,8 +275,9 @@ class LoopKernels:
         self.module.rotate(rows.z, rows.t, rows.u, rows.sig, rows.pos, rows.elapsed, rows.lo,
                            rows.hi, rows.tol, rows.aim, rows.other,
                            np.ascontiguousarray(active, dtype=np.bool_), self.periodic, self.lower,
-                           self.period, float(h), float(limit), int(bisect), bool(one_step),
-                           pts, tms, count, status)
+                           self.period, float(h), float(limit), int(bisect), rows.noisy,
+                           rows.noise, rows.box_lo, rows.box_hi, rows.valid_lo, rows.valid_hi,
+                           rows.nbuf, rows.npos, rows.zm, pts, tms, count, status)
         return pts, tms, count, status
 
 
@@ -261,8 +287,8 @@ class Rotation:
 
     Attributes
     ----------
-    z : ndarray, shape (m, n)
-        True states.
+    z, zm : ndarray, shape (m, n)
+        True and measured states.
     t, elapsed : ndarray, shape (m,)
         Times, and the time spent rotating (in whole integration steps).
     u : ndarray, shape (m, p)
@@ -275,20 +301,38 @@ class Rotation:
         Closed-box tolerance of the target test.
     aim : ndarray, shape (m, r)
         Directions of the targets along the ``other`` (r,) dimensions.
+    noisy : bool
+        Whether :meth:`sense` set a measurement noise.
     """
 
     def __init__(self, z: Array, t: Array, u: Array, lo: Array, hi: Array, tol: Array,
                  aim: Array, other: np.ndarray, substeps: int, q: int) -> None:
-        def c(a: np.ndarray, dtype: type = np.float64) -> np.ndarray:
-            return np.array(a, dtype=dtype, order="C")  # a copy, written in place
-
-        m = len(z)
-        self.z, self.t, self.u = c(z), c(t), c(u)
-        self.lo, self.hi, self.tol, self.aim = c(lo), c(hi), c(tol), c(aim)
-        self.other = c(other, np.int64)
+        m, n = np.shape(z)
+        self.z, self.zm, self.t, self.u = _own(z), _own(z), _own(t), _own(u)
+        self.lo, self.hi, self.tol, self.aim = _own(lo), _own(hi), _own(tol), _own(aim)
+        self.other = _own(other, np.int64)
         self.sig = np.zeros((m, substeps, q))
         self.pos = np.full(m, substeps, dtype=np.int64)  # every row draws a signal first
         self.elapsed = np.zeros(m)
+        self.sense(np.zeros(n), np.zeros(n), np.zeros(n), np.zeros((0, n)), np.zeros((0, n)),
+                   np.zeros((m, 0, n)), np.zeros(m, dtype=np.int64))
+        self.noisy = False
+
+    def sense(self, noise: Array, box_lo: Array, box_hi: Array, valid_lo: Array,
+              valid_hi: Array, nbuf: Array, npos: np.ndarray) -> None:
+        """Measure with noise: its bound ``noise`` (n,), the step's box ``box_lo, box_hi``
+        (n,), its valid symbols ``[valid_lo, valid_hi]`` (V, n) (closed, with their
+        tolerance), and each row's block of noise draws ``nbuf`` (m, B, n) uniform in
+        [0, 1), read from ``npos`` (m,) on."""
+        self.noise, self.box_lo, self.box_hi = _own(noise), _own(box_lo), _own(box_hi)
+        self.valid_lo, self.valid_hi = _own(valid_lo), _own(valid_hi)
+        self.nbuf, self.npos = _own(nbuf), _own(npos, np.int64)
+        self.noisy = True
+
+
+def _own(a: np.ndarray, dtype: type = np.float64) -> np.ndarray:
+    """A C-contiguous copy of ``a``, for a kernel to write in place."""
+    return np.array(a, dtype=dtype, order="C")
 
 
 def loop_kernels(dynamics: Dynamics, periodic: np.ndarray, lower: np.ndarray,

@@ -32,7 +32,7 @@ import numpy as np
 if TYPE_CHECKING:
     from ..problem import Problem
 
-__all__ = ["MAX_CORNERS", "MAX_POINTS", "Adversary", "corners", "depth_in_cells",
+__all__ = ["MAX_CORNERS", "MAX_POINTS", "Adversary", "NoiseStream", "corners", "depth_in_cells",
            "worst_measurement"]
 
 #: Disturbance corners tried per input at most (all 2^q up to q = 6, else a fixed sample).
@@ -166,3 +166,37 @@ def worst_measurement(z: np.ndarray, noise: np.ndarray, box_lo: np.ndarray, box_
     ctrls, first = np.unique(control[near[idx]], return_index=True)
     k = idx[first[int(np.argmin(depth(ctrls)))]]
     return 0.5 * (lo[k] + hi[k])
+
+
+class NoiseStream:
+    """One run's stream of measurement-noise draws, read ahead in blocks.
+
+    ``random(n)`` draw after draw gives the same numbers as one
+    ``random((k, n))``, so the blocks do not change what a run measures; the
+    compiled re-orientation reads them in place.
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator
+        The run's own noise generator (used by nothing else).
+    n : int
+        Values per draw.
+    block : int
+        Draws read ahead at a time.
+    """
+
+    def __init__(self, rng: np.random.Generator, n: int, block: int = 256) -> None:
+        self.rng, self.n, self.block = rng, n, block
+        self.buf = np.empty((0, n))
+        self.pos = 0
+
+    def refill(self) -> None:
+        """Read the next block (after the current one is used up)."""
+        self.buf, self.pos = self.rng.random((self.block, self.n)), 0
+
+    def draw(self) -> np.ndarray:
+        """The next draw, uniform in [0, 1), shape (n,)."""
+        if self.pos >= len(self.buf):
+            self.refill()
+        self.pos += 1
+        return self.buf[self.pos - 1]

@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 from hierlt.problem import load_problem
-from hierlt.sim.kernel import ENTERED, LIMIT, PASSED, SIGNAL, STEPPED, Rotation, loop_kernels
+from hierlt.sim.kernel import ENTERED, LIMIT, NOISE, PASSED, SIGNAL, Rotation, loop_kernels
+from hierlt.sim.sensor import NoiseStream
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -59,11 +60,12 @@ def test_hold_gives_the_bits_of_wrapped_rk4_steps(unicycle):
     np.testing.assert_array_equal(got, np.array(ref))
 
 
-def _reference(p, z, t, u, draw, lo, hi, tol, aim, other, h, limit, bisect):
-    """One rotation, step by step: its points, times and why it stopped."""
-    dyn, N = p.vector_field, None
+def _reference(p, z, t, u, draw, lo, hi, tol, aim, other, h, limit, bisect, sensor=None):
+    """One rotation, step by step: its points, times, measured states and why it stopped.
+    ``sensor = (noise, box_lo, box_hi, valid_lo, valid_hi, draws)`` measures with noise."""
+    dyn = p.vector_field
     centre = (lo + hi) / 2
-    pts, tms, elapsed, sig, pos = [], [], 0.0, None, 0
+    pts, tms, seen, elapsed, sig, pos = [], [], [], 0.0, None, 0
     while elapsed < limit:
         if sig is None or pos >= len(sig):
             sig, pos = draw(), 0
@@ -87,15 +89,23 @@ def _reference(p, z, t, u, draw, lo, hi, tol, aim, other, h, limit, bisect):
             entered = bool(((z1 >= lo - tol) & (z1 <= hi + tol)).all())
         t = t + dt
         z = z1
+        zm = z1
+        if sensor is not None:  # as the simulator's ``measured``, then a valid symbol?
+            noise, box_lo, box_hi, vlo, vhi, draws = sensor
+            zm = z1 + noise * (2 * draws.draw() - 1)
+            b = ~p.periodic
+            zm[b] = np.clip(zm[b], box_lo[b], box_hi[b])
+            zm = _wrap(zm, p)
+            entered = bool(((vlo <= zm) & (zm <= vhi)).all(axis=1).any())
         pts.append(z)
         tms.append(t)
+        seen.append(zm)
         elapsed += h
         if entered:
-            return np.array(pts), np.array(tms), ENTERED
+            return np.array(pts), np.array(tms), np.array(seen), ENTERED
         if passed:
-            return np.array(pts), np.array(tms), PASSED
-    del N
-    return np.array(pts).reshape(-1, 3), np.array(tms), LIMIT
+            return np.array(pts), np.array(tms), np.array(seen), PASSED
+    return np.array(pts).reshape(-1, 3), np.array(tms), np.array(seen).reshape(-1, 3), LIMIT
 
 
 def _targets(p, rng, m):
@@ -115,8 +125,8 @@ def _targets(p, rng, m):
     return z, lo, hi, aim, u
 
 
-@pytest.mark.parametrize("one_step", [False, True])
-def test_rotate_gives_the_bits_of_a_step_by_step_rotation(unicycle, one_step):
+@pytest.mark.parametrize("noisy", [False, True])
+def test_rotate_gives_the_bits_of_a_step_by_step_rotation(unicycle, noisy):
     p, kernels = unicycle
     rng = np.random.default_rng(7)
     m, N, h, limit, bisect = 24, 17, p.tau / 17, 2.0, 50
@@ -124,25 +134,40 @@ def test_rotate_gives_the_bits_of_a_step_by_step_rotation(unicycle, one_step):
     tol = np.full(3, 1e-12)
     other = np.array([2])
     dfix = np.array([True, True, False])
+    noise = np.array([0.02, 0.02, 0.01])
+    box_lo, box_hi = np.quantile(z, 0.1, axis=0), np.quantile(z, 0.9, axis=0)  # some clip
+    vlo, vhi = lo - 0.02, hi + 0.02  # valid symbols: the targets, measured with noise
+    vlo[: m // 2, 2] -= 0.3          # and some wider
+    valid = (vlo, vhi) if noisy else None
 
     def drawer(seed):
         g = np.random.default_rng(seed)
         return lambda: np.where(dfix, 0.0, g.uniform(p.d_lower, p.d_upper, (N, 3)))
 
+    def sensor(i):
+        if not noisy:
+            return None
+        return (noise, box_lo, box_hi, *valid, NoiseStream(np.random.default_rng(100 + i), 3, 5))
+
     refs = [_reference(p, z[i], 0.0, u[i], drawer(i), lo[i], hi[i], tol, aim[i], other, h,
-                       limit, bisect) for i in range(m)]
-    assert {r[2] for r in refs} == {ENTERED, PASSED, LIMIT}  # every way of stopping is tried
+                       limit, bisect, sensor(i)) for i in range(m)]
+    assert {r[3] for r in refs} == {ENTERED, PASSED, LIMIT}  # every way of stopping is tried
 
     rows = Rotation(z, np.zeros(m), u, lo, hi, tol, aim, other, N, 3)
     draws = [drawer(i) for i in range(m)]
+    streams = [NoiseStream(np.random.default_rng(100 + i), 3, 5) for i in range(m)]
+    for s in streams:
+        s.refill()
+    if noisy:
+        rows.sense(noise, box_lo, box_hi, *valid, np.array([s.buf for s in streams]),
+                   np.zeros(m, dtype=np.int64))
     active = np.ones(m, dtype=bool)
     pts = [[] for _ in range(m)]
     tms = [[] for _ in range(m)]
     why = np.full(m, -1)
-    calls = 0
+    refills = 0
     while active.any():
-        calls += 1
-        new_pts, new_t, count, status = kernels.rotate(rows, active, h, limit, bisect, one_step)
+        new_pts, new_t, count, status = kernels.rotate(rows, active, h, limit, bisect)
         assert (status[~active] == -1).all() and (count[~active] == 0).all()
         assert (count[active] <= N).all()
         for i in np.flatnonzero(active):
@@ -151,19 +176,28 @@ def test_rotate_gives_the_bits_of_a_step_by_step_rotation(unicycle, one_step):
             if status[i] == SIGNAL:
                 assert count[i] == 0 or rows.pos[i] == N
                 rows.sig[i], rows.pos[i] = draws[i](), 0
-            elif status[i] == STEPPED:
-                assert one_step and count[i] == 1
+            elif status[i] == NOISE:
+                assert noisy and rows.npos[i] == 5
+                streams[i].refill()
+                rows.nbuf[i], rows.npos[i] = streams[i].buf, 0
+                refills += 1
             else:
-                assert count[i] == 1 or not one_step or status[i] == LIMIT
                 active[i] = False
                 why[i] = status[i]
-    for i, (rp, rt, rwhy) in enumerate(refs):
+    for i, (rp, rt, rzm, rwhy) in enumerate(refs):
         np.testing.assert_array_equal(np.concatenate(pts[i]).reshape(-1, 3), rp)
         np.testing.assert_array_equal(np.concatenate(tms[i]), rt)
-        np.testing.assert_array_equal(rows.z[i], rp[-1] if len(rp) else z[i])
-        assert rows.t[i] == (rt[-1] if len(rt) else 0.0)
+        np.testing.assert_array_equal(rows.z[i], rp[-1])
+        np.testing.assert_array_equal(rows.zm[i], rzm[-1])
+        assert rows.t[i] == rt[-1]
         assert why[i] == rwhy
-    assert calls > (limit / h if one_step else limit / h / N)
+    assert (refills > 0) == noisy
+
+
+def test_noise_streams_read_ahead_give_the_draws_one_by_one():
+    a, b = np.random.default_rng(3), NoiseStream(np.random.default_rng(3), 3, block=4)
+    for _ in range(11):
+        np.testing.assert_array_equal(b.draw(), a.random(3))
 
 
 def test_rotate_leaves_inactive_rows_alone(unicycle):
@@ -174,7 +208,7 @@ def test_rotate_leaves_inactive_rows_alone(unicycle):
     rows.pos[:] = 0
     before = rows.z.copy()
     active = np.array([True, False, True, False])
-    kernels.rotate(rows, active, 0.01, 1.0, 10, False)
+    kernels.rotate(rows, active, 0.01, 1.0, 10)
     np.testing.assert_array_equal(rows.z[~active], before[~active])
     assert (rows.pos[~active] == 0).all() and (rows.pos[active] > 0).all()
 
