@@ -59,7 +59,9 @@ sampling period; the disturbance is piecewise constant on that grid, so
 RK4 never steps across a switch. All runs of a batch step through the same
 leg and step together as ``(runs, n)`` arrays. Every run has its own random
 stream (``SeedSequence(seed, spawn_key=(run,))``), so a run's trajectory does
-not depend on how many runs are simulated or how they are batched.
+not depend on how many runs are simulated or how they are batched. The
+substeps of a period and of a re-orientation run in numba kernels generated
+from the model (:mod:`hierlt.sim.kernel`), with the numpy loops' arithmetic.
 
 Checks
 ------
