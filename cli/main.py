@@ -475,7 +475,7 @@ def simulate(
                 raise InputError(f"{name} must be >= {lo}")
         run, notes = _run(problem, out_dir, force, not (quiet or as_json))
         init = parse_values(initial, run.problem.state_names, "--initial") if initial else None
-        synth = _synthesize_with(run, quiet or as_json, progress, jobs=jobs)
+        synth = _synthesize_with(run, quiet or as_json, progress, jobs=jobs, force=False)
         if not (quiet or as_json):
             print_table(_synth_table(synth))
         _raise_if_failed(synth)

@@ -161,3 +161,16 @@ def test_a_decoded_artifact_encodes_to_its_content_hash(toy2d_made: Path, toy2d_
     art = artifacts.read(toy2d_made / f"{stage}.h5", stage)
     tree = artifacts.encode(f"hierlt.{stage}", (artifacts.decode(art), load_problem(toy2d_path)))
     assert artifacts.content_hash(tree) == art.content_sha256
+
+
+def test_simulate_force_reruns_the_simulation_only(toy2d_folder: Path, toy2d_path: Path) -> None:
+    """``--force`` reruns the command's own stage; fresh upstream artifacts are loaded."""
+    before = {f: (toy2d_folder / f).stat().st_mtime_ns for f in ("plan.h5", "route.h5", "synth.h5")}
+    sim = toy2d_folder / "sim.h5"
+    sim_before = sim.stat().st_mtime_ns if sim.exists() else None
+    args = ["simulate", str(toy2d_path), "-o", str(toy2d_folder), "--runs", "1", "--force"]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.stderr
+    assert {f: (toy2d_folder / f).stat().st_mtime_ns for f in before} == before
+    assert sim.stat().st_mtime_ns != sim_before
+    assert f"using {toy2d_folder / 'synth.h5'}" in result.stderr
