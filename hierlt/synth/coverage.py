@@ -3,7 +3,7 @@
 Integer symbols make the valid-set coverage test exact: the footprints of
 symbols of any depth are unions of cells of the finest dyadic grid of the
 step, and a summed-area table (:class:`SummedArea`) of the *invalid* fine
-cells answers the question in O(1) per box, vectorized over all boxes
+cells answers the question in O(1) per box, in a numba kernel over all boxes
 (:class:`Coverage`). :func:`tube_admissible` is the intersample check of the
 synthesis, against a summed-area table of the obstacle cells.
 """
@@ -11,6 +11,8 @@ synthesis, against a summed-area table of the obstacle cells.
 from __future__ import annotations
 
 import itertools
+from pathlib import Path
+from types import ModuleType
 
 import numpy as np
 
@@ -21,6 +23,21 @@ from .partition import StepPartition
 __all__ = ["SummedArea", "Coverage", "tube_admissible", "TOUCH"]
 
 _EPS = 1e-9  # relative slack of the fine-grid index maps; always widens the query
+
+
+_KERNEL: ModuleType | None = None
+
+
+def _kernel() -> ModuleType:
+    """The compiled coverage test (:mod:`hierlt.synth._coverage_kernel`), loaded once per
+    process from the kernel cache folder, where numba can write its machine code even when
+    the package folder is read-only (:func:`hierlt.dynamics.codegen.load_module`)."""
+    global _KERNEL
+    if _KERNEL is None:
+        from ..dynamics.codegen import load_module
+
+        _KERNEL = load_module(Path(__file__).with_name("_coverage_kernel.py").read_text(), "coverage")
+    return _KERNEL
 
 
 class SummedArea:
@@ -121,7 +138,8 @@ class Coverage:
         return self.invalid.count(a, a + f - 1) == 0
 
     def avoids_invalid(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-        """True where the boxes meet no invalid place.
+        """True where the boxes meet no invalid place (compiled; the answers of
+        :meth:`_avoids_invalid_numpy`, the reference).
 
         Parameters
         ----------
@@ -133,6 +151,20 @@ class Coverage:
         -------
         ndarray of bool, shape (K,)
         """
+        K = len(lo)
+        if K == 0 or (self.res == 1).all() and self.invalid.total == 0:
+            return np.ones(K, dtype=bool)
+        table = self.invalid.table
+        out = np.empty(K, dtype=bool)
+        _kernel().avoids_invalid(np.ascontiguousarray(lo, dtype=np.float64),
+                       np.ascontiguousarray(hi, dtype=np.float64),
+                       np.asarray(self.dims, dtype=np.int64), self.lo, (self.hi - self.lo) / self.res,
+                       self.res.astype(np.int64), self.periodic, _EPS, table.reshape(-1),
+                       np.array(table.strides, dtype=np.int64) // table.itemsize, out)
+        return out
+
+    def _avoids_invalid_numpy(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """:meth:`avoids_invalid` in numpy, the reference the tests compare it with."""
         K = len(lo)
         if K == 0 or (self.res == 1).all() and self.invalid.total == 0:
             return np.ones(K, dtype=bool)

@@ -118,6 +118,38 @@ def test_coverage_matches_brute_force(seed):
     assert (got == want).all()
 
 
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("periodic", [False, True])
+def test_compiled_coverage_gives_the_numpy_references_answers(seed, periodic):
+    """Random partitions of [0, 1] x [-pi, pi] and boxes that wrap, span a period or more,
+    sit on fine-cell facets or lie periods away: the kernel answers as the numpy code."""
+    rng = np.random.default_rng(seed)
+    cells = [(0, 0, 0, k) for k in range(4)]
+    for _ in range(8):
+        i = rng.integers(len(cells))
+        lx, ly, ix, iy = cells.pop(i)
+        cells += [(lx + 1, ly + 1, 2 * ix + a, 2 * iy + b) for a, b in itertools.product((0, 1), (0, 1))]
+    s = _step(cells, list(rng.random(len(cells)) < 0.6))
+    cov = Coverage(s, np.arange(2), np.array([False, periodic]), s.box_lower, s.box_upper)
+    K = 3000
+    lo = np.stack([rng.random(K) * 0.9, rng.uniform(-4, 4, K)], axis=1)
+    fine = 2 * np.pi / (4 * 2 ** s.level[:, 1].max())
+    lo[:200, 1] = np.round(lo[:200, 1] / fine) * fine - np.pi  # on facets
+    lo[200:400, 1] += 2 * np.pi * rng.integers(-3, 4, 200)   # periods away
+    hi = lo + np.stack([rng.random(K) * 0.3, rng.exponential(0.5, K)], axis=1)
+    hi[:, 0] = np.minimum(hi[:, 0], 1.0)
+    hi[:100, 1] = lo[:100, 1]                                 # and thin
+    if not periodic:
+        lo[:, 1] = np.clip(lo[:, 1], -np.pi, np.pi)
+        hi[:, 1] = np.clip(hi[:, 1], lo[:, 1], np.pi)
+    got = cov.avoids_invalid(lo, hi)
+    want = cov._avoids_invalid_numpy(lo, hi)
+    assert 0.05 < got.mean() < 0.95
+    np.testing.assert_array_equal(got, want)
+    bad = cov.avoids_invalid(np.array([[0.5, 1.0], [np.nan, 0.0]]), np.array([[0.6, 0.5], [0.6, 0.1]]))
+    assert not bad.any()  # an inverted or NaN box meets everything (and reads nothing)
+
+
 @pytest.mark.parametrize("d", [1, 2, 3])
 def test_summed_area_counts_match_direct_sums(d):
     """Counts over random inclusive index boxes, against summing the grid directly."""
