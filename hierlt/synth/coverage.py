@@ -13,6 +13,7 @@ from __future__ import annotations
 import itertools
 from pathlib import Path
 from types import ModuleType
+from typing import Any
 
 import numpy as np
 
@@ -38,6 +39,10 @@ def _kernel() -> ModuleType:
 
         _KERNEL = load_module(Path(__file__).with_name("_coverage_kernel.py").read_text(), "coverage")
     return _KERNEL
+
+
+def _rows(a: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=np.float64)
 
 
 class SummedArea:
@@ -94,6 +99,7 @@ class Coverage:
     def __init__(self, step: StepPartition | None, dims: np.ndarray, periodic: np.ndarray,
                  lo: np.ndarray, hi: np.ndarray) -> None:
         self.dims = dims
+        self._args: tuple[Any, ...] | None = None
         self.lo, self.hi = lo[dims], hi[dims]
         self.periodic = periodic[dims]
         if step is None:
@@ -152,16 +158,50 @@ class Coverage:
         ndarray of bool, shape (K,)
         """
         K = len(lo)
-        if K == 0 or (self.res == 1).all() and self.invalid.total == 0:
+        if K == 0 or self._trivial():
             return np.ones(K, dtype=bool)
-        table = self.invalid.table
         out = np.empty(K, dtype=bool)
-        _kernel().avoids_invalid(np.ascontiguousarray(lo, dtype=np.float64),
-                       np.ascontiguousarray(hi, dtype=np.float64),
-                       np.asarray(self.dims, dtype=np.int64), self.lo, (self.hi - self.lo) / self.res,
-                       self.res.astype(np.int64), self.periodic, _EPS, table.reshape(-1),
-                       np.array(table.strides, dtype=np.int64) // table.itemsize, out)
+        _kernel().avoids_invalid(_rows(lo), _rows(hi), *self._grid(), out)
         return out
+
+    def padded_ok(self, rlo: np.ndarray, rhi: np.ndarray, cell: np.ndarray, cover: np.ndarray,
+                  bounded: np.ndarray, box_lo: np.ndarray, box_hi: np.ndarray) -> np.ndarray:
+        """True where the boxes grown by ``cell`` lie in ``[box_lo, box_hi]`` along the
+        ``bounded`` dimensions and, grown by ``cover``, meet no invalid place (compiled, in
+        one pass).
+
+        Parameters
+        ----------
+        rlo, rhi : ndarray, shape (K, n)
+        cell, cover : ndarray, shape (n,) or (K, n)
+            The pads, for every box or per box.
+        bounded : ndarray of int
+            The dimensions of the cell test.
+        box_lo, box_hi : ndarray, shape (n,)
+
+        Returns
+        -------
+        ndarray of bool, shape (K,)
+        """
+        out = np.empty(len(rlo), dtype=bool)
+        _kernel().target_ok(_rows(rlo), _rows(rhi), _rows(np.atleast_2d(cell)),
+                            _rows(np.atleast_2d(cover)), np.asarray(bounded, dtype=np.int64),
+                            _rows(box_lo), _rows(box_hi), self._trivial(), *self._grid(), out)
+        return out
+
+    def _trivial(self) -> bool:
+        """Everything valid on a one-cell grid: every box avoids the invalid places."""
+        return bool((self.res == 1).all() and self.invalid.total == 0)
+
+    def _grid(self) -> tuple[Any, ...]:
+        """The grid arguments of the kernels (:mod:`hierlt.synth._coverage_kernel`)."""
+        if self._args is None:
+            table = self.invalid.table
+            self._args = (np.asarray(self.dims, dtype=np.int64), _rows(self.lo),
+                          (self.hi - self.lo) / self.res, self.res.astype(np.int64),
+                          np.asarray(self.periodic, dtype=np.bool_), np.float64(_EPS),
+                          table.reshape(-1), np.array(table.strides, dtype=np.int64) // table.itemsize)
+        return self._args
 
     def _avoids_invalid_numpy(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
         """:meth:`avoids_invalid` in numpy, the reference the tests compare it with."""

@@ -109,6 +109,7 @@ class _Refiner:
         self.goal = Goal(l3.problem, self.plan.goal)
         self._areas: dict[int, Goal] = {}  # step -> the cells ahead of it, lookahead > 1
         self._coverage: dict[int, Coverage] = {}
+        self._bounded = np.flatnonzero(l3.bounded)  # the dimensions of the cell test
         self.reach_pairs = 0
         self.point_pairs = 0
         self.clock = 0
@@ -313,12 +314,9 @@ class _Refiner:
             return self._ahead_ok(k, rlo, rhi, cell, cover)
         if j < 0:
             return self.goal.contains(rlo, rhi, cell)
-        ok = self._in_cell(j, rlo, rhi, cell)
-        if ok.any():
-            if np.ndim(cover) == 2:
-                cover = cover[ok]
-            ok[ok] = self.coverage(j).avoids_invalid(rlo[ok] - cover, rhi[ok] + cover)
-        return ok
+        tgt = self.steps[j]
+        return self.coverage(j).padded_ok(rlo, rhi, cell, cover, self._bounded, tgt.box_lower,
+                                          tgt.box_upper)
 
     def _target_pads(self, k: int, extra: np.ndarray | None
                      ) -> tuple[int, np.ndarray, np.ndarray]:

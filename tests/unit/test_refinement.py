@@ -150,6 +150,27 @@ def test_compiled_coverage_gives_the_numpy_references_answers(seed, periodic):
     assert not bad.any()  # an inverted or NaN box meets everything (and reads nothing)
 
 
+@pytest.mark.parametrize("per_box", [False, True])
+def test_padded_ok_is_the_cell_test_then_the_coverage_test(per_box):
+    """The fused kernel of target_ok against its two numpy parts, with pads for every box
+    or per box (the bisection of the margins)."""
+    rng = np.random.default_rng(11)
+    s = _step([(1, 1, a, b) for a in range(2) for b in range(8)], list(rng.random(16) < 0.6))
+    cov = Coverage(s, np.arange(2), np.array([False, True]), s.box_lower, s.box_upper)
+    K = 4000
+    lo = np.stack([rng.uniform(-0.1, 1.0, K), rng.uniform(-4, 4, K)], axis=1)
+    hi = lo + np.stack([rng.random(K) * 0.3, rng.exponential(0.5, K)], axis=1)
+    shape = (K, 2) if per_box else (2,)
+    cell, cover = rng.uniform(0, 0.05, shape), rng.uniform(0, 0.05, shape)
+    got = cov.padded_ok(lo, hi, cell, cover, np.array([0]), s.box_lower, s.box_upper)
+    c = cell[..., 0]
+    want = (lo[:, 0] - c >= s.box_lower[0]) & (hi[:, 0] + c <= s.box_upper[0])
+    cv = cover[want] if per_box else cover
+    want[want] = cov._avoids_invalid_numpy(lo[want] - cv, hi[want] + cv)
+    assert 0.05 < want.mean() < 0.95
+    np.testing.assert_array_equal(got, want)
+
+
 @pytest.mark.parametrize("d", [1, 2, 3])
 def test_summed_area_counts_match_direct_sums(d):
     """Counts over random inclusive index boxes, against summing the grid directly."""
