@@ -371,9 +371,9 @@ def step_source(dynamics: Dynamics) -> str:
     Returns
     -------
     str
-        A module with ``advance(z, u, d, h, out)`` (inlined where it is
-        called): one RK4 step of size ``h`` from the state ``z`` (n,) under
-        ``u`` (p,) and ``d`` (q,), written to ``out`` (n,). It gives the same
+        A module with the numba function ``advance(z, u, d, h, out)``: one
+        RK4 step of size ``h`` from the state ``z`` (n,) under ``u`` (p,) and
+        ``d`` (q,), written to ``out`` (n,), which must not be ``z``. It gives the same
         bits as :meth:`PointKernels.rk4_step` on that row: the own sine and
         cosine, and libm's where an argument is beyond :data:`TRIG_MAX`. Loop
         code appended to the text can call it.
