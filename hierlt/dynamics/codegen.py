@@ -411,7 +411,11 @@ def step_source(dynamics: Dynamics) -> str:
         "    if not _step(z, u, d, h, out):",
         "        _step_libm(z, u, d, h, out)",
     ]
-    return "\n".join(_header(dynamics, "One RK4 step", exact) + body) + "\n"
+    # The scalar step needs no numba-level inlining of the sine and cosine (for the
+    # vectorizer); leaving it to LLVM compiles in a fraction of the time, with the same bits.
+    head = [line.replace('@njit(inline="always", ', "@njit(")
+            for line in _header(dynamics, "One RK4 step", exact)]
+    return "\n".join(head + body) + "\n"
 
 
 class PointKernels:

@@ -105,7 +105,8 @@ def first_inside(lo, hi, z, dims):
 def hold(z, u, D, h, periodic, lo, period, pts):
     N, m = D.shape[0], D.shape[1]
     for i in range(m):
-        pts[0, i] = z[i]
+        for k in range(z.shape[1]):  # (element by element: a slice assignment compiles slowly)
+            pts[0, i, k] = z[i, k]
         for s in range(N):
             advance(pts[s, i], u[i], D[s, i], h, pts[s + 1, i])
             _wrap(pts[s + 1, i], periodic, lo, period)
@@ -137,7 +138,8 @@ def rotate(z, t, u, sig, pos, elapsed, lo, hi, tol, aim, other, active, periodic
                 break
             d = sig[i, pos[i]]
             pos[i] += 1
-            z0[:] = z[i]
+            for k in range(n):
+                z0[k] = z[i, k]
             z1 = pts[i, c]
             advance(z0, u[i], d, h, z1)
             _wrap(z1, periodic, zlo, period)
@@ -159,7 +161,8 @@ def rotate(z, t, u, sig, pos, elapsed, lo, hi, tol, aim, other, active, periodic
                 entered = _inside(z1, lo[i], hi[i], tol)
             t[i] = t[i] + dt
             tms[i, c] = t[i]
-            z[i] = z1
+            for k in range(n):
+                z[i, k] = z1[k]
             c += 1
             elapsed[i] += h
             if noisy:  # the controller sees the measured state, in the step's box
@@ -177,7 +180,8 @@ def rotate(z, t, u, sig, pos, elapsed, lo, hi, tol, aim, other, active, periodic
                     zm[i, k] = v
                 entered = first_inside(vlo, vhi, zm[i], dims) >= 0
             else:
-                zm[i] = z1
+                for k in range(n):
+                    zm[i, k] = z1[k]
             if entered:
                 why = ENTERED
                 break

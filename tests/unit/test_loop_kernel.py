@@ -219,11 +219,9 @@ def test_warm_compiles_both_loops_into_the_disk_cache(tmp_path, monkeypatch):
     from hierlt.sim.kernel import loop_kernels
 
     monkeypatch.setenv("HIERLTL_CACHE_DIR", str(tmp_path))
-    dyn = Dynamics.from_expressions(["x", "a"], ["u"], ["d"],
-                                    {"x": f"u*cos(a) + d + {tmp_path.stat().st_ino % 997}e-9",
-                                     "a": "u"})
-    kernels = loop_kernels(dyn, np.array([False, True]), np.array([0.0, -np.pi]),
-                           np.array([np.inf, 2 * np.pi]))
+    dyn = Dynamics.from_expressions(["a"], ["u"], ["d"],  # small: quick to compile
+                                    {"a": f"u + d + {tmp_path.stat().st_ino % 997}e-9"})
+    kernels = loop_kernels(dyn, np.array([True]), np.array([-np.pi]), np.array([2 * np.pi]))
     assert str(tmp_path) in kernels.module.__file__
     assert not kernels.is_cached()
     assert kernels.warm() > 0
