@@ -28,7 +28,7 @@ $(STAMP): pyproject.toml
 
 # The compiled reach engine: one numba kernel for all models, compiled once per machine
 # (about a minute) into numba's cache, here rather than in each test worker; and the
-# closed-loop kernels of the office unicycle (about 10 s), which most tests simulate.
+# closed-loop kernels of the office unicycle (about 6 s), which most tests simulate.
 $(KERNEL): $(STAMP) hierlt/reach/_kernel.py hierlt/reach/_tapes.py hierlt/dynamics/intervals.py \
            hierlt/dynamics/codegen.py hierlt/sim/kernel.py
 	$(BIN)/python -c 'from hierlt.reach.kernel import warm; print(f"reach kernel ready in {warm():.0f} s")'

@@ -454,7 +454,7 @@ class Run:
                 kernels = problem_kernels(problem)
                 if not kernels.is_cached():
                     self.notify("compiling the closed-loop kernels of this model: once per "
-                                "model, about 10 s")
+                                "model, about 6 s")
                     kernels.warm()
                 return simulate(problem, planned, routes, synth, initial=initial,
                                 progress=progress)

@@ -215,7 +215,7 @@ class LoopKernels:
 
     def is_cached(self) -> bool:
         """Whether numba's cache holds the kernels' machine code (else the first call compiles
-        them, about 10 s)."""
+        them, about 6 s)."""
         folder = Path(self.module.__file__ or "").parent / "__pycache__"
         return all(any(folder.glob(f"{self.module.__name__}.{f}-*.nbi"))
                    for f in ("hold", "rotate", "first_inside"))
