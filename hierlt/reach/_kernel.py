@@ -419,9 +419,9 @@ def _fallback(t, code, parts, lo, hi, u, m, w, cfg, dpa, dpb, tlo, thi, elo, ehi
     box (the numpy reference raises the DomainError), else 0."""
     sfail, selo, sehi, sjlo, sjhi, parts_of, depth_of, blo, bhi, bu, btlo, bthi = one
     n = lo.shape[1]
-    bu[0, :] = u[t]
-    selo[0, :] = elo[t]
-    sehi[0, :] = ehi[t]
+    _rows(u, t, bu, 0, u.shape[1])
+    _rows(elo, t, selo, 0, n)
+    _rows(ehi, t, sehi, 0, n)
     top, depth = 0, 0
     while True:
         if code > 1:  # ReachSystem._singular, then halve or give up
@@ -448,10 +448,12 @@ def _fallback(t, code, parts, lo, hi, u, m, w, cfg, dpa, dpb, tlo, thi, elo, ehi
             return 0
         top -= 1
         parts, depth = parts_of[top], depth_of[top]
-        blo[0, :], bhi[0, :], btlo[0, :], bthi[0, :] = lo[t], hi[t], tlo[t], thi[t]
+        for src, dst in ((lo, blo), (hi, bhi), (tlo, btlo), (thi, bthi)):
+            _rows(src, t, dst, 0, n)
         _level(blo, bhi, bu, _I64(1), parts, m, w, cfg, dpa, dpb, btlo, bthi, sfail, selo, sehi,
                sjlo, sjhi)
-        lo[t], hi[t], tlo[t], thi[t] = blo[0], bhi[0], btlo[0], bthi[0]
+        for src, dst in ((blo, lo), (bhi, hi), (btlo, tlo), (bthi, thi)):
+            _rows(src, 0, dst, t, n)
         code = sfail[0]
 
 
@@ -509,9 +511,13 @@ def reach_rows(lower, upper, inputs, start, stop, out, status, m, cfg, dpa, dpb)
     substeps = int(cfg[C_SUBSTEPS])
     for b0 in range(start, stop, B):
         nb = min(B, stop - b0)
-        lo[:nb], hi[:nb], u[:nb] = lower[b0:b0 + nb], upper[b0:b0 + nb], inputs[b0:b0 + nb]
-        tlo[:nb], thi[:nb] = lo[:nb], hi[:nb]
-        st[:nb] = 0
+        for t in range(nb):  # (element by element: slice assignments compile slowly)
+            _rows(lower, b0 + t, lo, t, n)
+            _rows(upper, b0 + t, hi, t, n)
+            _rows(inputs, b0 + t, u, t, p)
+            _rows(lo, t, tlo, t, n)
+            _rows(hi, t, thi, t, n)
+            st[t] = 0
         for _ in range(substeps):
             _level(lo, hi, u, nb, substeps, m, w, cfg, dpa, dpb, tlo, thi, fail, elo, ehi, jlo, jhi)
             for t in range(nb):
@@ -521,6 +527,8 @@ def reach_rows(lower, upper, inputs, start, stop, out, status, m, cfg, dpa, dpb)
                 elif fail[t] and not st[t]:
                     st[t] = _fallback(t, fail[t], substeps, lo, hi, u, m, w, cfg, dpa, dpb,
                                       tlo, thi, elo, ehi, one)
-        out[0, b0:b0 + nb], out[1, b0:b0 + nb] = lo[:nb], hi[:nb]
-        out[2, b0:b0 + nb], out[3, b0:b0 + nb] = tlo[:nb], thi[:nb]
-        status[b0:b0 + nb] = st[:nb]
+        for t in range(nb):
+            for i in range(n):
+                out[0, b0 + t, i], out[1, b0 + t, i] = lo[t, i], hi[t, i]
+                out[2, b0 + t, i], out[3, b0 + t, i] = tlo[t, i], thi[t, i]
+            status[b0 + t] = st[t]
