@@ -185,3 +185,35 @@ def test_a_requested_interrupt_sticks(tmp_path: Path, monkeypatch) -> None:
     monkeypatch.setitem(limits._interrupt, "requested", True)
     with pytest.raises(KeyboardInterrupt):
         refine_route(Layer3(problem), np.arange(31)[:, None])
+
+
+def test_rss_bytes_follows_this_process_and_a_forked_child():
+    """The kept-open /proc/self/statm is read afresh each call, and a forked child reads
+    its own (after allocating 100 MB there, as a fresh open of the file says)."""
+    import os
+
+    import numpy as np
+
+    from hierlt.synth.budget import rss_bytes
+
+    def fresh() -> int:
+        with open("/proc/self/statm", "rb") as f:
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+
+    before = rss_bytes()
+    big = np.ones(50_000_000 // 8)  # 50 MB, touched
+    assert rss_bytes() - before > 40_000_000
+    assert abs(rss_bytes() - fresh()) < 8_000_000
+    del big
+    r, w = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the child: its 100 MB show in what it reads, as in a fresh open
+        os.close(r)
+        start = rss_bytes()
+        blob = np.ones(100_000_000 // 8)
+        os.write(w, f"{rss_bytes() - start} {rss_bytes()} {fresh()} {blob.size}".encode())
+        os._exit(0)
+    os.close(w)
+    grown, seen, own, _ = (int(v) for v in os.read(r, 128).decode().split())
+    os.waitpid(pid, 0)
+    assert grown > 80_000_000 and abs(seen - own) < 8_000_000, (grown, seen, own)
