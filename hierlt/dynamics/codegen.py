@@ -311,6 +311,13 @@ def _kernel_lines(name: str, exprs: Sequence[str], checks: Sequence[str], n: int
     ]
 
 
+def _codes(dynamics: Dynamics) -> tuple[list[str], list[str], list[str]]:
+    """The code of each ``f_i`` with the own sine and cosine, their arguments, and the
+    code with libm's (see :func:`_expression_code`)."""
+    fast, checks = _expression_code(dynamics, fast=True)
+    return fast, checks, _expression_code(dynamics)[0]
+
+
 def _header(dynamics: Dynamics, title: str, exact: Sequence[str]) -> list[str]:
     """The top of a generated module: docstring (with the expressions), imports, :data:`_TRIG`."""
     return [
@@ -355,8 +362,7 @@ def point_source(dynamics: Dynamics) -> str:
         If an expression uses a function that has no Python ``math`` code.
     """
     n, p, q = dynamics.n, dynamics.p, dynamics.q
-    fast, checks = _expression_code(dynamics, fast=True)
-    exact, _ = _expression_code(dynamics)
+    fast, checks, exact = _codes(dynamics)
     body = _kernel_lines("rk4", fast, checks, n, p, q) + _kernel_lines("rk4_libm", exact, (), n, p, q)
     return "\n".join(_header(dynamics, "Point kernels", exact) + body) + "\n"
 
@@ -384,8 +390,7 @@ def step_source(dynamics: Dynamics) -> str:
         If an expression uses a function that has no Python ``math`` code.
     """
     n, p, q = dynamics.n, dynamics.p, dynamics.q
-    fast, checks = _expression_code(dynamics, fast=True)
-    exact, _ = _expression_code(dynamics)
+    fast, checks, exact = _codes(dynamics)
     body = []
     for name, exprs, chk in (("_step", fast, checks), ("_step_libm", exact, ())):
         body += [
