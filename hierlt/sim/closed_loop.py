@@ -524,8 +524,7 @@ class _Loop(_Results):
         streams = [self.streams[b] for b in runs_a.tolist()]
         if self.noise.any():  # the controller sees only the measured state
             for s in streams:
-                if s.pos >= len(s.buf):
-                    s.refill()
+                s.ready()
             _, vlo, vhi = self._valid_boxes(step)
             rows.sense(self.noise, *self._box, vlo, vhi, np.array([s.buf for s in streams]),
                        np.array([s.pos for s in streams]))

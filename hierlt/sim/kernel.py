@@ -229,9 +229,7 @@ class LoopKernels:
         self.hold(z, np.zeros((1, p)), np.zeros((1, 1, q)), 1e-3)
         rows = Rotation(z, np.zeros(1), np.zeros((1, p)), z, z, np.zeros(n), np.zeros((1, 0)),
                         np.zeros(0, dtype=np.int64), 1, q)
-        self.rotate(rows, np.ones(1, dtype=bool), 1e-3, 1e-3, 1)
-        rows.sense(np.ones(n), z[0], z[0], z, z, np.zeros((1, 1, n)), np.zeros(1, dtype=np.int64))
-        self.rotate(rows, np.ones(1, dtype=bool), 1e-3, 1e-3, 1)
+        self.rotate(rows, np.ones(1, dtype=bool), 1e-3, 1e-3, 1)  # (noise is a run-time flag)
         self.first_inside(z, z, z[0], np.arange(n))
         return time.perf_counter() - t0
 

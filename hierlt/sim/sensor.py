@@ -194,9 +194,13 @@ class NoiseStream:
         """Read the next block (after the current one is used up)."""
         self.buf, self.pos = self.rng.random((self.block, self.n)), 0
 
-    def draw(self) -> np.ndarray:
-        """The next draw, uniform in [0, 1), shape (n,)."""
+    def ready(self) -> None:
+        """Make sure the current block has a draw left (read the next one if not)."""
         if self.pos >= len(self.buf):
             self.refill()
+
+    def draw(self) -> np.ndarray:
+        """The next draw, uniform in [0, 1), shape (n,)."""
+        self.ready()
         self.pos += 1
         return self.buf[self.pos - 1]
