@@ -336,8 +336,8 @@ class _Refiner:
         dimensions, shape (K,)."""
         tgt = self.steps[j]
         ok = np.ones(len(rlo), dtype=bool)
-        for i in np.flatnonzero(self.l3.bounded).tolist():  # by columns: 7 times faster than
-            c = cell[..., i]                                 # masking (K, n) arrays
+        for i in self._bounded.tolist():  # by columns: 7 times faster than masking (K, n)
+            c = cell[..., i]
             ok &= (rlo[:, i] - c >= tgt.box_lower[i]) & (rhi[:, i] + c <= tgt.box_upper[i])
         return ok
 
