@@ -184,7 +184,7 @@ def _solve(problem: Problem, route: np.ndarray, deadline: float | None, queue: A
         else:
             start = 0
     resumed = False
-    sink = _Sink(queue, name, local)
+    sink = _Sink(_WORKER_QUEUE if queue == _POOL_QUEUE else queue, name, local)
     first = res = None
     tried = 0
     for alt, cells in enumerate(cands):
@@ -211,10 +211,10 @@ def _solve(problem: Problem, route: np.ndarray, deadline: float | None, queue: A
 
 
 class _Sink:
-    """The progress callback of a route in a worker: to the parent's queue (a
-    multiprocessing Manager queue, which pickles to any worker that can reach
-    the parent) and/or a local callable. A queue that fails is dropped: progress
-    never fails a route."""
+    """The progress callback of a route in a worker: to the parent's queue (the local
+    pool's, given to each worker at its start, or a multiprocessing Manager queue,
+    which pickles to any worker of an executor that can reach the parent) and/or a
+    local callable. A queue that fails is dropped: progress never fails a route."""
 
     def __init__(self, queue: Any, name: str, local: Callable[[str, Progress], None] | None
                  ) -> None:
@@ -260,10 +260,19 @@ def die_with_parent(parent: int) -> None:
     threading.Thread(target=watch, name="hierlt-parent-watchdog", daemon=True).start()
 
 
-def _init_worker(parent: int) -> None:
-    """Initializer of the pool's workers: :func:`die_with_parent`, and one numba thread
-    per worker (the pool's processes already share the cores)."""
+#: The ``queue`` argument of :func:`_solve` in the local pool: the progress queue that
+#: the worker got at its start (a queue of the pool cannot be pickled with each task)
+_POOL_QUEUE = "hierlt:pool-queue"
+_WORKER_QUEUE: Any = None
+
+
+def _init_worker(parent: int, queue: Any = None) -> None:
+    """Initializer of the pool's workers: :func:`die_with_parent`, the pool's progress
+    ``queue`` (see :data:`_POOL_QUEUE`), and one numba thread per worker (the pool's
+    processes already share the cores)."""
+    global _WORKER_QUEUE
     die_with_parent(parent)
+    _WORKER_QUEUE = queue
     try:
         import numba
     except ImportError:  # pragma: no cover  # numba is a dependency
@@ -350,11 +359,21 @@ def _in_pool(todo: Mapping[str, Callable[[Any], tuple[Any, ...]]], jobs: int,
     from concurrent.futures.process import BrokenProcessPool
 
     own = executor is None
-    manager = _manager(os.getpid()) if progress is not None else None
-    queue = manager.Queue() if manager is not None else None
-    pool = executor or ProcessPoolExecutor(max_workers=min(jobs, len(todo)),
-                                           mp_context=mp.get_context("spawn"),
-                                           initializer=_init_worker, initargs=(os.getpid(),))
+    ctx = mp.get_context("spawn")
+    # Progress: a pipe that the local pool's workers get at their start (put() writes
+    # each small message at once, so it is in the pipe before the route's result), or
+    # a Manager queue for an executor's workers (a process of its own: 0.3 to 0.4 s to
+    # start, which the local pool does not wait for).
+    manager = queue = None
+    if progress is not None and own:
+        queue = ctx.SimpleQueue()
+    elif progress is not None:
+        manager = _manager(os.getpid())
+        queue = manager.Queue()
+    pool = executor or ProcessPoolExecutor(max_workers=min(jobs, len(todo)), mp_context=ctx,
+                                           initializer=_init_worker,
+                                           initargs=(os.getpid(), queue if own else None))
+    task_queue = _POOL_QUEUE if own and queue is not None else queue
     clean = False
 
     def drain() -> None:
@@ -363,7 +382,8 @@ def _in_pool(todo: Mapping[str, Callable[[Any], tuple[Any, ...]]], jobs: int,
 
     try:
         with _sigterm_interrupts():
-            futures = {pool.submit(_solve, *args(queue)): name for name, args in todo.items()}
+            futures = {pool.submit(_solve, *args(task_queue)): name
+                       for name, args in todo.items()}
             pending = set(futures)
             while pending:
                 finished, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
@@ -385,10 +405,12 @@ def _in_pool(todo: Mapping[str, Callable[[Any], tuple[Any, ...]]], jobs: int,
     finally:
         if not clean:
             _kill_workers(pool if own else None, manager)
-        if own:
-            pool.shutdown(wait=clean, cancel_futures=True)
+        if own:  # not waiting for the workers to exit (0.5 s on the office): at exit Python does
+            pool.shutdown(wait=False, cancel_futures=True)
         if manager is not None:
             manager.shutdown()
+        elif queue is not None:
+            queue.close()
 
 
 def _overrun(problem: Problem, name: str, route: np.ndarray, store: _Checkpoints | None
@@ -459,7 +481,8 @@ def synthesize_routes(
         that would exceed its share ends with status ``max_memory``.
     progress : callable, optional
         ``progress(name, Progress)`` after every refinement iteration, also from
-        worker processes and executors (through a multiprocessing Manager queue).
+        worker processes (through a pipe) and executors (through a multiprocessing
+        Manager queue).
     executor : Executor, optional
         Use this executor (for example ``dask.distributed.Client(...).get_executor()``) instead
         of a local process pool.

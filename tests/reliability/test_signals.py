@@ -81,8 +81,8 @@ def routed(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def _signalled(routed: Path, work: Path, sig: int) -> Stopped:
-    """Start ``synthesize --jobs 2 --progress``, wait for its two workers, the progress
-    manager and a checkpoint, then send ``sig``."""
+    """Start ``synthesize --jobs 2 --progress``, wait for its two workers, multiprocessing's
+    resource tracker and a checkpoint, then send ``sig``."""
     out = shutil.copytree(routed / "run", work / "run")
     log = work / "stderr"
     with log.open("wb") as stderr:

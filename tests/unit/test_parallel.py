@@ -80,6 +80,27 @@ def test_the_pool_starts_the_longest_route_first(monkeypatch, toy2d_path: Path):
     assert list(res.routes) == ["a", "b", "c", "d"]
 
 
+@pytest.mark.timeout(120)
+def test_progress_reaches_the_caller_from_the_local_pool_through_a_pipe(corridor, monkeypatch):
+    """With jobs=2, every route's reports reach ``progress``, its last iteration among
+    them before its result, through the pipe the workers get at their start: no Manager
+    process (which takes 0.3 to 0.4 s to start) is started for a local pool."""
+    import hierlt.synth.parallel as parallel
+
+    def no_manager(parent: int):
+        raise AssertionError("a Manager was started for the local pool")
+
+    monkeypatch.setattr(parallel, "_manager", no_manager)
+    _, problem, routes = corridor
+    assert len(routes.routes) >= 2
+    last: dict[str, int] = {}
+    res = parallel.synthesize_routes(
+        problem, routes.routes, jobs=2,
+        progress=lambda name, p: last.__setitem__(name, max(last.get(name, 0), p.iteration)))
+    assert res.success
+    assert last == {name: r.iterations for name, r in res.routes.items()}
+
+
 UNGUARDED = """\
 import hierlt
 from hierlt.pipeline import plan, route
