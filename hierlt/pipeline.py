@@ -435,7 +435,8 @@ class Run:
         ``runs``, ``seed``, ``cycles``, ``measurement_noise`` and
         ``adversarial`` override the problem's ``simulation``
         section (and are part of the staleness hash); an ``initial`` state
-        always reruns. ``max_memory`` is the budget of a synthesis this reruns.
+        always reruns. ``max_memory`` is the budget of a synthesis this reruns and
+        of the simulation's traces.
         """
         with self._stage():
             planned = self.plan(force=False)
@@ -457,7 +458,7 @@ class Run:
                                 "model, about 6 s")
                     kernels.warm()
                 return simulate(problem, planned, routes, synth, initial=initial,
-                                progress=progress)
+                                progress=progress, max_memory=max_memory)
 
             return view._load_or("sim", compute,
                                  (self.force if force is None else force) or initial is not None)

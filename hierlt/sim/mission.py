@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import InputError
+from ..limits import check_memory
 from ..problem import Problem
 from ..synth.context import pads
 from ..synth.parallel import route_name
@@ -148,7 +149,8 @@ def simulate(problem: Problem, plan: Any, routes: Any, synth: Any, *, runs: int 
              initial: np.ndarray | None = None, dense_dt: float | None = None,
              max_reorient: float | None = None, batch: int = 64,
              measurement_noise: dict[str, float] | None = None, adversarial: bool | None = None,
-             progress: Callable[[int, int], None] | None = None) -> SimulationResult:
+             progress: Callable[[int, int], None] | None = None,
+             max_memory: int | None = None) -> SimulationResult:
     """Simulate the closed loop of the true system along the plan's lasso.
 
     Parameters
@@ -187,6 +189,9 @@ def simulate(problem: Problem, plan: Any, routes: Any, synth: Any, *, runs: int 
         Runs integrated together (results do not depend on it).
     progress : callable, optional
         ``progress(done_runs, total_runs)`` after every batch.
+    max_memory : int, optional
+        Bytes for the traces (default :func:`hierlt.limits.default_max_memory`),
+        checked before the first run: every run keeps its dense trajectory.
 
     Returns
     -------
@@ -198,6 +203,8 @@ def simulate(problem: Problem, plan: Any, routes: Any, synth: Any, *, runs: int 
     InputError
         Bad options, a route of the mission missing from ``routes`` or
         ``synth``, or routes that do not chain.
+    BudgetExceeded
+        If the traces of the runs would not fit ``max_memory``.
     """
     t0 = time.perf_counter()
     plan = getattr(plan, "plan", plan)
@@ -218,8 +225,11 @@ def simulate(problem: Problem, plan: Any, routes: Any, synth: Any, *, runs: int 
     if failed:
         return _no_controller(failed, synth, common, time.perf_counter() - t0)
     legs = _legs(problem, names, synth)
-    loop = _loop(problem, plan, synth, legs, substeps, max_reorient, prefix_legs, cycles)
     leg_steps = tuple(len(leg.steps) for leg in legs)
+    check_memory(runs * _trace_bytes(problem, sum(leg_steps), substeps),
+                 f"keeping the traces of {runs} runs ({sum(leg_steps)} steps of {substeps} "
+                 f"integration points each)", max_memory)
+    loop = _loop(problem, plan, synth, legs, substeps, max_reorient, prefix_legs, cycles)
     log.info("simulating %d runs of %d legs (%d steps, %d substeps per step)", runs, len(legs),
              sum(leg_steps), substeps)
     traces, violations, stats = _run_batches(loop, runs, batch, initial, int(seed), progress)
@@ -229,6 +239,14 @@ def simulate(problem: Problem, plan: Any, routes: Any, synth: Any, *, runs: int 
     log.info(msg)
     return SimulationResult(not violations, status, msg, counts, tuple(traces), tuple(violations),
                             leg_steps=leg_steps, seconds=time.perf_counter() - t0, **common)
+
+
+def _trace_bytes(problem: Problem, steps: int, substeps: int) -> int:
+    """Bytes of one run's trace at least (the arrays of a :class:`~hierlt.sim.result.RunTrace`;
+    its re-orientations add to them): per step, ``substeps`` dense states and their times,
+    the sample and its time, the input and its index, the leg and the step."""
+    n, p = len(problem.state), len(problem.input_names)
+    return 8 * steps * (substeps * (n + 1) + n + p + 4)
 
 
 def _settings(problem: Problem, plan: Any, names: list[str], prefix_legs: int, seed: int,

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from hierlt import artifacts
-from hierlt.errors import InputError
+from hierlt.errors import BudgetExceeded, InputError
 from hierlt.ltl import holds
 from hierlt.pipeline import RouteSet, Run
 from hierlt.planning import Plan
@@ -134,6 +134,70 @@ def test_progress_and_bad_options(toy):
             simulate(problem, plan, routes, synth, **{"runs": 2, **kw})
     with pytest.raises(InputError, match="not in the route set"):
         simulate(problem, plan, RouteSet({}), synth, runs=1)
+
+
+def test_the_traces_must_fit_the_memory_budget(toy, toy_sim, tmp_path_factory):
+    """The traces are checked against ``max_memory`` before the first run: the estimate is
+    at most what the traces of a real simulation hold, so a budget they fit is kept, and
+    one byte less is refused."""
+    from hierlt.sim.mission import _trace_bytes
+
+    problem, plan, routes, synth = toy
+    substeps = round(problem.tau / toy_sim.dense_dt)
+    one = _trace_bytes(problem, sum(toy_sim.leg_steps), substeps)
+    held = [sum(getattr(tr, f.name).nbytes for f in dataclasses.fields(tr)
+                if isinstance(getattr(tr, f.name), np.ndarray)) for tr in toy_sim.runs]
+    assert 0.5 * min(held) < one <= min(held)
+    simulate(problem, plan, routes, synth, runs=2, max_memory=2 * one)
+    with pytest.raises(BudgetExceeded, match=r"^keeping the traces of 2 runs \("):
+        simulate(problem, plan, routes, synth, runs=2, max_memory=2 * one - 1)
+    with pytest.raises(BudgetExceeded, match=r"^keeping the traces of 2 runs \("):
+        Run(problem, helpers.toy2d_shared(tmp_path_factory)).simulate(runs=2, max_memory=one)
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("option", ["runs: 100000000000", "runs: 2", "dense_dt"])
+def test_hostile_simulation_sizes_end_at_once_under_a_memory_cap(
+        toy, option, tmp_path, tmp_path_factory):
+    """``simulation.runs`` of 1e11 (which ran for ever), or a step of tau * 1e-10 (an
+    array of 10^10 rows): a BudgetExceeded within seconds, under a 3 GiB cap, in a
+    process that loads the toy's controllers; the ordinary run beside them succeeds."""
+    import resource
+    import shutil
+    import subprocess
+    import sys
+    import time
+
+    folder = shutil.copytree(helpers.toy2d_shared(tmp_path_factory), tmp_path / "run")
+    text = TOY.read_text()
+    if option.startswith("runs"):
+        text = text.replace("runs: 20", option)
+        assert option in text
+    path = tmp_path / "toy.yaml"
+    path.write_text(text)
+    code = ("import sys, hierlt\n"
+            "from hierlt.pipeline import Run\n"
+            "from hierlt.errors import BudgetExceeded\n"
+            f"run = Run(hierlt.load_problem({str(path)!r}), {str(folder)!r})\n"
+            "kw = {'dense_dt': run.problem.tau * 1e-10} if sys.argv[1] == 'dense_dt' else {}\n"
+            "p, r, s = run.plan().plan, run.route(), run.synthesize(jobs=1)\n"
+            "try:\n"
+            "    res = hierlt.simulate(run.problem, p, r, s, **kw)\n"
+            "except BudgetExceeded as e:\n"
+            "    print(e, file=sys.stderr); sys.exit(1)\n"
+            "print(res.status)\n")
+    cap = 3 * 2**30
+    t0 = time.monotonic()
+    proc = subprocess.run([sys.executable, "-c", code, option], capture_output=True, text=True,
+                          timeout=110, preexec_fn=lambda: resource.setrlimit(
+                              resource.RLIMIT_AS, (cap, cap)))
+    if option == "runs: 2":
+        assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr
+        return
+    assert proc.returncode == 1, (proc.stdout, proc.stderr)
+    assert proc.stderr.startswith("keeping the traces of "), proc.stderr
+    assert "over the memory budget" in proc.stderr and "Traceback" not in proc.stderr
+    assert time.monotonic() - t0 < 100
 
 
 def test_errors_in_the_plans_word_propagate(toy, monkeypatch):
