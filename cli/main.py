@@ -379,7 +379,7 @@ def synthesize(
     scheduler: Annotated[str | None, typer.Option(
         "--scheduler", envvar="HIERLTL_SCHEDULER", show_envvar=True, metavar="ADDRESS",
         help="Run the routes on a dask.distributed scheduler, e.g. tcp://host:8786 "
-             "(needs the 'dask' extra: pip install 'hierltl[dask]').")] = None,
+             "(needs the 'dask' extra: pip install 'hierltl\\[dask]').")] = None,
     as_json: JsonOpt = False, quiet: QuietOpt = False, progress: ProgressOpt = False,
     debug: DebugOpt = False,
 ) -> None:

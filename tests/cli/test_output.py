@@ -109,3 +109,20 @@ def test_a_long_route_is_shown_by_its_ends_and_count():
     text = _route_text(long)
     assert text.startswith("(0,0) (0,1) (0,2) (0,3) ... 295 more ... (0,299)")
     assert text.endswith("(0,302)")
+
+
+def test_brackets_in_help_texts_are_printed_not_read_as_markup() -> None:
+    """Rich reads ``[dask]`` as a style tag and drops it, unless the help text escapes it."""
+    import re
+
+    import typer
+
+    group = typer.main.get_command(cli_main.app)
+    seen = 0
+    for name, command in group.commands.items():
+        shown = " ".join(ok(invoke(name, "--help", env={"COLUMNS": "400"})).stdout.split())
+        for param in command.params:
+            for tag in re.findall(r"\\?\[[^\]\s]*\]", getattr(param, "help", None) or ""):
+                assert tag.lstrip("\\") in shown, (name, param.name, tag)
+                seen += 1
+    assert seen  # the test looks at something: --scheduler's 'hierltl[dask]'
