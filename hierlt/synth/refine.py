@@ -209,20 +209,20 @@ class _Refiner:
                 np.where(b, np.minimum(hi + e, step.box_upper), hi + e))
 
     def _centre_successors(self, step: StepPartition, rows: np.ndarray) -> np.ndarray:
-        """Nominal successors of the centres of pending rows under every input, (M, K, n)."""
+        """Nominal successors of the centres of pending rows under every input, (K, M, n)."""
         assert self.l3.dynamics is not None
         M = len(self.l3.inputs)
         per = max(1, _CHUNK // M)
-        out = np.empty((M, len(rows), self.l3.n))
+        out = np.empty((len(rows), M, self.l3.n))
         for a in range(0, len(rows), per):
             self.check()
             ids = step.cache.ids[rows[a:a + per]]
             K = len(ids)
-            z = np.tile((step.lower[ids] + step.upper[ids]) / 2, (M, 1))
-            u = np.repeat(self.l3.inputs, K, axis=0)
+            z = np.repeat((step.lower[ids] + step.upper[ids]) / 2, M, axis=0)
+            u = np.tile(self.l3.inputs, (K, 1))
             d = np.broadcast_to(self.l3.d_mid, (M * K, len(self.l3.d_mid)))
             self.point_pairs += M * K
-            out[:, a:a + K] = self.l3.dynamics.flow(z, u, d, self.l3.problem.tau).reshape(M, K, -1)
+            out[a:a + K] = self.l3.dynamics.flow(z, u, d, self.l3.problem.tau).reshape(K, M, -1)
         return out
 
     def _ahead_of_round(self, step: StepPartition, cand: np.ndarray, idx: np.ndarray,
@@ -391,10 +391,10 @@ class _Refiner:
         if self.l3.dynamics is not None:
             need = rows[~step.cache.pthave[rows]]
             if len(need):
-                step.cache.pt[:, need] = self._centre_successors(step, need)
+                step.cache.pt[need] = self._centre_successors(step, need)
                 step.cache.pthave[need] = True
-            pts = step.cache.pt[:, rows].reshape(-1, self.l3.n)
-            cand = self.point_ok(k, pts).reshape(M, len(rows)).T  # (R, M)
+            pts = step.cache.pt[rows].reshape(-1, self.l3.n)
+            cand = self.point_ok(k, pts).reshape(len(rows), M)
         else:
             cand = np.ones((len(rows), M), dtype=bool)
         choice = np.full(len(rows), -1)
