@@ -281,9 +281,8 @@ class _Refiner:
         simple = len(self.plan.ahead(k)) == 1 and self.plan.target[k] >= 0
         for _ in range(32):
             mid = (good + bad) / 2
-            trial = np.full(len(act), mid)
             if simple:
-                j, cell, _ = self._target_pads(k, trial)
+                j, cell, _ = self._target_pads(k, mid)
                 if not self._in_cell(j, rlo[act], rhi[act], cell).all():
                     # A box leaves the cell: the round fails without the coverage test.
                     # ``act`` is not narrowed, so it keeps the boxes the full test would
@@ -291,7 +290,7 @@ class _Refiner:
                     # smaller trial margin too, so later rounds decide the same.
                     bad = mid
                     continue
-            ok = self.target_ok(k, rlo[act], rhi[act], trial)
+            ok = self.target_ok(k, rlo[act], rhi[act], mid)
             if ok.all():
                 good = mid
             else:
@@ -304,11 +303,12 @@ class _Refiner:
         return sum(self.steps[j].version for j in self.plan.ahead(k) if j >= 0)
 
     def target_ok(self, k: int, rlo: np.ndarray, rhi: np.ndarray,
-                  extra: np.ndarray | None = None) -> np.ndarray:
+                  extra: np.ndarray | float | None = None) -> np.ndarray:
         """Validity of reach boxes (K, n) of step ``k`` against the step it leads to: grown by
         the cell pad they lie in its cell, grown by the cover pad they meet only valid places
         there; against the goal, grown by the final pad they lie in the goal's cells.
-        ``extra`` (K,) grows them further along the workspace dimensions."""
+        ``extra`` (K,), or one float for all, grows them further along the workspace
+        dimensions."""
         j, cell, cover = self._target_pads(k, extra)
         if len(self.plan.ahead(k)) > 1:
             return self._ahead_ok(k, rlo, rhi, cell, cover)
@@ -318,15 +318,16 @@ class _Refiner:
         return self.coverage(j).padded_ok(rlo, rhi, cell, cover, self._bounded, tgt.box_lower,
                                           tgt.box_upper)
 
-    def _target_pads(self, k: int, extra: np.ndarray | None
+    def _target_pads(self, k: int, extra: np.ndarray | float | None
                      ) -> tuple[int, np.ndarray, np.ndarray]:
         """The step that step ``k`` leads to (-1: the goal) and the cell and cover pads of
-        :meth:`target_ok`, grown by ``extra`` (K,) along the workspace dimensions."""
+        :meth:`target_ok`, grown by ``extra`` along the workspace dimensions: pads of
+        shape (n,) for a float, (K, n) for ``extra`` of shape (K,)."""
         l3 = self.l3
         j = int(self.plan.target[k])
         cell, cover = (l3.cell_pad, l3.cover_pad) if j >= 0 else (l3.final_pad, l3.cover_pad)
         if extra is not None:
-            grow = extra[:, None] * l3.is_ws
+            grow = np.multiply.outer(extra, l3.is_ws)
             cell, cover = cell + grow, cover + grow
         return j, cell, cover
 
