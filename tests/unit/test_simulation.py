@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import shutil
 from pathlib import Path
 
 import helpers
@@ -136,7 +137,7 @@ def test_progress_and_bad_options(toy):
         simulate(problem, plan, RouteSet({}), synth, runs=1)
 
 
-def test_the_traces_must_fit_the_memory_budget(toy, toy_sim, tmp_path_factory):
+def test_the_traces_must_fit_the_memory_budget(toy, toy_sim, tmp_path_factory, tmp_path):
     """The traces are checked against ``max_memory`` before the first run: the estimate is
     at most what the traces of a real simulation hold, so a budget they fit is kept, and
     one byte less is refused."""
@@ -152,7 +153,9 @@ def test_the_traces_must_fit_the_memory_budget(toy, toy_sim, tmp_path_factory):
     with pytest.raises(BudgetExceeded, match=r"^keeping the traces of 2 runs \("):
         simulate(problem, plan, routes, synth, runs=2, max_memory=2 * one - 1)
     with pytest.raises(BudgetExceeded, match=r"^keeping the traces of 2 runs \("):
-        Run(problem, helpers.toy2d_shared(tmp_path_factory)).simulate(runs=2, max_memory=one)
+        # (forced: another test may have left a fresh sim.h5 of 2 runs in the shared folder)
+        folder = shutil.copytree(helpers.toy2d_shared(tmp_path_factory), tmp_path / "run")
+        Run(problem, folder).simulate(runs=2, max_memory=one, force=True)
 
 
 @pytest.mark.timeout(120)
