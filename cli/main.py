@@ -279,9 +279,12 @@ def _progress_display(quiet: bool, force: bool) -> tuple[Any, Callable[..., None
         return None, None
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
+    # No refresh thread: redrawn by the updates, at most 10 times a second, so that the
+    # process stays single-threaded and its worker pool can fork (hierlt.synth.start_method).
     bar = Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.fields[info]}"),
-                   TimeElapsedColumn(), console=err, transient=False)
+                   TimeElapsedColumn(), console=err, transient=False, auto_refresh=False)
     tasks: dict[str, Any] = {}
+    drawn = [0.0]
 
     def update(name: str, p: Any) -> None:
         if name not in tasks:
@@ -290,6 +293,9 @@ def _progress_display(quiet: bool, force: bool) -> tuple[Any, Callable[..., None
         bar.update(tasks[name], completed=p.steps - p.step,
                    info=f"it {p.iteration:3d}  step {p.step:2d}/{p.steps}  {p.symbols:7d} symbols  "
                         f"{share:5.1%} valid")
+        if time.monotonic() - drawn[0] >= 0.1 or p.step == 0:
+            drawn[0] = time.monotonic()
+            bar.refresh()
 
     return bar, update
 

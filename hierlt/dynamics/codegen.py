@@ -134,6 +134,16 @@ def _threads(count: int) -> ThreadPoolExecutor:
         return _THREADS[count]
 
 
+def stop_threads() -> None:
+    """Stop the kernel threads, idle between batches (the next large batch starts them
+    again), so that this process can fork (:func:`hierlt.synth.start_method`)."""
+    with _THREADS_LOCK:
+        pools = list(_THREADS.values())
+        _THREADS.clear()
+    for pool in pools:
+        pool.shutdown(wait=True)
+
+
 def in_blocks(rows: Callable[[int, int], T], N: int, threads_from: int = PARALLEL_MIN_ROWS) -> list[T]:
     """``rows(a, b)`` over contiguous blocks of ``[0, N)``: one block on the calling
     thread below ``threads_from`` rows, else one per numba thread (``rows`` releases

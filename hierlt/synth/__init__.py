@@ -15,7 +15,14 @@ Modules, in the order the synthesis uses them:
 from .certificate import Certificate, certify
 from .context import check_lookahead
 from .coverage import TOUCH, Coverage, SummedArea, tube_admissible
-from .parallel import SynthesisResult, route_from_tree, route_name, route_tree, synthesize_routes
+from .parallel import (
+    SynthesisResult,
+    route_from_tree,
+    route_name,
+    route_tree,
+    start_method,
+    synthesize_routes,
+)
 from .partition import PendingCache, StepController, StepPartition, step_box
 from .refine import (
     Layer3,
@@ -47,6 +54,7 @@ __all__ = [
     "step_box",
     "Certificate",
     "SynthesisResult",
+    "start_method",
     "synthesize_routes",
     "certify",
     "check_lookahead",

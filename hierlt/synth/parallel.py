@@ -28,6 +28,7 @@ import numpy as np
 
 from .. import artifacts
 from ..artifacts.kinds import route_from_tree, route_tree  # the file format's owner
+from ..dynamics.codegen import stop_threads
 from ..errors import ArtifactError, HierltError
 from ..problem import Problem
 from .certificate import Certificate, certify
@@ -236,12 +237,14 @@ def die_with_parent(parent: int) -> None:
     ``PR_SET_PDEATHSIG`` (Linux) has the kernel send SIGKILL when the parent
     dies, and a watchdog thread exits when ``os.getppid()`` changes (other
     systems, and a parent that died before the call). SIGINT is ignored: the
-    parent stops its workers itself, so a Ctrl-C gives one clean message.
+    parent stops its workers itself, so a Ctrl-C gives one clean message. SIGTERM
+    kills, whatever a forked worker inherited.
     """
     import signal
     import threading
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
     try:
         import ctypes
 
@@ -280,6 +283,22 @@ def _init_worker(parent: int, queue: Any = None) -> None:
     numba.set_num_threads(1)
 
 
+def start_method() -> str:
+    """How the local pool starts its workers: ``fork`` on Linux from a process with no
+    other Python thread, else ``spawn``.
+
+    A forked worker starts with the parent's imports and loaded kernels (the office with
+    ``--jobs 2``: 1.1 s less in all, out of 5.5) and needs no ``__main__`` guard. Forking
+    a process with other threads can copy a lock that one of them holds (a rich display
+    writing to stderr, a thread pool) into a child that then waits for it forever, so
+    such a process, and any other system, spawns: each worker imports hierlt again.
+    """
+    import sys
+    import threading
+
+    return "fork" if sys.platform == "linux" and threading.active_count() == 1 else "spawn"
+
+
 def _starting_worker() -> bool:
     """True while this process is a spawned child re-importing the main module."""
     import multiprocessing as mp
@@ -290,6 +309,10 @@ def _starting_worker() -> bool:
 _UNGUARDED = ("a worker process died before it could run: a script that calls hierlt with "
               "jobs > 1 must do so under `if __name__ == \"__main__\":` (the spawn start "
               "method re-imports the script in every worker), or pass jobs=1")
+
+
+_DIED = ("a worker process died: killed by a signal, or by the kernel when the machine ran "
+         "out of memory")
 
 
 @contextlib.contextmanager
@@ -349,7 +372,8 @@ def _in_pool(todo: Mapping[str, Callable[[Any], tuple[Any, ...]]], jobs: int,
              finish: Callable[[str, Any], None], deadline: float | None,
              overrun: Callable[[str], Any]) -> None:
     """Run :func:`_solve` on every route of ``todo`` (name to its arguments, given the
-    progress queue) in ``executor`` or a new spawn pool; ``finish(name, out)`` each result.
+    progress queue) in ``executor`` or a new pool (:func:`start_method`); ``finish(name,
+    out)`` each result.
 
     Past ``deadline + GRACE`` the routes still running get ``overrun(name)`` and the
     pool's workers are killed. An interrupt (SIGINT, or SIGTERM) kills them at once.
@@ -359,7 +383,9 @@ def _in_pool(todo: Mapping[str, Callable[[Any], tuple[Any, ...]]], jobs: int,
     from concurrent.futures.process import BrokenProcessPool
 
     own = executor is None
-    ctx = mp.get_context("spawn")
+    if own:
+        stop_threads()  # this process's idle kernel threads, so that the pool can fork
+    ctx = mp.get_context(start_method())
     # Progress: a pipe that the local pool's workers get at their start (put() writes
     # each small message at once, so it is in the pipe before the route's result), or
     # a Manager queue for an executor's workers (a process of its own: 0.3 to 0.4 s to
@@ -392,7 +418,8 @@ def _in_pool(todo: Mapping[str, Callable[[Any], tuple[Any, ...]]], jobs: int,
                     try:
                         finish(futures[fut], fut.result())
                     except BrokenProcessPool:
-                        raise HierltError(_UNGUARDED) from None
+                        raise HierltError(_UNGUARDED if ctx.get_start_method() == "spawn"
+                                          else _DIED) from None
                 if pending and deadline is not None and time.monotonic() > deadline + GRACE:
                     if own:
                         _kill_workers(pool)
@@ -507,7 +534,8 @@ def synthesize_routes(
     ------
     HierltError
         When a worker process dies (for example a script without the
-        ``if __name__ == "__main__":`` guard under the spawn start method).
+        ``if __name__ == "__main__":`` guard under the spawn start method,
+        :func:`start_method`).
     """
     from ..limits import default_max_memory
 

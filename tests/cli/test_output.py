@@ -126,3 +126,19 @@ def test_brackets_in_help_texts_are_printed_not_read_as_markup() -> None:
                 assert tag.lstrip("\\") in shown, (name, param.name, tag)
                 seen += 1
     assert seen  # the test looks at something: --scheduler's 'hierltl[dask]'
+
+
+def test_the_progress_bar_runs_no_thread_so_the_pool_can_fork(capsys) -> None:
+    """rich's auto refresh is a thread: the bar is drawn by its updates instead, and the
+    process stays single-threaded for the pool (hierlt.synth.start_method)."""
+    import threading
+
+    from hierlt.synth import Progress
+
+    before = {t.ident for t in threading.enumerate()}
+    bar, update = cli_main._progress_display(quiet=False, force=True)
+    assert bar is not None and update is not None
+    with bar:
+        update("p1->p2", Progress(3, 0, 5, 100, 25, 1000, 0.5))
+        assert {t.ident for t in threading.enumerate()} == before
+    assert "p1->p2" in capsys.readouterr().err

@@ -81,8 +81,8 @@ def routed(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def _signalled(routed: Path, work: Path, sig: int) -> Stopped:
-    """Start ``synthesize --jobs 2 --progress``, wait for its two workers, multiprocessing's
-    resource tracker and a checkpoint, then send ``sig``."""
+    """Start ``synthesize --jobs 2 --progress``, wait for its two workers (forked, so
+    without multiprocessing's resource tracker) and a checkpoint, then send ``sig``."""
     out = shutil.copytree(routed / "run", work / "run")
     log = work / "stderr"
     with log.open("wb") as stderr:
@@ -95,7 +95,7 @@ def _signalled(routed: Path, work: Path, sig: int) -> Stopped:
         deadline = time.monotonic() + 90
         while time.monotonic() < deadline:
             kids |= _descendants(proc.pid)
-            if len(kids) >= 3 and list((out / ".synth-checkpoints").glob("*.partial.h5")):
+            if len(kids) >= 2 and list((out / ".synth-checkpoints").glob("*.partial.h5")):
                 break
             assert proc.poll() is None, log.read_text()
             time.sleep(0.1)

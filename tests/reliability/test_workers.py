@@ -1,9 +1,10 @@
 """The parent's side of the process pool (hierlt.synth.parallel): it kills the workers
-that overrun ``time_limit`` by ``GRACE`` seconds, and its workers use one numba thread.
+that overrun ``time_limit`` by ``GRACE`` seconds, and its workers use one numba thread,
+whether they were forked or spawned (``start_method``).
 
 The workers run a stand-in for the per-route task (``_solve``, replaced in the parent
-by a function of this module, which the spawned workers import by name): one that
-hangs far past the deadline, one that reports the worker's numba threads.
+by a function of this module, which spawned workers import by name): one that hangs
+far past the deadline, one that reports the worker's numba threads.
 """
 
 from __future__ import annotations
@@ -22,6 +23,14 @@ HANG = 20.0
 
 def _hang(*args: object) -> None:
     """A route whose worker never checks the deadline (a stuck C call, say)."""
+    time.sleep(HANG)
+
+
+def _terminated(*args: object) -> None:
+    """A worker that gets SIGTERM (from outside: a batch system stopping the job)."""
+    import signal
+
+    os.kill(os.getpid(), signal.SIGTERM)
     time.sleep(HANG)
 
 
@@ -46,8 +55,9 @@ def _threads(*args: object) -> None:
     raise RuntimeError(f"numba threads: {numba.get_num_threads()}")
 
 
-def _spawned_workers() -> list[int]:
-    """Live child processes of this one that run a multiprocessing spawn worker."""
+def _pool_workers() -> list[int]:
+    """Live child processes of this one, but multiprocessing's resource tracker (forked
+    workers have this process's command line, spawned ones ``spawn_main``)."""
     found = []
     for entry in os.listdir("/proc"):
         if not entry.isdigit():
@@ -57,9 +67,16 @@ def _spawned_workers() -> list[int]:
             cmdline = Path(f"/proc/{entry}/cmdline").read_bytes()
         except OSError:
             continue
-        if int(stat[1]) == os.getpid() and stat[0] not in "ZX" and b"spawn_main" in cmdline:
+        if int(stat[1]) == os.getpid() and stat[0] not in "ZX" and b"resource_tracker" not in cmdline:
             found.append(int(entry))
     return found
+
+
+@pytest.fixture(params=["fork", "spawn"])
+def start(request, monkeypatch) -> str:
+    """Each test under both start methods of the pool."""
+    monkeypatch.setattr(parallel, "start_method", lambda: request.param)
+    return request.param
 
 
 @pytest.fixture(scope="module")
@@ -74,19 +91,19 @@ def toy(toy2d_path: Path):
 
 
 @pytest.mark.timeout(120)
-def test_the_parent_kills_workers_that_overrun_the_time_limit(toy, monkeypatch,
+def test_the_parent_kills_workers_that_overrun_the_time_limit(toy, monkeypatch, start,
                                                               tmp_path: Path) -> None:
     """Every route hangs: the run ends GRACE seconds after its 2 s limit (not HANG), each
     route with status time_limit and its initial partition, and no worker lives on."""
     problem, routes = toy
     monkeypatch.setattr(parallel, "_solve", _hang)
-    assert not _spawned_workers()
+    assert not _pool_workers()
     t0 = time.monotonic()
     res = parallel.synthesize_routes(problem, routes, jobs=2, time_limit=2.0,
                                      checkpoint_dir=tmp_path / "ckpt")
     wall = time.monotonic() - t0
     assert wall < 2.0 + parallel.GRACE + 3.0, wall
-    assert not _spawned_workers()
+    assert not _pool_workers()
     assert set(res.routes) == set(routes)
     for r in res.routes.values():
         assert r.status == "time_limit" and not r.success
@@ -97,7 +114,7 @@ def test_the_parent_kills_workers_that_overrun_the_time_limit(toy, monkeypatch,
 @pytest.mark.timeout(60)
 @pytest.mark.filterwarnings("error::pytest.PytestUnhandledThreadExceptionWarning")
 def test_a_worker_killed_while_it_sends_its_result_cannot_hang_the_pool(
-        toy, monkeypatch, capfd) -> None:
+        toy, monkeypatch, start, capfd) -> None:
     """The pool's reader waits for the rest of the half-sent message: the parent must
     still end GRACE seconds after the limit, silently (no thread traceback), with
     every route time_limit, the two that never reached a worker included."""
@@ -108,14 +125,14 @@ def test_a_worker_killed_while_it_sends_its_result_cannot_hang_the_pool(
     t0 = time.monotonic()
     res = parallel.synthesize_routes(problem, routes, jobs=2, time_limit=1.0)
     assert time.monotonic() - t0 < 1.0 + parallel.GRACE + 3.0
-    assert not _spawned_workers()
+    assert not _pool_workers()
     assert {r.status for r in res.routes.values()} == {"time_limit"}
     err = capfd.readouterr().err
     assert "Traceback" not in err and "Exception" not in err, err
 
 
 @pytest.mark.timeout(120)
-def test_pool_workers_use_one_numba_thread(toy, monkeypatch) -> None:
+def test_pool_workers_use_one_numba_thread(toy, monkeypatch, start) -> None:
     """Each of ``--jobs N`` workers runs numba kernels on one thread, not on every core."""
     import numba
 
@@ -125,4 +142,48 @@ def test_pool_workers_use_one_numba_thread(toy, monkeypatch) -> None:
     monkeypatch.setattr(parallel, "_solve", _threads)
     with pytest.raises(RuntimeError, match=r"^numba threads: 1$"):
         parallel.synthesize_routes(problem, routes, jobs=2)
-    assert not _spawned_workers()
+    assert not _pool_workers()
+
+
+@pytest.mark.timeout(60)
+def test_a_worker_that_gets_sigterm_dies_and_the_parent_says_so(toy, monkeypatch, start) -> None:
+    """Not the KeyboardInterrupt of the parent's SIGTERM handler, which a forked worker
+    inherits: the worker dies, the parent raises an error that names the cause, and no
+    worker lives on."""
+    from hierlt.errors import HierltError
+
+    problem, routes = toy
+    monkeypatch.setattr(parallel, "_solve", _terminated)
+    # (a spawned worker may also have died at its start: that error names the main guard)
+    with pytest.raises(HierltError, match="killed by a signal" if start == "fork" else "died"):
+        parallel.synthesize_routes(problem, routes, jobs=2)
+    assert not _pool_workers()
+
+
+@pytest.mark.timeout(60)
+def test_the_pool_stops_the_idle_kernel_threads_before_it_starts(toy, monkeypatch) -> None:
+    """A process that ran a large batch on the kernel threads can still fork its pool."""
+    import threading
+
+    import numba
+    import numpy as np
+
+    from hierlt.dynamics.codegen import in_blocks
+
+    if numba.config.NUMBA_NUM_THREADS < 2:
+        pytest.skip("numba has one thread here anyway")
+    in_blocks(lambda a, b: b - a, 4, threads_from=2)
+    assert any(t.name.startswith("hierlt-kernel") for t in threading.enumerate())
+    seen: list[list[str]] = []
+
+    def recorded() -> str:
+        seen.append([t.name for t in threading.enumerate()])
+        return "fork"
+
+    problem, routes = toy
+    monkeypatch.setattr(parallel, "start_method", recorded)
+    monkeypatch.setattr(parallel, "_solve", _threads)
+    with pytest.raises(RuntimeError, match=r"^numba threads: 1$"):
+        parallel.synthesize_routes(problem, routes, jobs=2)
+    assert seen and not any(name.startswith("hierlt-kernel") for name in seen[0]), seen
+    assert np.sum(in_blocks(lambda a, b: b - a, 4, threads_from=2)) == 4  # they start again

@@ -1,6 +1,7 @@
 """All routes in parallel (hierlt.synth.parallel): plan revision that skips what cannot
-do better and computes alternatives lazily, a clear error for a script without the
-``__main__`` guard, and progress through a dask.distributed executor."""
+do better and computes alternatives lazily, the pool's start method (a clear error for
+a script without the ``__main__`` guard when it spawns), and progress through a
+dask.distributed executor."""
 
 from __future__ import annotations
 
@@ -102,9 +103,12 @@ def test_progress_reaches_the_caller_from_the_local_pool_through_a_pipe(corridor
 
 
 UNGUARDED = """\
+import threading
 import hierlt
 from hierlt.pipeline import plan, route
 
+if THREAD:  # another thread alive: the pool spawns its workers
+    threading.Thread(target=threading.Event().wait, daemon=True).start()
 problem = hierlt.load_problem(PATH)
 routes = route(problem, plan(problem))
 hierlt.synthesize(problem, routes, jobs=2)
@@ -112,20 +116,51 @@ print("done")
 """
 
 
+def _unguarded(path: Path, tmp_path: Path, thread: bool) -> subprocess.CompletedProcess[str]:
+    script = tmp_path / "unguarded.py"
+    script.write_text(UNGUARDED.replace("PATH", repr(str(path))).replace("THREAD", str(thread)))
+    return subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
+                          timeout=110, cwd=tmp_path)
+
+
 @pytest.mark.slow  # 20 s: every worker re-imports hierlt
 @pytest.mark.timeout(120)
 def test_a_script_without_the_main_guard_gets_a_clear_error(corridor, tmp_path: Path):
     """Issue 10: under the spawn start method every worker re-imports the script, which
     calls synthesize again: a HierltError that names the guard, not BrokenProcessPool."""
-    path, _, _ = corridor
-    script = tmp_path / "unguarded.py"
-    script.write_text(UNGUARDED.replace("PATH", repr(str(path))))
-    proc = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
-                          timeout=110, cwd=tmp_path)
+    proc = _unguarded(corridor[0], tmp_path, thread=True)
     assert proc.returncode != 0 and "done" not in proc.stdout
     last = proc.stderr.strip().splitlines()[-1]
     assert last.startswith("hierlt.errors.HierltError") and 'if __name__ == "__main__":' in last
     assert "BrokenProcessPool" not in last
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="the pool forks on Linux only")
+@pytest.mark.timeout(120)
+def test_a_single_threaded_script_needs_no_main_guard_on_linux(corridor, tmp_path: Path):
+    """The pool forks its workers there, so they do not import the script again."""
+    proc = _unguarded(corridor[0], tmp_path, thread=False)
+    assert proc.returncode == 0 and proc.stdout.strip() == "done", proc.stderr
+
+
+def test_the_pool_spawns_when_another_thread_runs():
+    """Forking a multi-threaded process could copy a lock that another thread holds (a
+    new process here: a test before this one may have left a thread in this one)."""
+    import threading
+
+    from hierlt.synth import start_method
+
+    alone = subprocess.run([sys.executable, "-c", "from hierlt.synth import start_method; "
+                            "print(start_method())"], capture_output=True, text=True, timeout=60)
+    assert alone.stdout.strip() == ("fork" if sys.platform == "linux" else "spawn"), alone.stderr
+    stop = threading.Event()
+    other = threading.Thread(target=stop.wait)
+    other.start()
+    try:
+        assert start_method() == "spawn"
+    finally:
+        stop.set()
+        other.join()
 
 
 @pytest.mark.timeout(180)
