@@ -98,8 +98,9 @@ def kind(value: Any) -> str:
 def check_keys(r: Reader, path: tuple[Any, ...], value: Mapping[str, Any],
                allowed: Sequence[str]) -> None:
     for key in value:
-        if (*path, key) in RENAMED:
-            raise r.fail((*path, key), f"'{key}' was renamed '{RENAMED[(*path, key)]}' (it "
+        renamed = RENAMED.get((*path, key))  # type: ignore[arg-type]  # a path of any length
+        if renamed is not None:
+            raise r.fail((*path, key), f"'{key}' was renamed '{renamed}' (it "
                                        f"counts the primary route too)")
         if key not in allowed:
             close = difflib.get_close_matches(str(key), list(allowed), n=1)
