@@ -288,8 +288,11 @@ def _write_tree(group: h5py.Group, tree: Mapping[str, Any], kind: str) -> None:
             if _is_str_array(value):
                 # str arrays, including empty object arrays, which h5py cannot type by itself
                 value = value.astype(h5py.string_dtype())
-            group.create_dataset(key, data=value, compression="gzip" if value.size > 4096
-                                 else None)
+            # gzip level 1 after the byte shuffle: the office's synth.h5 in 0.39 s against
+            # 0.52 s at h5py's level 4, and 2 % larger (4.8 MB)
+            big = value.size > 4096
+            group.create_dataset(key, data=value, compression="gzip" if big else None,
+                                 compression_opts=1 if big else None, shuffle=big)
         elif isinstance(value, list | tuple):
             group.attrs[key] = json.dumps(value)
             group.attrs[f"{key}.json"] = True
