@@ -28,7 +28,6 @@ import numpy as np
 
 from .. import artifacts
 from ..artifacts.kinds import route_from_tree, route_tree  # the file format's owner
-from ..dynamics.codegen import stop_threads
 from ..errors import ArtifactError, HierltError
 from ..problem import Problem
 from .certificate import Certificate, certify
@@ -381,6 +380,8 @@ def _in_pool(todo: Mapping[str, Callable[[Any], tuple[Any, ...]]], jobs: int,
     import multiprocessing as mp
     from concurrent.futures import FIRST_COMPLETED, wait
     from concurrent.futures.process import BrokenProcessPool
+
+    from ..dynamics.codegen import stop_threads
 
     own = executor is None
     if own:
