@@ -9,7 +9,10 @@ from numpy.typing import NDArray
 
 from hierlt.errors import InputError
 
-__all__ = ["ReachConfig", "check_batch"]
+__all__ = ["ReachConfig", "check_batch", "MAX_SPLITS"]
+
+#: Largest ``max_splits``: 2^62 steps of ``tau / 2^62`` still count in an int64.
+MAX_SPLITS = 62
 
 
 @dataclass(frozen=True)
@@ -59,7 +62,7 @@ class ReachConfig:
     max_splits : int
         Largest number of recursive halvings of a (sub)step (when the Picard
         iteration does not contract or the validity check keeps failing);
-        beyond it the box gets ``[-inf, inf]``.
+        beyond it the box gets ``[-inf, inf]``. At most :data:`MAX_SPLITS`.
     validated : bool
         Replace the padded error estimate by a proven enclosure of the
         duplicated system's solution (interval Taylor method with its
@@ -97,6 +100,9 @@ class ReachConfig:
                 raise InputError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.max_splits < 0 or self.rtol < 0 or self.atol <= 0:
             raise InputError("need max_splits >= 0, rtol >= 0 and atol > 0")
+        if self.max_splits > MAX_SPLITS:
+            raise InputError(f"max_splits must be <= {MAX_SPLITS} (a step of tau / 2^max_splits; "
+                             f"the kernel counts steps in int64), got {self.max_splits}")
 
 
 def check_batch(lower, upper, inputs, n: int, p: int) -> tuple[NDArray, NDArray, NDArray]:

@@ -321,11 +321,21 @@ def test_bad_shapes_raise(unicycle):
 
 
 @pytest.mark.parametrize(
-    "kwargs", [{"tau": 0.0}, {"tau": -1.0}, {"tau": 1.0, "substeps": 0}, {"tau": 1.0, "atol": 0.0}]
+    "kwargs", [{"tau": 0.0}, {"tau": -1.0}, {"tau": 1.0, "substeps": 0}, {"tau": 1.0, "atol": 0.0},
+               {"tau": 1.0, "max_splits": -1}, {"tau": 1.0, "max_splits": 63}]
 )
 def test_config_validation(kwargs):
     with pytest.raises(InputError):
         ReachConfig(**kwargs)
+
+
+def test_the_deepest_halving_allowed_runs_on_both_engines():
+    """``max_splits`` = 62 (the largest) on a box that fails at every step length."""
+    dyn = Dynamics.from_expressions(["x"], [], ["d"], {"x": "sqrt(x) + d"})
+    for compiled in (True, False):
+        rs = system(dyn, ReachConfig(tau=1.0, max_splits=62, compiled=compiled), np.array([-0.1]),
+                    np.array([0.1]), np.array([0.0]), np.array([9.0]))
+        assert np.isinf(rs.reach(np.array([[0.0]]), np.array([[1.0]]), np.zeros((1, 0)))).all()
 
 
 def test_leaving_the_domain_of_f_raises():

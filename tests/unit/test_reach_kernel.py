@@ -133,6 +133,29 @@ def test_infinite_boxes_and_a_jacobian_unbounded_on_one_box():
     assert np.isinf(got[:2, [0, 2, 3]]).all() and np.isfinite(got[:, 1]).all()
 
 
+def test_a_box_whose_jacobian_has_no_bound_is_given_up_without_a_halving(monkeypatch):
+    """Halving the step cannot bound d sqrt(y) / dy at y = 0, an off-diagonal entry of the
+    Jacobian: the reference gives such a box [-inf, inf] after its one step (each halving
+    would cost two more), and the kernel gives the reference's answers, beside a box that
+    is halved."""
+    from hierlt.reach import engine
+
+    dyn = Dynamics.from_expressions(["x", "y"], [], ["d"], {"x": "sqrt(y) + d", "y": "-y"})
+    compiled, reference = pair(dyn, (np.array([-0.1]), np.array([0.1])),
+                               (np.array([-9.0, 0.0]), np.array([9.0, 9.0])), tau=0.5)
+    lo, hi = np.array([[0.0, 1.0], [0.0, 0.0]]), np.array([[1.0, 2.0], [1.0, 1.0]])
+    u = np.zeros((2, 0))
+    steps = []
+    advance = engine.ReachSystem._advance
+    monkeypatch.setattr(engine.ReachSystem, "_advance",
+                        lambda self, *a: steps.append(a[-1]) or advance(self, *a))
+    want = answers(reference, lo[1:], hi[1:], u[1:])
+    assert np.isinf(want[:2]).all() and steps == [0]  # one step, no halving
+    want = answers(reference, lo, hi, u)
+    assert np.isfinite(want[:2, 0]).all() and np.isinf(want[:2, 1]).all()
+    np.testing.assert_array_equal(answers(compiled, lo, hi, u), want)
+
+
 def test_leaving_the_domain_of_f_raises_the_references_error():
     dyn = Dynamics.from_expressions(["x"], [], ["d"], {"x": "log(x) + d"})
     compiled, _ = pair(dyn, (np.array([-0.1]), np.array([0.1])),
