@@ -114,6 +114,7 @@ class _Refiner:
         self.point_pairs = 0
         self.clock = 0
         self._stats: dict[int, tuple[int, int, bool]] = {}  # see stats()
+        self._sums = [0, 0]  # symbols and valid symbols in _stats
         self._dirty: set[int] = set(range(len(self.steps)))
 
     def stats(self, j: int) -> tuple[int, int, bool]:
@@ -128,7 +129,10 @@ class _Refiner:
         if j in self._dirty:
             s = self.steps[j]
             live = s.cache.live & (s.depth[s.cache.ids] < self.l3.config.max_depth)
+            size, valid, _ = self._stats.get(j, (0, 0, False))
             self._stats[j] = (s.size, int(s.valid.sum()), bool(live.any()))
+            self._sums[0] += self._stats[j][0] - size
+            self._sums[1] += self._stats[j][1] - valid
             self._dirty.discard(j)
         return self._stats[j]
 
@@ -138,11 +142,11 @@ class _Refiner:
         self._coverage.pop(j, None)
 
     def totals(self) -> tuple[int, int]:
-        """Symbols and valid symbols over all steps."""
+        """Symbols and valid symbols over all steps (kept as sums: a route of 500 steps
+        asked for them at every iteration)."""
         for j in list(self._dirty):
             self.stats(j)
-        return (sum(size for size, _, _ in self._stats.values()),
-                sum(valid for _, valid, _ in self._stats.values()))
+        return self._sums[0], self._sums[1]
 
     def coverage(self, k: int) -> Coverage:
         """Coverage of step ``k`` (the target of the steps leading to it), cached until it

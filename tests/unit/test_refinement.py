@@ -221,6 +221,24 @@ def test_resume_from_any_snapshot_gives_the_same_controller(line, at):
     _same(whole, resumed)
 
 
+@pytest.mark.parametrize("resume", [False, True])
+def test_the_progress_counts_are_those_of_the_partition(toy2d_path, resume):
+    """The symbols and valid symbols of every report are running sums over the steps (not
+    summed again at each iteration): the last report has the result's counts, also when
+    the run resumed from a snapshot. (On toy2d the valid set of a step grows more than
+    once.)"""
+    problem, routes = helpers.plan_and_routes(toy2d_path)
+    cells = next(iter(routes.routes.values()))
+    snaps, seen = [], []
+    res = refine_route(Layer3(problem), cells, checkpoint=snaps.append, checkpoint_every=0.0,
+                       progress=seen.append)
+    if resume:
+        seen = []
+        res = refine_route(Layer3(problem), cells, resume=snaps[1], progress=seen.append)
+    assert len(seen) > 1 and seen[0].symbols < seen[-1].symbols
+    assert (seen[-1].symbols, seen[-1].valid) == (res.symbols, res.valid_symbols)
+
+
 def test_plan_revision_takes_the_alternative(line):
     """The primary route 0 1 1 2 3 stays in cell 1 for a step: only [1, 1.45] can stay
     there, and no symbol touching x = 0 reaches it, so the route fails; the shortest
