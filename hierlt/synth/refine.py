@@ -381,10 +381,9 @@ class _Refiner:
         Only pending symbols not yet checked against the current valid set of
         step k+1 are looked at. Each input is a candidate unless the nominal
         successor of the symbol's centre already misses the valid places (the
-        reach box contains that successor, so it would miss them too). Then, in
-        rounds, every symbol tries its next candidate input in U_a order, all
-        symbols' reach boxes of a round in one batch, so each symbol gets the
-        first valid input, as in the paper.
+        reach box contains that successor, so it would miss them too). Then each
+        symbol gets the first valid input in U_a order, as in the paper
+        (:meth:`_first_valid`), or the deepest (:meth:`_deepest_valid`).
         """
         step = self.steps[k]
         version = self.target_version(k)
@@ -402,32 +401,10 @@ class _Refiner:
             cand = self.point_ok(k, pts).reshape(len(rows), M)
         else:
             cand = np.ones((len(rows), M), dtype=bool)
-        choice = np.full(len(rows), -1)
-        robust = self.l3.config.control == "robust"
-        clearance = np.full(len(rows), -np.inf)
-        while True:
-            live = cand.any(axis=1)
-            if not live.any():
-                break
-            idx = np.flatnonzero(live)
-            m = np.argmax(cand[idx], axis=1)
-            r = rows[idx]
-            todo = ~step.cache.have[m, r]
-            if todo.any():
-                self._compute(step, *self._ahead_of_round(step, cand, idx[todo], rows, m[todo]))
-            rlo, rhi = step.cache.lo[m, r], step.cache.hi[m, r]
-            ok = self.target_ok(k, rlo, rhi) & step.cache.ok[m, r]
-            cand[idx, m] = False
-            if robust:  # every valid input is looked at; keep the deepest (largest margin)
-                depth = np.full(len(idx), -np.inf)
-                if ok.any():
-                    depth[ok] = self._clearance(k, rlo[ok], rhi[ok])
-                better = ok & (depth > clearance[idx])
-                choice[idx[better]] = m[better]
-                clearance[idx[better]] = depth[better]
-            else:  # the first valid input in U_a order, as in the paper
-                choice[idx[ok]] = m[ok]
-                cand[idx[ok]] = False
+        if self.l3.config.control == "robust":
+            choice = self._deepest_valid(step, k, rows, cand)
+        else:
+            choice = self._first_valid(step, k, rows, cand)
         hit = choice >= 0
         if not hit.any():
             return False
@@ -444,6 +421,67 @@ class _Refiner:
             ids = step.cache.ids[alive]
             step.cache.live[alive[self.coverage(k).covered(step.level[ids], step.index[ids])]] = False
         return True
+
+    def _first_valid(self, step: StepPartition, k: int, rows: np.ndarray, cand: np.ndarray
+                     ) -> np.ndarray:
+        """The first valid input of each pending row ``rows`` (R,) in U_a order, as in the
+        paper (-1: none), among its candidates ``cand`` (R, M), which this clears.
+
+        In rounds: every candidate whose reach box is cached and untested is tested, all
+        in one batch; a row whose first remaining candidate passed takes it; the rows whose
+        first remaining candidate has no box yet get it computed, with the next candidates
+        of the same rows (:meth:`_ahead_of_round`), for the next round. A box and its test
+        do not depend on the batch, so each row gets the input that trying its candidates
+        one by one would give.
+        """
+        choice = np.full(len(rows), -1)
+        passed = np.zeros_like(cand)  # tested and valid, still candidates
+        while True:
+            ri, mi = np.nonzero(cand & ~passed & step.cache.have[:, rows].T)
+            if len(ri):
+                r = rows[ri]
+                ok = self.target_ok(k, step.cache.lo[mi, r], step.cache.hi[mi, r]) \
+                    & step.cache.ok[mi, r]
+                passed[ri[ok], mi[ok]] = True
+                cand[ri[~ok], mi[~ok]] = False
+            idx = np.flatnonzero(cand.any(axis=1))
+            if len(idx) == 0:
+                return choice
+            m = np.argmax(cand[idx], axis=1)
+            won = passed[idx, m]
+            choice[idx[won]] = m[won]
+            cand[idx[won]] = False
+            if won.all():
+                return choice
+            self._compute(step, *self._ahead_of_round(step, cand, idx[~won], rows, m[~won]))
+
+    def _deepest_valid(self, step: StepPartition, k: int, rows: np.ndarray, cand: np.ndarray
+                       ) -> np.ndarray:
+        """The valid input of each pending row ``rows`` (R,) with the largest margin
+        (``synthesis.control: robust``; -1: none), among its candidates ``cand`` (R, M),
+        which this clears: in rounds, every row tries its next candidate, all rows' reach
+        boxes of a round in one batch."""
+        choice = np.full(len(rows), -1)
+        clearance = np.full(len(rows), -np.inf)
+        while True:
+            live = cand.any(axis=1)
+            if not live.any():
+                return choice
+            idx = np.flatnonzero(live)
+            m = np.argmax(cand[idx], axis=1)
+            r = rows[idx]
+            todo = ~step.cache.have[m, r]
+            if todo.any():
+                self._compute(step, *self._ahead_of_round(step, cand, idx[todo], rows, m[todo]))
+            rlo, rhi = step.cache.lo[m, r], step.cache.hi[m, r]
+            ok = self.target_ok(k, rlo, rhi) & step.cache.ok[m, r]
+            cand[idx, m] = False
+            depth = np.full(len(idx), -np.inf)
+            if ok.any():
+                depth[ok] = self._clearance(k, rlo[ok], rhi[ok])
+            better = ok & (depth > clearance[idx])
+            choice[idx[better]] = m[better]
+            clearance[idx[better]] = depth[better]
 
     def margins(self) -> list[float]:
         """The smallest margin achieved per step by the final controller (NaN: no valid

@@ -239,6 +239,35 @@ def test_the_progress_counts_are_those_of_the_partition(toy2d_path, resume):
     assert (seen[-1].symbols, seen[-1].valid) == (res.symbols, res.valid_symbols)
 
 
+def test_the_batched_search_finds_the_input_of_a_search_one_by_one(toy2d_path, monkeypatch):
+    """The valid-set update tests cached boxes in batches and computes the missing ones
+    in batches: each symbol must still get the first valid input in U_a order, as a
+    search that tries each symbol's candidates one by one gives."""
+    from hierlt.synth import refine
+
+    def one_by_one(self, step, k, rows, cand):
+        choice = np.full(len(rows), -1)
+        for i, row in enumerate(rows.tolist()):
+            for m in np.flatnonzero(cand[i]).tolist():
+                if not step.cache.have[m, row]:
+                    self._compute(step, np.array([row]), np.array([m]))
+                box = step.cache.lo[m, row][None], step.cache.hi[m, row][None]
+                if self.target_ok(k, *box)[0] and step.cache.ok[m, row]:
+                    choice[i] = m
+                    break
+        cand[:] = False
+        return choice
+
+    problem, routes = helpers.plan_and_routes(toy2d_path)
+    for cells in routes.routes.values():
+        batched = refine_route(Layer3(problem), cells)
+        with monkeypatch.context() as patch:
+            patch.setattr(refine._Refiner, "_first_valid", one_by_one)
+            single = refine_route(Layer3(problem), cells)
+        assert batched.success and batched.iterations == single.iterations
+        _same(batched, single)
+
+
 def test_plan_revision_takes_the_alternative(line):
     """The primary route 0 1 1 2 3 stays in cell 1 for a step: only [1, 1.45] can stay
     there, and no symbol touching x = 0 reaches it, so the route fails; the shortest
