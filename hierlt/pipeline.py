@@ -30,6 +30,7 @@ from .synth import (
     Progress,
     SynthesisResult,
     certify,
+    checkpoint_file,
     make_reach,
     route_name,
     synthesize_routes,
@@ -371,7 +372,10 @@ class Run:
         upstream = cached[1] if cached is not None else ""
         tree = artifacts.encode(f"hierlt.{stage}", (value, self.problem))
         meta = artifacts.Meta(stage, self.problem.stage_hash(stage), upstream, self.problem.name)
-        path = artifacts.write(self.path(stage), tree, meta)
+        # the routes that their checkpoints hold already are copied from there
+        copies = {f"routes/{name}": (checkpoint_file(self.checkpoint_dir, name), "route")
+                  for name in getattr(value, "routes", {})} if stage == "synth" else None
+        path = artifacts.write(self.path(stage), tree, meta, copies=copies)
         self._remember(stage, value, artifacts.content_hash(tree))
         self.notify(f"wrote {path}")
         return path

@@ -276,14 +276,18 @@ def verify_content(path: str | Path, kind: str | None = None) -> str:
 # Writing
 # ---------------------------------------------------------------------------
 
-def _write_tree(group: h5py.Group, tree: Mapping[str, Any], kind: str) -> None:
+def _write_tree(group: h5py.Group, tree: Mapping[str, Any], kind: str,
+                copies: Mapping[str, tuple[Path, str]], at: str = "") -> None:
     group.attrs["encoding-type"] = str(tree.get("encoding-type", f"{_TYPE_PREFIX}{kind}"))
     group.attrs["encoding-version"] = str(tree.get("encoding-version", "1.0"))
     for key, value in tree.items():
         if key in _ENCODING_KEYS:
             continue
         if isinstance(value, Mapping):
-            _write_tree(group.create_group(key, track_order=True), value, f"{kind}.{key}")
+            if f"{at}{key}" in copies and _copied(group, key, value, *copies[f"{at}{key}"]):
+                continue
+            _write_tree(group.create_group(key, track_order=True), value, f"{kind}.{key}",
+                        copies, f"{at}{key}/")
         elif isinstance(value, np.ndarray):
             if _is_str_array(value):
                 # str arrays, including empty object arrays, which h5py cannot type by itself
@@ -300,7 +304,30 @@ def _write_tree(group: h5py.Group, tree: Mapping[str, Any], kind: str) -> None:
             group.attrs[key] = value
 
 
-def write(path: str | Path, payload: Mapping[str, Any], meta: Meta) -> Path:
+def _copied(group: h5py.Group, key: str, tree: Mapping[str, Any], source: Path, name: str
+            ) -> bool:
+    """Copy group ``name`` of the artifact ``source`` to ``group[key]`` if that artifact
+    holds ``tree`` there (its content-sha256 is that of ``{name: tree}``;
+    the hash leaves out the :data:`VOLATILE` leaves, which are set from ``tree``). False,
+    and nothing copied, if it does not or cannot be read."""
+    volatile = [(leaf, v) for leaf, v in _leaves(tree) if leaf.rpartition("/")[2] in VOLATILE]
+    if any(isinstance(v, np.ndarray) for _, v in volatile):
+        return False
+    try:
+        with h5py.File(source, "r") as src:
+            if src.attrs.get("content-sha256") != content_hash({name: tree}):
+                return False
+            src.copy(src[name], group, name=key)
+    except (OSError, KeyError):
+        return False
+    for leaf, value in volatile:
+        where, _, attr = leaf.rpartition("/")
+        group[f"{key}/{where}" if where else key].attrs[attr] = value
+    return True
+
+
+def write(path: str | Path, payload: Mapping[str, Any], meta: Meta, *,
+          copies: Mapping[str, tuple[str | Path, str]] | None = None) -> Path:
     """Write an artifact atomically.
 
     Parameters
@@ -311,6 +338,12 @@ def write(path: str | Path, payload: Mapping[str, Any], meta: Meta) -> Path:
         Tree of mappings; leaves are arrays (datasets) or scalars/strings/lists (attrs).
     meta : Meta
         Provenance written to the root attributes.
+    copies : mapping, optional
+        Groups of ``payload`` that another artifact holds already, by key path (for
+        example ``"routes/p1->p2"``), as ``(file, group name in it)``: each is copied
+        from there when that file's content-sha256 shows that it holds that group,
+        else written. HDF5 copies the stored chunks: the 0.2 m maze's synth.h5 takes
+        0.16 s from its route's checkpoint, against 0.69 s to write it.
 
     Returns
     -------
@@ -324,7 +357,8 @@ def write(path: str | Path, payload: Mapping[str, Any], meta: Meta) -> Path:
     digest = content_hash(payload)
     try:
         with h5py.File(tmp, "w", track_order=True) as f:
-            _write_tree(f, payload, meta.kind)
+            _write_tree(f, payload, meta.kind,
+                        {at: (Path(src), name) for at, (src, name) in (copies or {}).items()})
             f.attrs["encoding-type"] = f"{_TYPE_PREFIX}{meta.kind}"
             f.attrs["encoding-version"] = ENCODING_VERSIONS[meta.kind]
             f.attrs["hierlt-version"] = _package_version()

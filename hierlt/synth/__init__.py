@@ -17,6 +17,7 @@ from .context import check_lookahead
 from .coverage import TOUCH, Coverage, SummedArea, tube_admissible
 from .parallel import (
     SynthesisResult,
+    checkpoint_file,
     route_from_tree,
     route_name,
     route_tree,
@@ -55,6 +56,7 @@ __all__ = [
     "Certificate",
     "SynthesisResult",
     "start_method",
+    "checkpoint_file",
     "synthesize_routes",
     "certify",
     "check_lookahead",

@@ -67,6 +67,12 @@ class SynthesisResult:
 
 
 
+def checkpoint_file(folder: Path, name: str, kind: str = "done") -> Path:
+    """The checkpoint of route ``name`` in ``folder``: ``done`` (its result and certificate,
+    in a group ``route``) or ``partial`` (a refiner state)."""
+    return folder / f"{name.replace('->', '__to__')}.{kind}.h5"
+
+
 class _Checkpoints:
     """Per-route checkpoint files in one folder: ``<route>.done.h5`` for a finished
     route, ``<route>.partial.h5`` for a snapshot of a running one."""
@@ -77,7 +83,7 @@ class _Checkpoints:
         self.problem = problem.name
 
     def _path(self, name: str, kind: str) -> Path:
-        return self.folder / f"{name.replace('->', '__to__')}.{kind}.h5"
+        return checkpoint_file(self.folder, name, kind)
 
     def _meta(self, route: np.ndarray) -> artifacts.Meta:
         digest = hashlib.sha256(np.ascontiguousarray(route, dtype=np.int64).tobytes()).hexdigest()

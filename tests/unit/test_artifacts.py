@@ -112,6 +112,57 @@ def test_order_of_groups_is_kept(tmp_path: Path) -> None:
                                                            *names]
 
 
+def _route(seed: int, seconds: float) -> dict:
+    """A payload group with datasets, nested groups, attributes and a volatile leaf."""
+    rng = np.random.default_rng(seed)
+    return {"encoding-type": "hierlt.test.route", "seconds": seconds, "iterations": seed,
+            "steps": {str(k): {"lower": rng.random((50, 3)), "valid": rng.random(50) > 0.5}
+                      for k in range(12)}}
+
+
+def _routes_file(tmp_path: Path, copies: dict | None, routes: dict) -> Path:
+    path = tmp_path / "synth.h5"
+    path.unlink(missing_ok=True)
+    return write(path, {"routes": routes, "n": 2}, Meta("route", SHA), copies=copies)
+
+
+@pytest.mark.parametrize("tampered", [False, True])
+def test_a_group_is_copied_from_the_artifact_that_holds_it(tmp_path: Path, tampered) -> None:
+    """The source's content-sha256 decides: the copy is the source's stored group (a source
+    edited behind its hash shows it), in its order (12 steps: "10" after "9"), with the
+    payload's volatile leaves."""
+    a = _route(1, seconds=9.0)
+    src = write(tmp_path / "a.done.h5", {"route": a}, Meta("checkpoint", SHA))
+    if tampered:
+        with h5py.File(src, "r+") as f:
+            f["route/steps/1/lower"][0, 0] = -1.0
+    routes = {"a": {**a, "seconds": 2.5}, "b": _route(2, seconds=1.0)}
+    path = _routes_file(tmp_path, {"routes/a": (src, "route")}, routes)
+    want = content_hash({"routes": routes, "n": 2})
+    assert (file_content_hash(path) != want) == tampered
+    got = read(path, "route").payload["routes"]
+    assert got["a"]["seconds"] == 2.5 and got["a"]["iterations"] == 1
+    assert list(got["a"]["steps"]) == ["encoding-type", "encoding-version",
+                                       *map(str, range(12))]
+
+
+@pytest.mark.parametrize("source", ["other", "more", "missing", "garbage"])
+def test_a_group_is_written_when_its_source_does_not_hold_it(tmp_path: Path, source) -> None:
+    """Another route's checkpoint, one with more in it, none, or not HDF5: written anew."""
+    src = tmp_path / "a.done.h5"
+    a = _route(1, seconds=9.0)
+    if source == "other":
+        write(src, {"route": _route(3, seconds=9.0)}, Meta("checkpoint", SHA))
+    elif source == "more":
+        write(src, {"route": a, "extra": {"x": np.zeros(3)}}, Meta("checkpoint", SHA))
+    elif source == "garbage":
+        src.write_bytes(b"not hdf5")
+    routes = {"a": a, "b": _route(2, seconds=1.0)}
+    path = _routes_file(tmp_path, {"routes/a": (src, "route")}, routes)
+    assert file_content_hash(path) == content_hash({"routes": routes, "n": 2})
+    assert read(path, "route").payload["routes"]["a"]["seconds"] == 9.0
+
+
 def test_root_attributes_describe_the_file(written) -> None:
     path, payload = written
     with h5py.File(path, "r") as f:
@@ -424,8 +475,8 @@ def test_failed_write_keeps_the_previous_file(written, monkeypatch, error) -> No
     before = read(path).content_sha256
     real = artifacts.store._write_tree
 
-    def half(group, tree, kind):
-        real(group, {"first": np.zeros(10)}, kind)
+    def half(group, tree, kind, copies):
+        real(group, {"first": np.zeros(10)}, kind, copies)
         group.file.flush()
         raise error("interrupted midway")
 
