@@ -439,8 +439,10 @@ def _in_pool(todo: Mapping[str, Callable[[Any], tuple[Any, ...]]], jobs: int,
     finally:
         if not clean:
             _kill_workers(pool if own else None, manager)
-        if own:  # not waiting for the workers to exit (0.5 s on the office): at exit Python does
-            pool.shutdown(wait=False, cancel_futures=True)
+        if own:  # forked workers exit at once (0.02 s on the office): joined, so that no thread
+            # of this pool is left to make the next one spawn; spawned ones take 0.5 s, which
+            # the parent does not wait for (Python does, at exit)
+            pool.shutdown(wait=ctx.get_start_method() == "fork", cancel_futures=True)
         if manager is not None:
             manager.shutdown()
         elif queue is not None:

@@ -187,3 +187,17 @@ def test_the_pool_stops_the_idle_kernel_threads_before_it_starts(toy, monkeypatc
         parallel.synthesize_routes(problem, routes, jobs=2)
     assert seen and not any(name.startswith("hierlt-kernel") for name in seen[0]), seen
     assert np.sum(in_blocks(lambda a, b: b - a, 4, threads_from=2)) == 4  # they start again
+
+
+@pytest.mark.timeout(120)
+def test_a_forked_pool_leaves_no_thread_so_the_next_one_forks_too(toy, monkeypatch) -> None:
+    """The pool's own threads (its manager, its queue's feeder) are joined when it ends:
+    one left behind would make the next pool of this process spawn."""
+    import threading
+
+    problem, routes = toy
+    monkeypatch.setattr(parallel, "start_method", lambda: "fork")
+    for _ in range(2):
+        before = {t.ident for t in threading.enumerate()}  # (the kernel threads are stopped)
+        assert parallel.synthesize_routes(problem, routes, jobs=2).success
+        assert {t.ident for t in threading.enumerate()} <= before
