@@ -388,11 +388,17 @@ def _in_pool(todo: Mapping[str, Callable[[Any], tuple[Any, ...]]], jobs: int,
     from concurrent.futures.process import BrokenProcessPool
 
     from ..dynamics.codegen import stop_threads
+    from ..reach.kernel import warm
 
     own = executor is None
     if own:
         stop_threads()  # this process's idle kernel threads, so that the pool can fork
     ctx = mp.get_context(start_method())
+    if own and ctx.get_start_method() == "fork":
+        # numba's first load of a cached kernel (0.6 s: it imports its array support)
+        # happens here, once, for every worker forked now and later, not in each of them
+        # (one box: no kernel thread starts)
+        warm()
     # Progress: a pipe that the local pool's workers get at their start (put() writes
     # each small message at once, so it is in the pipe before the route's result), or
     # a Manager queue for an executor's workers (a process of its own: 0.3 to 0.4 s to

@@ -133,7 +133,8 @@ def test_the_reach_kernel_is_compiled_first_and_said_so_where_it_is_not_cached(
     assert res.exit_code == 0, res.output
     assert "compiling the reach kernel: once per machine" in res.output
     assert "compiled in 61 s" in res.output and calls == [1]
-    res = runner.invoke(app, ["synthesize", str(TOY), "--out", str(tmp_path / "b"), "--json"])
+    res = runner.invoke(app, ["synthesize", str(TOY), "--out", str(tmp_path / "b"), "--json",
+                              "--jobs", "1"])  # (a pool that forks loads it again)
     assert res.exit_code == 0 and "compiling" not in res.stdout and calls == [1, 1]
     json.loads(res.stdout)
     monkeypatch.setattr(kernel, "is_cached", lambda: True)

@@ -145,6 +145,28 @@ def test_pool_workers_use_one_numba_thread(toy, monkeypatch, start) -> None:
     assert not _pool_workers()
 
 
+@pytest.mark.timeout(120)
+def test_only_a_parent_that_forks_loads_the_kernels_first(toy, monkeypatch, start) -> None:
+    """Spawned workers import everything again: loading in the parent would be waste."""
+    from hierlt.reach import kernel
+
+    problem, routes = toy
+    calls: list[int] = []
+    monkeypatch.setattr(kernel, "warm", lambda: calls.append(1))
+    monkeypatch.setattr(parallel, "_solve", _threads)
+    with pytest.raises(RuntimeError, match="numba threads"):
+        parallel.synthesize_routes(problem, routes, jobs=2)
+    assert len(calls) == (start == "fork")
+    if start == "fork":  # nor does one that hands the routes to an executor's workers
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as ex, \
+                pytest.raises(RuntimeError, match="numba threads"):
+            parallel.synthesize_routes(problem, routes, jobs=2, executor=ex)
+        assert len(calls) == 1
+
+
 @pytest.mark.timeout(60)
 def test_a_worker_that_gets_sigterm_dies_and_the_parent_says_so(toy, monkeypatch, start) -> None:
     """Not the KeyboardInterrupt of the parent's SIGTERM handler, which a forked worker
@@ -201,3 +223,35 @@ def test_a_forked_pool_leaves_no_thread_so_the_next_one_forks_too(toy, monkeypat
         before = {t.ident for t in threading.enumerate()}  # (the kernel threads are stopped)
         assert parallel.synthesize_routes(problem, routes, jobs=2).success
         assert {t.ident for t in threading.enumerate()} <= before
+
+
+_FORKED_LOADS = """
+import sys
+from hierlt.pipeline import plan, route
+from hierlt.problem import load_problem
+from hierlt.synth import parallel
+
+def loads(*args):  # what the worker's first kernel call would import (numba's array support)
+    raise RuntimeError(f"loaded: {'numba.np.arraymath' in sys.modules}")
+
+problem = load_problem(sys.argv[1])
+assert "numba.np.arraymath" not in sys.modules
+parallel.start_method = lambda: "fork"
+parallel._solve = loads
+try:
+    parallel.synthesize_routes(problem, route(problem, plan(problem)).routes, jobs=2)
+except RuntimeError as err:
+    print(err)
+"""
+
+
+@pytest.mark.timeout(120)
+def test_forked_workers_start_with_the_kernels_loaded(toy2d_path: Path) -> None:
+    """The parent loads numba's kernel support once before it forks (0.6 s that each
+    worker of each pool paid), in a fresh process, where nothing loaded it before."""
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", _FORKED_LOADS, str(toy2d_path)],
+                         capture_output=True, text=True, timeout=100)
+    assert out.stdout.strip() == "loaded: True", (out.stdout, out.stderr[-2000:])
