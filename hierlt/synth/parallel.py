@@ -30,6 +30,7 @@ from .. import artifacts
 from ..artifacts.kinds import route_from_tree, route_tree  # the file format's owner
 from ..errors import ArtifactError, HierltError
 from ..problem import Problem
+from . import schedule
 from .certificate import Certificate, certify
 from .refine import Layer3, Progress, RefinerState, RouteResult, refine_route
 
@@ -587,9 +588,10 @@ def synthesize_routes(
         for name, route in todo.items():
             finish(name, _solve(*args(name, route, None, progress)))
     elif todo:
-        # Longest first: a route's time grows with its length, and a long route started
-        # last would run alone at the end (the results keep the order of ``routes``).
-        order = sorted(todo, key=lambda name: -len(todo[name]))
+        # The order of the smallest makespan if a route's time is its length (a long
+        # route started last would run alone at the end); results keep that of ``routes``.
+        order = schedule.order({name: len(todo[name]) for name in todo},
+                               jobs if executor is None else len(todo))
         _in_pool({name: functools.partial(args, name, todo[name]) for name in order},
                  jobs, executor, progress, finish, deadline,
                  lambda name: _overrun(problem, name, todo[name], store))
