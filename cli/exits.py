@@ -7,6 +7,7 @@ path (exit 2), an unexpected exception (exit 3, a bug), and an interrupt (130).
 
 from __future__ import annotations
 
+import atexit
 import os
 import signal
 import sys
@@ -27,7 +28,7 @@ try:                                        # typer >= 0.22 ships its own copy o
 except ImportError:                         # pragma: no cover
     from click.exceptions import ClickException  # type: ignore[assignment]
 
-__all__ = ["OneLineErrors", "guard", "interrupts", "quiet_unraisable", "exit_now"]
+__all__ = ["OneLineErrors", "guard", "interrupts", "quiet_unraisable", "exit_now", "exit_done"]
 
 
 class OneLineErrors(typer.core.TyperGroup):
@@ -131,3 +132,24 @@ def exit_now(code: int) -> NoReturn:
         with suppress(Exception):
             stream.flush()
     os._exit(code)
+
+
+def exit_done(code: int | str | None) -> NoReturn:
+    """End a finished command with ``code`` (that of its ``SystemExit``) without the
+    interpreter's teardown.
+
+    Every ``atexit`` function runs first, as at a normal exit: the pool's threads are
+    joined, multiprocessing's finalizers run, h5py closes its files, temporary folders
+    are removed. What is skipped is the teardown of the modules and the last garbage
+    collection: 0.3 s after a command that loaded the kernels (numba's, LLVM's and
+    sympy's objects), out of 1 to 8 s.
+    """
+    if isinstance(code, str):  # as Python does: the message on stderr, status 1
+        with suppress(Exception):
+            print(code, file=sys.stderr)
+        code = 1
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        with suppress(Exception):
+            stream.flush()
+    os._exit(0 if code is None else code)

@@ -25,7 +25,7 @@ from rich.table import Table
 
 from hierlt.errors import InputError, SynthesisFailed, VerificationFailed
 
-from .exits import OneLineErrors, exit_now, guard, interrupts, quiet_unraisable
+from .exits import OneLineErrors, exit_done, exit_now, guard, interrupts, quiet_unraisable
 from .options import parse_box, parse_values, positive_finite, size_option
 from .output import emit, err, esc, out, print_table, sym
 
@@ -619,6 +619,8 @@ def main() -> None:
 
     An interrupted run ends within a second of the signal: once its checkpoints are
     written and its workers killed, the process exits at once (:func:`.exits.exit_now`).
+    A finished one runs the ``atexit`` functions and skips the interpreter's teardown
+    (:func:`.exits.exit_done`).
     """
     from hierlt.limits import interrupt_requested
 
@@ -639,7 +641,7 @@ def main() -> None:
     except SystemExit as e:
         if interrupt_requested():
             exit_now(e.code if isinstance(e.code, int) else 130)
-        raise
+        exit_done(e.code)
 
 
 if __name__ == "__main__":

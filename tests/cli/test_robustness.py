@@ -281,11 +281,49 @@ def test_an_interrupt_inside_a_c_callback_prints_no_traceback() -> None:
     assert "KeyboardInterrupt" not in quiet and "_as_parameter_" not in quiet
     assert "ValueError: boom" in quiet
     installed = subprocess.run([sys.executable, "-c", (
-        "import sys\nfrom hierltl_cli.main import main\nsys.argv = ['hierltl', '--help']\n"
-        "try:\n    main()\nexcept SystemExit:\n    pass\n"
-        "print(sys.unraisablehook.__name__, file=sys.stderr)")],
-        capture_output=True, text=True, timeout=50)
+        "import atexit, sys\nfrom hierltl_cli.main import main\nsys.argv = ['hierltl', '--help']\n"
+        "atexit.register(lambda: print(sys.unraisablehook.__name__, file=sys.stderr))\n"
+        "main()")], capture_output=True, text=True, timeout=50)
     assert installed.stderr.split() == ["quiet_unraisable"], installed.stderr
+
+
+_EXIT = """
+import atexit, sys
+atexit.register(lambda: print("atexit ran"))  # to stdout, unflushed
+class Late:
+    def __del__(self):
+        print("teardown ran", file=sys.stderr)
+late = Late()  # a global of __main__: collected by the interpreter's teardown only
+from hierltl_cli.main import main
+sys.argv = ["hierltl", *sys.argv[1:]]
+main()
+"""
+
+
+@pytest.mark.parametrize(("args", "code"), [
+    (["plan", "{office}", "-o", "{tmp}", "--json"], 0),
+    (["plan", "{tmp}/missing.yaml", "--json"], 2),
+    (["plan", "--bogus"], 2),
+])
+def test_a_finished_command_runs_the_atexit_functions_but_not_the_teardown(
+        office_path: Path, tmp_path: Path, args: list[str], code: int) -> None:
+    """The teardown of the modules costs 0.3 s once the kernels are loaded: skipped, with
+    the exit code, what is written to stdout, and every atexit function kept."""
+    args = [a.format(office=office_path, tmp=tmp_path) for a in args]
+    buffered = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}
+    res = subprocess.run([sys.executable, "-c", _EXIT, *args], capture_output=True, text=True,
+                         timeout=60, env=buffered, preexec_fn=lambda: resource.setrlimit(
+                             resource.RLIMIT_AS, (MEMORY_CAP, MEMORY_CAP)))
+    assert res.returncode == code, res.stderr
+    assert res.stdout.endswith("atexit ran\n") and "teardown ran" not in res.stderr, res
+    if code == 0:
+        assert json.loads(res.stdout.removesuffix("atexit ran\n"))["prefix"]
+
+
+def test_a_finished_command_with_a_message_exits_1_as_python_does() -> None:
+    res = subprocess.run([sys.executable, "-c", "from hierltl_cli.exits import exit_done\n"
+                          "exit_done('bad things')"], capture_output=True, text=True, timeout=30)
+    assert (res.returncode, res.stderr) == (1, "bad things\n")
 
 
 # ---------------------------------------------------------------------------
