@@ -44,12 +44,13 @@ from fractions import Fraction
 from functools import cached_property
 from typing import TYPE_CHECKING
 
-import networkx as nx
 import numpy as np
 
 from .errors import InputError, NoRoute
 
 if TYPE_CHECKING:
+    import networkx as nx
+
     from .alternatives import alternative_routes, iter_alternatives
 
 __all__ = [
@@ -201,6 +202,8 @@ class Grid:
 
     @cached_property
     def _graph(self) -> nx.DiGraph:
+        import networkx as nx  # here: the searches do not need it (0.1 s to import)
+
         t = self._topo
         g = nx.DiGraph()
         free = [i for i in range(len(t.coords)) if t.base[i] != _BLOCKED]

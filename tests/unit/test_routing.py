@@ -239,3 +239,18 @@ def test_iter_alternatives_are_simple_and_distinct():
     assert len(routes) == len(set(routes)) > 3
     assert all(len(set(r)) == len(r) for r in routes)
     assert [len(r) for r in routes] == sorted(len(r) for r in routes)
+
+
+def test_routing_imports_networkx_only_for_the_graph() -> None:
+    """The shortest-route search is its own (networkx takes 0.1 s to import, which
+    ``hierltl synthesize`` paid for nothing); ``Grid.graph()`` still builds one."""
+    import subprocess
+    import sys
+
+    code = ("import sys, hierlt.pipeline, hierlt.routing as r\n"
+            "g = r.Grid((4, 3), frozenset({(1, 1)}))\n"
+            "r.route(g, (0, 0), (3, 2)); print('networkx' in sys.modules, end=' ')\n"
+            "print(g.graph().number_of_nodes(), 'networkx' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=60)
+    assert out.stdout.strip() == "False 11 True", out.stderr
