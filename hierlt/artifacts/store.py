@@ -295,13 +295,43 @@ def _write_tree(group: h5py.Group, tree: Mapping[str, Any], kind: str,
             # gzip level 1 after the byte shuffle: the office's synth.h5 in 0.39 s against
             # 0.52 s at h5py's level 4, and 2 % larger (4.8 MB)
             big = value.size > 4096
-            group.create_dataset(key, data=value, compression="gzip" if big else None,
-                                 compression_opts=1 if big else None, shuffle=big)
+            if big or not _small_dataset(group, key, value):
+                group.create_dataset(key, data=value, compression="gzip" if big else None,
+                                     compression_opts=1 if big else None, shuffle=big)
         elif isinstance(value, list | tuple):
             group.attrs[key] = json.dumps(value)
             group.attrs[f"{key}.json"] = True
         else:
             group.attrs[key] = value
+
+
+#: Bytes up to which a dataset is stored in its object header (HDF5's compact layout,
+#: at most 64 KiB): no data block to allocate, and faster to write and read.
+COMPACT_BYTES = 16384
+_DCPL: dict[bool, Any] = {}
+
+
+def _small_dataset(group: h5py.Group, key: str, value: np.ndarray) -> bool:
+    """Write a small numeric or boolean array with h5py's low-level calls, with the types
+    and properties of ``group.create_dataset`` (up to :data:`COMPACT_BYTES`, in the
+    compact layout): the 0.2 m maze's route checkpoint, 2,136 such datasets, in 0.47 s
+    against 0.61 s. False, and nothing written, for the other arrays (strings, objects,
+    no values, a name that is not plain ASCII)."""
+    if value.dtype.kind not in "biuf" or value.size == 0 or not value.shape \
+            or "/" in key or not key.isascii():
+        return False
+    data = np.ascontiguousarray(value)
+    compact = data.nbytes <= COMPACT_BYTES
+    if compact not in _DCPL:
+        dcpl = h5py.h5p.create(h5py.h5p.DATASET_CREATE)
+        dcpl.set_obj_track_times(False)  # as h5py's default, track_times=False
+        if compact:
+            dcpl.set_layout(h5py.h5d.COMPACT)
+        _DCPL[compact] = dcpl
+    dset = h5py.h5d.create(group.id, key.encode(), h5py.h5t.py_create(data.dtype, logical=True),
+                           h5py.h5s.create_simple(data.shape), dcpl=_DCPL[compact])
+    dset.write(h5py.h5s.ALL, h5py.h5s.ALL, data)
+    return True
 
 
 def _copied(group: h5py.Group, key: str, tree: Mapping[str, Any], source: Path, name: str

@@ -203,6 +203,40 @@ def test_large_datasets_are_compressed(written) -> None:
         assert f["plan/weights"].compression is None
 
 
+_SMALL = {"b": np.array([True, False, True]), "i1": np.arange(-3, 3, dtype=np.int8),
+          "u2": np.arange(6, dtype=np.uint16).reshape(2, 3), "i8": np.arange(24).reshape(2, 3, 4),
+          "f4": np.linspace(0, 1, 5, dtype=np.float32), "be": np.arange(3, dtype=">f8"),
+          "f8": np.random.default_rng(1).random((7, 3)), "strided": np.arange(20.0)[::3],
+          "wide": np.random.default_rng(2).random(4096),  # 32 KiB: contiguous, uncompressed
+          "empty": np.zeros((0, 3)), "scalar": np.array(2.5), "c": np.array([1 + 2j]),
+          "a/b": np.arange(3), "é": np.arange(2)}
+
+
+def test_small_datasets_are_written_as_h5py_writes_them(tmp_path: Path) -> None:
+    """The low-level path of small numeric arrays against h5py's create_dataset: the same
+    HDF5 type, shape, values and properties, compact up to COMPACT_BYTES; arrays it
+    does not take (complex, empty, 0-d, a path or a non-ASCII name) are h5py's."""
+    from hierlt.artifacts import store
+
+    with h5py.File(tmp_path / "a.h5", "w") as fa, h5py.File(tmp_path / "b.h5", "w") as fb:
+        taken = {key: store._small_dataset(fa, key, v) for key, v in _SMALL.items()}
+        for key, v in _SMALL.items():
+            if not taken[key]:
+                fa.create_dataset(key, data=v)
+            fb.create_dataset(key, data=v)
+        assert [k for k, t in taken.items() if not t] == ["empty", "scalar", "c", "a/b", "é"]
+        for key, v in _SMALL.items():
+            a, b = fa[key], fb[key]
+            assert a.id.get_type().equal(b.id.get_type()) and a.dtype == b.dtype, key
+            assert a.shape == b.shape == v.shape and a.compression is None, key
+            np.testing.assert_array_equal(a[()], v)
+            pa = a.id.get_create_plist()
+            assert h5py.h5o.get_info(a.id).ctime == h5py.h5o.get_info(b.id).ctime == 0, key
+            small = taken[key] and v.nbytes <= store.COMPACT_BYTES
+            assert pa.get_layout() == (h5py.h5d.COMPACT if small else h5py.h5d.CONTIGUOUS), key
+        assert h5py.check_enum_dtype(fa["b"].dtype) == h5py.check_enum_dtype(fb["b"].dtype)
+
+
 def test_content_hash() -> None:
     a = _payload()
     assert content_hash(a) == content_hash(_payload())
