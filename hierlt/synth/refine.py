@@ -77,6 +77,11 @@ log = logging.getLogger(__name__)
 #: candidates of its symbols, up to this many (numpy's cost per box falls with the batch).
 _BATCH = 1024
 
+#: Rounds of the smallest-margin bisection that one test decides once at most
+#: MARGIN_BATCH boxes are left (:meth:`_Refiner._min_clearance`): 15 trial margins a call.
+MARGIN_LEVELS = 4
+MARGIN_BATCH = 64
+
 
 @dataclass(frozen=True)
 class Progress:
@@ -279,27 +284,41 @@ class _Refiner:
         that passes at a trial margin the others fail cannot hold the minimum and is
         dropped, so later rounds test only the few nearest boxes. It follows the bisection
         of the box with the smallest margin, so it agrees with the minimum over boxes up to
-        the 1e-9 cell-size precision of either."""
+        the 1e-9 cell-size precision of either.
+
+        Once few boxes are left, one call of :meth:`target_ok` decides the next
+        :data:`MARGIN_LEVELS` rounds: it tests every trial margin they could reach (the
+        bisection's tree, 2**L - 1 of them), and the rounds follow the answers. A test is
+        monotone in the margin, so the boxes that an earlier round would have dropped pass
+        the smaller margins of later ones and change no answer: the rounds are those of
+        the bisection one round at a time (tested), at 32 rounds in about 9 calls.
+        """
         good, bad = 0.0, float(self.l3.ws.cell_size.max())
         act = np.arange(len(rlo))
-        simple = len(self.plan.ahead(k)) == 1 and self.plan.target[k] >= 0
-        for _ in range(32):
-            mid = (good + bad) / 2
-            if simple:
-                j, cell, _ = self._target_pads(k, mid)
-                if not self._in_cell(j, rlo[act], rhi[act], cell).all():
-                    # A box leaves the cell: the round fails without the coverage test.
-                    # ``act`` is not narrowed, so it keeps the boxes the full test would
-                    # have dropped (those passing at ``mid``); they pass every later,
-                    # smaller trial margin too, so later rounds decide the same.
-                    bad = mid
-                    continue
-            ok = self.target_ok(k, rlo[act], rhi[act], mid)
-            if ok.all():
-                good = mid
-            else:
-                bad = mid
-                act = act[~ok]
+        rounds = 32
+        while rounds:
+            levels = min(rounds, 1 if len(act) > MARGIN_BATCH else MARGIN_LEVELS)
+            rounds -= levels
+            # the trial margins of the next rounds, in heap order: node i's trial is the
+            # middle of its interval; 2i+1 follows a failure (bad = mid), 2i+2 a pass
+            spans: list[tuple[float, float]] = [(good, bad)]
+            mids: list[float] = []
+            while len(mids) < 2 ** levels - 1:
+                g, b = spans[len(mids)]
+                mids.append((g + b) / 2)
+                spans += [(g, mids[-1]), (mids[-1], b)]
+            trial = np.repeat(mids, len(act))
+            ok = self.target_ok(k, np.tile(rlo[act], (len(mids), 1)),
+                                np.tile(rhi[act], (len(mids), 1)), trial
+                                ).reshape(len(mids), len(act))
+            node, failed = 0, -1
+            for _ in range(levels):
+                if ok[node].all():
+                    good, node = mids[node], 2 * node + 2
+                else:
+                    bad, failed, node = mids[node], node, 2 * node + 1
+            if failed >= 0:  # the boxes failing at the smallest margin that failed
+                act = act[~ok[failed]]
         return good + float(self.l3.margin[self.l3.axes].min())
 
     def target_version(self, k: int) -> int:
@@ -334,17 +353,6 @@ class _Refiner:
             grow = np.multiply.outer(extra, l3.is_ws)
             cell, cover = cell + grow, cover + grow
         return j, cell, cover
-
-    def _in_cell(self, j: int, rlo: np.ndarray, rhi: np.ndarray, cell: np.ndarray
-                 ) -> np.ndarray:
-        """Boxes (K, n) grown by ``cell`` inside step ``j``'s box along the bounded
-        dimensions, shape (K,)."""
-        tgt = self.steps[j]
-        ok = np.ones(len(rlo), dtype=bool)
-        for i in self._bounded.tolist():  # by columns: 7 times faster than masking (K, n)
-            c = cell[..., i]
-            ok &= (rlo[:, i] - c >= tgt.box_lower[i]) & (rhi[:, i] + c <= tgt.box_upper[i])
-        return ok
 
     def _ahead_ok(self, k: int, rlo: np.ndarray, rhi: np.ndarray,
                   cell: np.ndarray, cover: np.ndarray) -> np.ndarray:

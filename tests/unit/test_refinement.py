@@ -436,13 +436,15 @@ def test_cached_step_stats_match_the_partition(monkeypatch, problem_file):
     assert res.success and len(seen) >= 4
 
 
-def test_smallest_margin_equals_the_plain_bisection(monkeypatch):
-    """:meth:`_Refiner._min_clearance` skips the coverage test in rounds where a box leaves
-    the cell; on every step of a toy2d route it must give the plain bisection's value."""
+@pytest.mark.parametrize(("name", "lookahead"), [("toy2d", 1), ("toy2d", 2), ("office", 1)])
+def test_smallest_margin_equals_the_plain_bisection(monkeypatch, name, lookahead):
+    """:meth:`_Refiner._min_clearance` decides several rounds per test, on the boxes the
+    earliest of them had; on every step of a route it must give the value of the plain
+    bisection, one round and one test at a time."""
     from hierlt.synth import refine
 
-    path = Path(__file__).parents[2] / "problems" / "toy2d.yaml"
-    problem = helpers.cached_problem(path)
+    path = Path(__file__).parents[2] / "problems" / f"{name}.yaml"
+    problem = helpers.cached_problem(path).with_changes("synthesis", lookahead=lookahead)
     route = next(iter(helpers.cached_routes(path)[1].routes.values()))
     fast = refine._Refiner._min_clearance
     compared = []
