@@ -77,7 +77,10 @@ class PendingCache:
         return len(self.ids)
 
     def extend(self, stay: np.ndarray, ids: np.ndarray, new: PendingCache) -> PendingCache:
-        """The rows ``stay`` of this cache, renumbered to ``ids``, followed by ``new``."""
+        """The rows ``stay`` of this cache, renumbered to ``ids``, followed by ``new``
+        (``new`` itself when no row stays: a split leaves none below ``max_depth``)."""
+        if len(stay) == 0:
+            return new
         return PendingCache(
             np.concatenate([ids, new.ids]),
             np.concatenate([self.lo[:, stay], new.lo], axis=1),
