@@ -9,7 +9,8 @@ Modules, in the order the synthesis uses them:
 - :mod:`~hierlt.synth.refine`: Algorithm 1 on one route;
 - :mod:`~hierlt.synth.certificate`: the independent re-check of a controller;
 - :mod:`~hierlt.synth.parallel`: all routes in parallel, checkpoints and the
-  artifact form of a route.
+  artifact form of a route;
+- :mod:`~hierlt.synth.schedule`: the order in which the pool's workers take the routes.
 """
 
 from .certificate import Certificate, certify
