@@ -263,8 +263,10 @@ class _Refiner:
     def point_ok(self, k: int, pts: np.ndarray) -> np.ndarray:
         """Necessary condition for validity: the point (with a margin for its own
         integration error) lies in the next cell and on valid places only."""
-        e = 1e-6 * (1.0 + np.abs(pts))
-        return self.target_ok(k, pts - e, pts + e)
+        e = np.abs(pts)  # 1e-6 * (1 + |pts|), in place: the arrays are (R * M, n)
+        e += 1.0
+        e *= 1e-6
+        return self.target_ok(k, pts - e, np.add(pts, e, out=e))
 
     def _clearance(self, k: int, rlo: np.ndarray, rhi: np.ndarray) -> np.ndarray:
         """Margin achieved by valid reach boxes (K, n): the largest distance ``m`` such that
