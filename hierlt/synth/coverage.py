@@ -79,6 +79,22 @@ class SummedArea:
         return total
 
 
+def _level_groups(level: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``np.unique(level, axis=0, return_inverse=True)`` for levels (K, d) in [0, 64):
+    rows packed into one int64 key each (6 bits a level, the first dimension highest, so
+    the rows come out in the same order) when d <= 10, which sorts 1-D keys instead of
+    rows (on the office, 0.09 of the 0.14 s that building the coverages took went to
+    ``np.unique(axis=0)``). A coverage's levels are at most 26 (its grid has at most
+    2**26 fine cells)."""
+    d = level.shape[1]
+    if d > 10 or len(level) == 0:
+        rows, inverse = np.unique(level, axis=0, return_inverse=True)
+        return rows, inverse.reshape(-1)
+    keys = (level.astype(np.int64) << (6 * np.arange(d - 1, -1, -1, dtype=np.int64))).sum(axis=1)
+    _, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
+    return level[first], inverse.reshape(-1)
+
+
 class Coverage:
     """Exact test "the box meets only valid places" against one step's partition.
 
@@ -116,8 +132,9 @@ class Coverage:
                              f"{int(np.prod(self.res))} fine cells; lower synthesis.max_depth")
         mask = np.zeros(tuple(self.res), dtype=bool)
         v_lvl, v_idx = lvl[step.valid], step.index[step.valid][:, dims]
-        for L in np.unique(v_lvl, axis=0):
-            sel = (v_lvl == L).all(axis=1)
+        levels, group = _level_groups(v_lvl)
+        for g, L in enumerate(levels):
+            sel = group == g
             coarse = np.zeros(tuple(init * (2 ** L)), dtype=bool)
             coarse[tuple(v_idx[sel].T)] = True
             for ax, f in enumerate(2 ** (top - L)):
