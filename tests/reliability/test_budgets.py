@@ -74,20 +74,20 @@ def _problem(tmp_path: Path, text: str, name: str = "problem.yaml") -> Path:
 @pytest.mark.timeout(120)
 @pytest.mark.parametrize("jobs", [1, 2])
 def test_time_limit_holds_inside_an_iteration(tmp_path: Path, jobs: int) -> None:
-    """Its first iteration alone takes > 10 s (the valid set of 200,000 symbols with 7
-    candidate inputs takes 6 s, then it splits them into 800,000); a 2 s limit stops
-    it inside that batch, in-process and in worker processes (those may take a few
-    seconds to start on a loaded machine, and the parent stops a worker that
-    overruns the limit by GRACE seconds)."""
+    """Its first iteration alone takes seconds (the valid set of 200,000 symbols with 7
+    candidate inputs takes 2.2 to 2.8 s on 22 December, then it splits them into
+    800,000); a 1 s limit stops it inside that batch, in-process and in worker processes
+    (the parent stops a worker that overruns the limit by GRACE seconds). Under a 2 s
+    limit, a fast run finished the batch in time and reached the split."""
     import hierlt
     from hierlt.synth.parallel import GRACE
 
     problem, routes = helpers.plan_and_routes(_problem(tmp_path, SLOW.replace("SPLIT", "200000")))
     assert len(routes.routes) == 2
     t0 = time.monotonic()
-    res = hierlt.synthesize(problem, routes, jobs=jobs, time_limit=2.0)
+    res = hierlt.synthesize(problem, routes, jobs=jobs, time_limit=1.0)
     wall = time.monotonic() - t0
-    assert wall < 2.0 + (3.0 if jobs == 1 else GRACE + 3.0), wall
+    assert wall < 1.0 + (3.0 if jobs == 1 else GRACE + 3.0), wall
     for r in res.routes.values():
         assert r.status == "time_limit" and not r.success
         assert r.iterations == 0                    # stopped inside the first iteration
