@@ -4,8 +4,9 @@ Sections (markdown tables; every figure also goes to ``bench/results/synth.json`
 
 a. the office (Section VI), all 5 routes with ``jobs=1`` and ``jobs=2``: per
    route iterations, symbols, valid symbols, reach pairs, seconds and the
-   certificate, beside the paper's figures; total wall times (median of
-   ``--repeats``), whether both give identical controllers, peak memory;
+   certificate, beside the paper's figures; the first call of the process on
+   its own (it loads the kernels), then total wall times (median of
+   ``--repeats`` after it), whether both give identical controllers, peak memory;
 b. ``synthesis.intersample`` on the office: does it solve, at what cost;
 c. the monolithic baseline the paper discusses: a uniform abstraction of the
    whole free state space at the finest symbol size the refinement reached,
@@ -131,6 +132,8 @@ def med(xs: Sequence[float]) -> float:
 def office_section(office: Problem, routes: dict[str, np.ndarray], repeats: int,
                    out: dict[str, Any]) -> dict[str, Any]:
     print("## a. Office: all 5 routes, jobs = 1 and jobs = 2\n")
+    # the first call of the process loads the kernels (compiles them where they are not cached)
+    _, first, _ = timed(lambda: synthesize_routes(office, routes, jobs=1), 1)
     one, wall1, cpu1 = timed(lambda: synthesize_routes(office, routes, jobs=1), repeats)
     mem1 = maxrss_mib()
     two, wall2, cpu2 = timed(lambda: synthesize_routes(office, routes, jobs=2), repeats)
@@ -153,7 +156,8 @@ def office_section(office: Problem, routes: dict[str, np.ndarray], repeats: int,
     secs = [r["seconds"] for r in rows]
     paper_total = PAPER["total_hours"] * 3600
     table(["", "jobs = 1", "jobs = 2", "paper"],
-          [[f"total wall s (median of {repeats})", fmt_s(med(wall1)), fmt_s(med(wall2)),
+          [["first call of the process, wall s (loads the kernels)", fmt_s(first[0]), "", ""],
+           [f"total wall s (median of {repeats} after it)", fmt_s(med(wall1)), fmt_s(med(wall2)),
             f"~{paper_total:,} (3 h)"],
            ["total CPU s, incl. workers", fmt_s(med(cpu1)), fmt_s(med(cpu2)), ""],
            ["speed-up jobs 1 -> 2", "", f"{med(wall1) / med(wall2):.2f}x", ""],
@@ -167,6 +171,7 @@ def office_section(office: Problem, routes: dict[str, np.ndarray], repeats: int,
            ["peak RSS MiB: this process / children", f"{mem1['self']:.0f} / -",
             f"{mem2['self']:.0f} / {mem2['children']:.0f}", "4 GB laptop"]])
     res = {"routes": rows, "routes_jobs2": list(rows_two.values()),
+           "first_call_wall": first[0],
            "wall_jobs1": wall1, "wall_jobs2": wall2, "cpu_jobs1": cpu1, "cpu_jobs2": cpu2,
            "wall_jobs1_median": med(wall1), "wall_jobs2_median": med(wall2),
            "speedup_jobs2": med(wall1) / med(wall2), "identical_controllers": identical,
