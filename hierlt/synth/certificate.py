@@ -20,7 +20,7 @@ import numpy as np
 
 from ..problem import Problem
 from .context import make_reach, reach_steps
-from .coverage import SummedArea, tube_admissible
+from .coverage import SummedArea, tube_admissible, unique_rows
 from .partition import StepController, step_box
 from .steps import Goal, RouteSteps, route_steps, source_pads
 
@@ -151,22 +151,6 @@ def _shapes(step: StepController, n: int) -> str | None:
     return None
 
 
-def _unique_rows(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``np.unique(a, axis=0, return_inverse=True)`` for non-negative int rows (K, d).
-
-    Rows are packed into one int64 key each (C order, so the unique rows come out in
-    the same lexicographic order) when their ranges fit, which sorts 1-D keys
-    instead of rows: several times faster on the steps of a route.
-    """
-    span = a.max(axis=0) + 1 if len(a) else np.ones(a.shape[1], dtype=np.int64)
-    if float(np.prod(span.astype(float))) >= 2.0**62:
-        rows, inverse = np.unique(a, axis=0, return_inverse=True)
-        return rows, inverse.reshape(-1)
-    keys = np.ravel_multi_index(tuple(a.T), tuple(int(s) for s in span))
-    _, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
-    return a[first], inverse.reshape(-1)
-
-
 def _overlap(level: np.ndarray, index: np.ndarray) -> int | None:
     """A symbol that overlaps another one, or None.
 
@@ -176,7 +160,7 @@ def _overlap(level: np.ndarray, index: np.ndarray) -> int | None:
     dimension, ``longest`` one dimension fixed by the depth), every symbol
     shifted to the levels of a coarser group must miss that group's symbols.
     """
-    groups, inverse = _unique_rows(level)
+    groups, inverse = unique_rows(level)
     order = np.argsort(groups.sum(axis=1), kind="stable")
     groups = groups[order]
     rank = np.argsort(order)[inverse]
@@ -185,7 +169,7 @@ def _overlap(level: np.ndarray, index: np.ndarray) -> int | None:
     for g, lv in enumerate(groups):
         own, later = np.flatnonzero(rank == g), np.flatnonzero(rank > g)
         keys = np.concatenate([index[own], index[later] >> (level[later] - lv)])
-        _, ids = _unique_rows(keys)
+        _, ids = unique_rows(keys)
         mine, theirs = ids[:len(own)], ids[len(own):]
         twice = np.flatnonzero(np.bincount(mine)[mine] > 1)
         if twice.size:

@@ -21,7 +21,7 @@ from ..errors import InputError
 from ..problem import Problem
 from .partition import StepPartition
 
-__all__ = ["SummedArea", "Coverage", "tube_admissible", "TOUCH"]
+__all__ = ["SummedArea", "Coverage", "tube_admissible", "unique_rows", "TOUCH"]
 
 _EPS = 1e-9  # relative slack of the fine-grid index maps; always widens the query
 
@@ -79,20 +79,21 @@ class SummedArea:
         return total
 
 
-def _level_groups(level: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``np.unique(level, axis=0, return_inverse=True)`` for levels (K, d) in [0, 64):
-    rows packed into one int64 key each (6 bits a level, the first dimension highest, so
-    the rows come out in the same order) when d <= 10, which sorts 1-D keys instead of
-    rows (on the office, 0.09 of the 0.14 s that building the coverages took went to
-    ``np.unique(axis=0)``). A coverage's levels are at most 26 (its grid has at most
-    2**26 fine cells)."""
-    d = level.shape[1]
-    if d > 10 or len(level) == 0:
-        rows, inverse = np.unique(level, axis=0, return_inverse=True)
+def unique_rows(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``np.unique(a, axis=0, return_inverse=True)`` for non-negative int rows (K, d).
+
+    Rows are packed into one int64 key each (C order, so the unique rows come out in
+    the same lexicographic order) when their ranges fit, which sorts 1-D keys
+    instead of rows: several times faster on the steps of a route (the certificate's
+    tiling check) and on a step's level vectors (:class:`Coverage`).
+    """
+    span = a.max(axis=0) + 1 if len(a) else np.ones(a.shape[1], dtype=np.int64)
+    if float(np.prod(span.astype(float))) >= 2.0**62:
+        rows, inverse = np.unique(a, axis=0, return_inverse=True)
         return rows, inverse.reshape(-1)
-    keys = (level.astype(np.int64) << (6 * np.arange(d - 1, -1, -1, dtype=np.int64))).sum(axis=1)
+    keys = np.ravel_multi_index(tuple(a.T), tuple(int(s) for s in span))
     _, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
-    return level[first], inverse.reshape(-1)
+    return a[first], inverse.reshape(-1)
 
 
 class Coverage:
@@ -132,7 +133,7 @@ class Coverage:
                              f"{int(np.prod(self.res))} fine cells; lower synthesis.max_depth")
         mask = np.zeros(tuple(self.res), dtype=bool)
         v_lvl, v_idx = lvl[step.valid], step.index[step.valid][:, dims]
-        levels, group = _level_groups(v_lvl)
+        levels, group = unique_rows(v_lvl)
         for g, L in enumerate(levels):
             sel = group == g
             coarse = np.zeros(tuple(init * (2 ** L)), dtype=bool)

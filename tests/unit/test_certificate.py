@@ -193,16 +193,16 @@ def test_a_missing_symbol(line) -> None:
 
 @pytest.mark.parametrize("high", [3, 1000, 2**40])
 def test_unique_rows_equal_numpys(high):
-    """The certificate's packed-key row deduplication, against ``np.unique(axis=0)``
-    (the last case does not fit one key and falls back to it)."""
-    from hierlt.synth.certificate import _unique_rows
+    """The packed-key row deduplication of the certificate and the coverage, against
+    ``np.unique(axis=0)`` (the last case does not fit one key and falls back to it)."""
+    from hierlt.synth.coverage import unique_rows
 
     rng = np.random.default_rng(high % 97)
     a = rng.integers(0, high, (500, 3), dtype=np.int64)
     a = np.concatenate([a, a[::7]])  # repeated rows
-    rows, inverse = _unique_rows(a)
+    rows, inverse = unique_rows(a)
     want_rows, want_inverse = np.unique(a, axis=0, return_inverse=True)
     np.testing.assert_array_equal(rows, want_rows)
     np.testing.assert_array_equal(inverse, want_inverse.reshape(-1))
-    empty, _ = _unique_rows(np.zeros((0, 3), dtype=np.int64))
+    empty, _ = unique_rows(np.zeros((0, 3), dtype=np.int64))
     assert empty.shape == (0, 3)

@@ -120,17 +120,3 @@ def test_union_of_boxes_matches_filling_them_one_by_one(seed, d, k):
         want[tuple(slice(np.searchsorted(g, lo[box, i]), np.searchsorted(g, hi[box, i]))
                    for i, g in enumerate(grid))] = True
     assert np.array_equal(_union(grid, lo, hi), want)
-
-
-def test_level_groups_are_numpys_unique_rows() -> None:
-    """The packed-key grouping of a coverage's level vectors against np.unique(axis=0):
-    the same rows in the same order, the same inverse, for 1 to 11 dimensions."""
-    from hierlt.synth.coverage import _level_groups
-
-    rng = np.random.default_rng(3)
-    for d in (1, 2, 3, 6, 10, 11):
-        for K in (0, 1, 7, 500):
-            level = rng.integers(0, 64 if K % 2 else 4, size=(K, d))
-            rows, inverse = _level_groups(level)
-            want, want_inv = np.unique(level, axis=0, return_inverse=True)
-            assert np.array_equal(rows, want) and np.array_equal(inverse, want_inv.reshape(-1))
