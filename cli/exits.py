@@ -128,10 +128,7 @@ def exit_now(code: int) -> NoReturn:
     if util is not None:        # unlink the pool's semaphores, or the resource tracker warns
         with suppress(Exception):
             util._run_finalizers(0)   # those of priority >= 0: none of them joins
-    for stream in (sys.stdout, sys.stderr):
-        with suppress(Exception):
-            stream.flush()
-    os._exit(code)
+    _flushed_exit(code)
 
 
 def exit_done(code: int | str | None) -> NoReturn:
@@ -149,7 +146,13 @@ def exit_done(code: int | str | None) -> NoReturn:
             print(code, file=sys.stderr)
         code = 1
     atexit._run_exitfuncs()
+    _flushed_exit(0 if code is None else code)
+
+
+def _flushed_exit(code: int) -> NoReturn:
+    """Flush stdout and stderr (a closed pipe is ignored), then end the process with
+    ``code`` at once."""
     for stream in (sys.stdout, sys.stderr):
         with suppress(Exception):
             stream.flush()
-    os._exit(0 if code is None else code)
+    os._exit(code)

@@ -395,7 +395,8 @@ def _in_pool(todo: Mapping[str, Callable[[Any], tuple[Any, ...]]], jobs: int,
     if own:
         stop_threads()  # this process's idle kernel threads, so that the pool can fork
     ctx = mp.get_context(start_method())
-    if own and ctx.get_start_method() == "fork":
+    forked = ctx.get_start_method() == "fork"
+    if own and forked:
         # numba's first load of a cached kernel (0.6 s: it imports its array support)
         # happens here, once, for every worker forked now and later, not in each of them
         # (one box: no kernel thread starts)
@@ -432,8 +433,7 @@ def _in_pool(todo: Mapping[str, Callable[[Any], tuple[Any, ...]]], jobs: int,
                     try:
                         finish(futures[fut], fut.result())
                     except BrokenProcessPool:
-                        raise HierltError(_UNGUARDED if ctx.get_start_method() == "spawn"
-                                          else _DIED) from None
+                        raise HierltError(_DIED if forked else _UNGUARDED) from None
                 if pending and deadline is not None and time.monotonic() > deadline + GRACE:
                     if own:
                         _kill_workers(pool)
@@ -449,7 +449,7 @@ def _in_pool(todo: Mapping[str, Callable[[Any], tuple[Any, ...]]], jobs: int,
         if own:  # forked workers exit at once (0.02 s on the office): joined, so that no thread
             # of this pool is left to make the next one spawn; spawned ones take 0.5 s, which
             # the parent does not wait for (Python does, at exit)
-            pool.shutdown(wait=ctx.get_start_method() == "fork", cancel_futures=True)
+            pool.shutdown(wait=forked, cancel_futures=True)
         if manager is not None:
             manager.shutdown()
         elif queue is not None:
