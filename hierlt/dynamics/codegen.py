@@ -47,6 +47,8 @@ import sympy as sp
 from numpy.typing import NDArray
 from sympy.printing.pycode import PythonCodePrinter
 
+from hierlt.dynamics import trig
+from hierlt.dynamics.trig import TRIG_MAX
 from hierlt.errors import InputError
 
 if TYPE_CHECKING:
@@ -231,17 +233,6 @@ def _rk4_lines(exprs: Sequence[str], indent: str, checks: Sequence[str] = ()) ->
 #: Rows per block of the vectorized point kernel (its scratch columns).
 POINT_BLOCK = 128
 
-#: Largest argument of the kernels' own sine and cosine: ``q * PIO2_1`` is
-#: exact for ``|q| < 2**20``; rows with a larger (or NaN) argument are computed
-#: again with libm's.
-TRIG_MAX = 2.0**19
-
-# fdlibm's kernels (__kernel_sin, __kernel_cos, |r| <= pi/4) after a
-# Cody-Waite reduction by pi/2 in three parts (33 + 33 + 53 bits); the
-# quadrant is picked by arithmetic, not branches, so that LLVM vectorizes the
-# loop. For |x| <= TRIG_MAX they differ from libm's by at most 2**-53 (one
-# rounding of a value near 1; relatively more only near the zeros, by under
-# 1e-25 there), tested in tests/unit/test_codegen.py.
 #: How the sine and cosine below compile: inlined by numba, for the loop vectorizer of the
 #: point kernels, or left to LLVM in the scalar step (a fraction of the compile time, the
 #: same bits).
@@ -249,33 +240,11 @@ _VECTOR_JIT, _SCALAR_JIT = 'njit(inline="always", error_model="numpy")', 'njit(e
 
 
 def _trig(jit: str) -> str:
-    """The kernels' own sine and cosine (see the comment above), decorated with ``@jit``."""
+    """The kernels' own sine and cosine (:func:`hierlt.dynamics.trig.sincos`), decorated with
+    ``@jit``."""
+    own = trig.source().replace("def sincos(x):", f"@{jit}\ndef _sincos(x):", 1)
     return f"""
-TRIG_MAX = {TRIG_MAX!r}
-_INV_PIO2 = 6.36619772367581382433e-01
-_PIO2_1, _PIO2_2, _PIO2_3 = 1.57079632673412561417e+00, 6.07710050630396597660e-11, 2.02226624871116645580e-21
-_ROUND = 6755399441055744.0  # 1.5 * 2**52: x + _ROUND - _ROUND rounds x to an integer
-_S1, _S2, _S3 = -1.66666666666666324348e-01, 8.33333333332248946124e-03, -1.98412698298579493134e-04
-_S4, _S5, _S6 = 2.75573137070700676789e-06, -2.50507602534068634195e-08, 1.58969099521155010221e-10
-_C1, _C2, _C3 = 4.16666666666666019037e-02, -1.38888888888741095749e-03, 2.48015872894767294178e-05
-_C4, _C5, _C6 = -2.75573143513906633035e-07, 2.08757232129817482790e-09, -1.13596475577881948265e-11
-
-
-@{jit}
-def _sincos(x):
-    q = (x * _INV_PIO2 + _ROUND) - _ROUND
-    r = ((x - q * _PIO2_1) - q * _PIO2_2) - q * _PIO2_3
-    z = r * r
-    s = r + z * r * (_S1 + z * (_S2 + z * (_S3 + z * (_S4 + z * (_S5 + z * _S6)))))
-    hz = 0.5 * z
-    w = 1.0 - hz
-    c = w + (((1.0 - w) - hz) + z * z * (_C1 + z * (_C2 + z * (_C3 + z * (_C4 + z * (_C5 + z * _C6))))))
-    quadrant = q - 4.0 * math.floor(0.25 * q)  # 0, 1, 2 or 3
-    half = math.floor(0.5 * quadrant)          # 1 in quadrants 2 and 3
-    odd = quadrant - 2.0 * half                # 1 in quadrants 1 and 3
-    sign = 1.0 - 2.0 * half
-    return sign * (s * (1.0 - odd) + c * odd), sign * (c * (1.0 - odd) - s * odd)
-
+{own}
 
 @{jit}
 def _sin(x):

@@ -315,6 +315,16 @@ class Dynamics:
         """
         return self._f
 
+    @cached_property
+    def point_functions(self) -> tuple[Callable, ...]:
+        """:attr:`functions` with the sine and cosine of the compiled kernels
+        (:mod:`hierlt.dynamics.trig`): the point code of the reach engine's numpy
+        reference, which its compiled kernel repeats bit for bit."""
+        from hierlt.dynamics import trig
+
+        own = {"sin": trig.sin, "cos": trig.cos}
+        return tuple(sp.lambdify(self.symbols, e, modules=[own, np]) for e in self.exprs)
+
     @property
     def jac_z(self) -> sp.Matrix:
         return sp.Matrix([[e.diff(s) for s in self.state_symbols] for e in self.exprs])

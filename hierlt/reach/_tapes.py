@@ -8,7 +8,8 @@ bounds, to the last bit where numba's libm and numpy agree (``sin``, ``cos``;
 numpy has its own ``exp``, ``log``, ``pow``..., which differ in the last ulp
 and are widened all the same). :func:`_point` runs a point tape
 (:func:`hierlt.reach.kernel.point_tape`) on a block of boxes with numpy's
-arithmetic.
+arithmetic and the sine and cosine of :mod:`hierlt.dynamics.trig` (those of
+the numpy reference's point functions, ``Dynamics.point_functions``).
 
 This module is loaded through :func:`hierlt.reach.kernel._module`, under a
 name keyed by its text and the constants it imports, so numba's cache
@@ -26,6 +27,7 @@ from numba import njit
 from numba.core import types
 from numba.extending import intrinsic
 
+from hierlt.dynamics import trig
 from hierlt.dynamics.intervals import (
     _DELTA,
     _PI_HI,
@@ -55,6 +57,10 @@ _PI_INV = 1.0 / math.pi
 #: numba options; the hot functions do not allocate and run without reference counting
 OPTS: dict[str, Any] = {"cache": True, "nogil": True, "error_model": "numpy"}
 HOT: dict[str, Any] = {**OPTS, "_nrt": False}
+
+
+TRIG_MAX = trig.TRIG_MAX
+_sincos = njit(inline="always", error_model="numpy")(trig.sincos)
 
 
 # ----------------------------------------------------------- scalar helpers
@@ -283,13 +289,15 @@ def _interval(code, par, nsym, vlo, vhi):
 
 @njit(**HOT)
 def _fn_block(k, x, out, nb):
-    """``out[:nb] = fn_k(x[:nb])``; sin and cos without the dispatch in the loop."""
-    if k == F_SIN:
+    """``out[:nb] = fn_k(x[:nb])``; sin and cos are :func:`hierlt.dynamics.trig.sin` and
+    ``cos`` (their own polynomials, several columns per SIMD instruction)."""
+    if k == F_SIN or k == F_COS:
+        j = 0 if k == F_SIN else 1
+        for t in range(nb):  # a SIMD loop
+            out[t] = _sincos(x[t])[j]
         for t in range(nb):
-            out[t] = math.sin(x[t])
-    elif k == F_COS:
-        for t in range(nb):
-            out[t] = math.cos(x[t])
+            if not abs(x[t]) <= TRIG_MAX:
+                out[t] = _fn(k, x[t])
     else:
         for t in range(nb):
             out[t] = _fn(k, x[t])

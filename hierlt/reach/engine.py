@@ -226,7 +226,7 @@ class ReachSystem:
         deps = set().union(*(e.free_symbols for e in dynamics.exprs))
         #: states on which f depends: only a change there needs a new F(B) in the Picard iteration
         self._f_rows = np.array([s in deps for s in zs], dtype=bool)
-        self._fun = dynamics.functions
+        self._fun = dynamics.point_functions
         self._J_all: IntervalFunction | None = None  # all Jacobian entries, compiled on first use
         self._dl = [float(x) for x in self.d_lower]
         self._dh = [float(x) for x in self.d_upper]

@@ -34,7 +34,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from hierlt.dynamics import intervals
+from hierlt.dynamics import intervals, trig
 from hierlt.dynamics.codegen import PARALLEL_MIN_ROWS, in_blocks, load_module
 from hierlt.reach._tapes import (
     F_SQRT,
@@ -76,6 +76,8 @@ _NUMPY = {"exp": np.exp, "log": np.log, "sin": np.sin, "cos": np.cos, "tan": np.
           "atanh": np.arctanh}
 _FUNCS = {_NUMPY[name]: k for k, name in enumerate(intervals.FUNCTION_NAMES.values())}
 _FUNCS[np.sqrt] = F_SQRT
+# the kernel's sine and cosine are the polynomials of hierlt.dynamics.trig, not libm's
+_FUNCS[trig.sin], _FUNCS[trig.cos] = _FUNCS.pop(np.sin), _FUNCS.pop(np.cos)
 
 
 class Unsupported(Exception):
@@ -87,6 +89,7 @@ def _sources() -> tuple[str, str]:
     names = sorted(k for k in dir(intervals) if k.startswith("OP_"))
     names += ["_DELTA", "_PI_HI", "_REL", "_TINY", "_TRIG_MAX_ARG"]
     trailer = "".join(f"\n# {k} = {getattr(intervals, k)!r}" for k in names)
+    trailer += "".join(f"\n# {line}" for line in trig.source().splitlines())
     kernel = _HERE.joinpath("_kernel.py").read_text()
     if kernel.count(_TAPES_IMPORT) != 1:
         raise RuntimeError(f"_kernel.py must import its tapes as {_TAPES_IMPORT!r}, once")

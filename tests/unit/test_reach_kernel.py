@@ -18,7 +18,7 @@ import pytest
 import sympy as sp
 from helpers import office_boxes
 
-from hierlt.dynamics import Dynamics, intervals
+from hierlt.dynamics import Dynamics, intervals, trig
 from hierlt.errors import DomainError
 from hierlt.reach import ReachConfig, ReachSystem, _tapes
 from hierlt.reach import kernel as K
@@ -187,13 +187,12 @@ def test_a_box_does_not_depend_on_its_batch_block_or_thread(office):
 
 def test_a_model_without_point_code_runs_on_the_reference():
     dyn = unicycle()
-    fs = dyn.functions
-    odd = Dynamics(dyn.state_names, dyn.input_names, dyn.disturbance_names, dyn.exprs,
-                   tuple((lambda *a, f=f: f(*a)) for f in fs))
+    odd = Dynamics(dyn.state_names, dyn.input_names, dyn.disturbance_names, dyn.exprs, dyn.functions)
+    odd.__dict__["point_functions"] = tuple((lambda *a, f=f: f(*a)) for f in dyn.point_functions)
     compiled = ReachSystem(odd, *D3, *Z3, ReachConfig(tau=4.0))
     assert compiled._compiled() is None
-    with pytest.raises(K.Unsupported, match="no source"):
-        K.point_tape(odd.functions, 8)
+    with pytest.raises(K.Unsupported, match="not one return statement"):
+        K.point_tape(odd.point_functions, 8)
     lo, hi, u = office_boxes(2, 0)
     np.testing.assert_array_equal(answers(compiled, lo, hi, u),
                                   answers(pair(dyn, D3, Z3, tau=4.0)[1], lo, hi, u))
@@ -201,14 +200,14 @@ def test_a_model_without_point_code_runs_on_the_reference():
 
 def test_the_point_tape_is_numpys_code():
     dyn = Dynamics.from_expressions(["x", "y"], ["u"], ["d"], ZOO)
-    code, par, start, stop, out = K.point_tape(dyn.functions, 4)
+    code, par, start, stop, out = K.point_tape(dyn.point_functions, 4)
     mod = K._module()
     rng = np.random.default_rng(8)
     B = 50
     v = np.zeros((4 + len(code), B))
     v[:2] = rng.uniform(0.2, 1.5, (2, B))
     v[2], v[3] = rng.choice([0.5, 2.0], B), rng.uniform(-0.05, 0.05, B)
-    for i, fn in enumerate(dyn.functions):
+    for i, fn in enumerate(dyn.point_functions):
         mod._point(code, par, start[i], stop[i], 4, v, B)
         np.testing.assert_allclose(v[out[i]], fn(*v[:4]), rtol=1e-14)
     arith = Dynamics.from_expressions(["x"], ["u"], [], {"x": "(x - u)/(1 + x**2) - x**(-1) + 2.5"})
@@ -221,9 +220,9 @@ def test_the_point_tape_is_numpys_code():
 
 def test_the_function_numbers_agree_with_the_interval_arithmetic():
     for f, name in intervals.FUNCTION_NAMES.items():
-        numpy_fn = getattr(np, {"atan": "arctan", "asin": "arcsin", "acos": "arccos",
-                                "asinh": "arcsinh", "acosh": "arccosh",
-                                "atanh": "arctanh"}.get(name, name))
+        numpy_fn = getattr(trig if name in ("sin", "cos") else np,
+                           {"atan": "arctan", "asin": "arcsin", "acos": "arccos", "asinh": "arcsinh",
+                            "acosh": "arccosh", "atanh": "arctanh"}.get(name, name))
         assert K._FUNCS[numpy_fn] == intervals._FUNC_IDS[f]
         assert getattr(_tapes, f"F_{name.upper()}") == intervals._FUNC_IDS[f]  # the kernel's
     x = sp.Symbol("x")
