@@ -18,7 +18,7 @@ repeat the floating-point operations of the numpy reference in the same order
 branch-free (fdlibm's polynomials), so that LLVM puts several rows in the
 SIMD lanes of one loop: within 2**-53 of libm's, about 3 times the
 throughput of calls into libm on the office unicycle; rows with an argument
-beyond :data:`TRIG_MAX` are computed again with libm's. Other functions
+beyond :data:`~hierlt.dynamics.trig.TRIG_MAX` are computed again with libm's. Other functions
 (exp, log, ...) call libm, and their loop runs one row at a time. A large batch is split into
 contiguous row blocks, run on Python threads (the kernel releases the GIL),
 as many as numba's thread count (``numba.set_num_threads``); each point is
@@ -48,7 +48,6 @@ from numpy.typing import NDArray
 from sympy.printing.pycode import PythonCodePrinter
 
 from hierlt.dynamics import trig
-from hierlt.dynamics.trig import TRIG_MAX
 from hierlt.errors import InputError
 
 if TYPE_CHECKING:
@@ -370,7 +369,7 @@ def step_source(dynamics: Dynamics) -> str:
         RK4 step of size ``h`` from the state ``z`` (n,) under ``u`` (p,) and
         ``d`` (q,), written to ``out`` (n,), which must not be ``z``. It gives the same
         bits as :meth:`PointKernels.rk4_step` on that row: the own sine and
-        cosine, and libm's where an argument is beyond :data:`TRIG_MAX`. Loop
+        cosine, and libm's where an argument is beyond :data:`~hierlt.dynamics.trig.TRIG_MAX`. Loop
         code appended to the text can call it.
 
     Raises

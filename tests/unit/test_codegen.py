@@ -329,7 +329,7 @@ def _trig_of(module, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def test_the_kernels_sine_and_cosine_are_within_2_pow_minus_53_of_libm():
     import math
 
-    from hierlt.dynamics.codegen import TRIG_MAX
+    from hierlt.dynamics.trig import TRIG_MAX
 
     module = point_kernels(MODELS["problem:office"][0]).module
     rng = np.random.default_rng(3)
