@@ -57,12 +57,11 @@ def sincos(x):
 
 def _numpy(x: ArrayLike, k: int) -> NDArray[np.float64]:
     x = np.asarray(x, dtype=np.float64)
-    with np.errstate(invalid="ignore", over="ignore"):
-        out = sincos(x)[k]
-        far = ~(np.abs(x) <= TRIG_MAX)
-        if far.any():
-            out = np.where(far, (np.sin, np.cos)[k](x), out)
-    return out
+    far = ~(np.abs(x) <= TRIG_MAX)
+    if not far.any():
+        return sincos(x)[k]
+    with np.errstate(invalid="ignore", over="ignore"):  # inf and NaN
+        return np.where(far, (np.sin, np.cos)[k](x), sincos(x)[k])
 
 
 def sin(x: ArrayLike) -> NDArray[np.float64]:

@@ -36,7 +36,11 @@ default :meth:`ReachSystem.reach_with_tube` runs the compiled engine
 (:mod:`hierlt.reach.kernel`), which repeats these operations box by box in
 the same order and gives the same boxes (to the last bit where numba's libm
 and numpy agree); ``ReachConfig(compiled=False)`` runs this one, the
-reference the tests compare it with.
+reference the tests compare it with. Both evaluate ``f`` at points (the
+duplicated system) with the branch-free sine and cosine of
+:mod:`hierlt.dynamics.trig` (:attr:`~hierlt.dynamics.Dynamics.point_functions`),
+which the kernel runs on several boxes per SIMD instruction; the interval
+bounds use libm's, widened.
 
 Deviation from the paper: for a *diagonal* entry ``df_i/dz_i`` Kamke's
 condition puts no sign requirement, so the own variable ``z_i`` is always used
