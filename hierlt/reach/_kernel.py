@@ -39,8 +39,10 @@ BLOCK = 64
 # The model ``m`` (hierlt.reach.kernel.ReachKernel): 0-2 F tape (code, param,
 # outputs), 3-5 Jacobian tape, 6-10 point tape (code, param, start, stop, out),
 # 11-14 zent, zptr, dent, dptr, 15 jac_rows, 16 jac_idx, 17 f_rows, 18-21 dl,
-# dh, zl, zh. Boxes are rows of (B, n) arrays in the per-box parts, columns of
-# (rows, B) arrays in the integration, which runs on a block of boxes at once.
+# dh, zl, zh, 22-25 the states and disturbances each f_i's point code reads
+# (indices, start of each i's; hierlt.reach.kernel._reads). Boxes are rows of
+# (B, n) arrays in the per-box parts, columns of (rows, B) arrays in the
+# integration, which runs on a block of boxes at once.
 @njit(**HOT)
 def _args(vlo, vhi, lo, hi, u, dl, dh):
     """Interval tape arguments: the box, the input (a point) and ``D``."""
@@ -162,6 +164,7 @@ def _field(y, nb, u, m, w, out):
     -> out (2n, B), with the context of :func:`_context` and the inputs u (p, B)."""
     pcode, ppar, pstart, pstop, pout, zent, zptr, dent, dptr, dl, dh = (
         m[6], m[7], m[8], m[9], m[10], m[11], m[12], m[13], m[14], m[18], m[19])
+    zread, zrptr, dread, drptr = m[22], m[23], m[24], m[25]
     own, alpha, c, v, res = w[8], w[9], w[14], w[15], w[16]
     n, p, q, nz = pout.shape[0], u.shape[0], dl.shape[0], zent.shape[0]
     nsym = n + p + q
@@ -170,14 +173,15 @@ def _field(y, nb, u, m, w, out):
     for i in range(n):
         for half in range(2):
             mine, other = (0, n) if half == 0 else (n, 0)
-            for j in range(n):
-                _rows(y, mine + j, v, j, nb)
+            for r in range(zrptr[i], zrptr[i + 1]):  # the states f_i reads
+                _rows(y, mine + zread[r], v, zread[r], nb)
             for e in range(zptr[i], zptr[i + 1]):
                 j = zent[e, 1]
                 for t in range(nb):
                     if own[e, t] == 0.0:
                         v[j, t] = y[other + j, t]
-            for k in range(q):
+            for r in range(drptr[i], drptr[i + 1]):  # and the disturbances
+                k = dread[r]
                 d = dl[k] if half == 0 else dh[k]
                 for t in range(nb):
                     v[n + p + k, t] = d

@@ -254,6 +254,27 @@ def _entries(pairs: Sequence[tuple[int, int]], n: int) -> tuple[IntArray, IntArr
     return arr, np.searchsorted(arr[:, 0], np.arange(n + 1)).astype(np.int64)
 
 
+def _reads(tape: tuple[IntArray, ...], n: int, p: int, q: int
+           ) -> tuple[IntArray, IntArray, IntArray, IntArray]:
+    """The states and the disturbances that the point code of each ``f_i`` reads (from
+    :func:`point_tape`'s ``tape``), as indices and the start of each ``i``'s: the duplicated
+    field fills only those."""
+    code, _, start, stop, out = tape
+    states: list[list[int]] = []
+    dists: list[list[int]] = []
+    for i in range(len(start)):
+        slots = {int(out[i])} | {int(a) for a in code[start[i]:stop[i], 1:3].ravel()}
+        states.append(sorted(j for j in slots if 0 <= j < n))
+        dists.append(sorted(j - n - p for j in slots if n + p <= j < n + p + q))
+    return (*_ragged(states), *_ragged(dists))
+
+
+def _ragged(rows: list[list[int]]) -> tuple[IntArray, IntArray]:
+    """Lists of indices as one array and the start of each list (len(rows) + 1,)."""
+    flat = np.array([j for r in rows for j in r], dtype=np.int64)
+    return flat, np.cumsum([0] + [len(r) for r in rows]).astype(np.int64)
+
+
 class ReachKernel:
     """The compiled :meth:`ReachSystem.reach_with_tube` of one system.
 
@@ -275,12 +296,13 @@ class ReachKernel:
         nsym = n + system.p + system.q
         zent, zptr = _entries(system._zent, n)
         dent, dptr = _entries(system._dent, n)
+        ptape = point_tape(system._fun, nsym)
         self._model = (
-            *system._F.tape(), *system._J.tape(), *point_tape(system._fun, nsym),
+            *system._F.tape(), *system._J.tape(), *ptape,
             zent, zptr, dent, dptr, system._jac_rows.copy(),
             np.array(system._jac_idx, dtype=np.int64), system._f_rows.copy(),
             system.d_lower.copy(), system.d_upper.copy(), system.z_lower.copy(),
-            system.z_upper.copy(),
+            system.z_upper.copy(), *_reads(ptape, n, system.p, system.q),
         )
         values = {
             mod.C_TAU: cfg.tau, mod.C_RTOL: cfg.rtol, mod.C_ATOL: cfg.atol, mod.C_STEPS: cfg.steps,

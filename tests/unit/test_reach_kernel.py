@@ -247,3 +247,16 @@ def test_the_cache_test_looks_for_numbas_index_of_the_kernel(tmp_path):
     (tmp_path / "__pycache__").mkdir()
     (tmp_path / "__pycache__" / "hierltl_kernel_reach_x.reach_rows-479.py311.nbi").write_text("")
     assert K._has_cache(fake)
+
+
+def test_the_field_fills_exactly_the_variables_each_function_reads():
+    dyn = Dynamics.from_expressions(["x", "y", "z"], ["u"], ["d1", "d2"],
+                                    {"x": "x*y + d2", "y": "1.5", "z": "z"})
+    zread, zptr, dread, dptr = K._reads(K.point_tape(dyn.point_functions, 6), 3, 1, 2)
+    assert [zread[zptr[i]:zptr[i + 1]].tolist() for i in range(3)] == [[0, 1], [], [2]]
+    assert [dread[dptr[i]:dptr[i + 1]].tolist() for i in range(3)] == [[1], [], []]
+    # the boxes are the reference's (a state or disturbance left unfilled would differ)
+    lo, hi, u = np.array([[0.1, -0.2, 0.3]]), np.array([[0.2, 0.1, 0.4]]), np.array([[0.5]])
+    compiled, reference = pair(dyn, (np.array([-0.1, -0.2]), np.array([0.1, 0.3])),
+                               (-np.ones(3), np.ones(3)), tau=0.5)
+    np.testing.assert_array_equal(answers(compiled, lo, hi, u), answers(reference, lo, hi, u))
