@@ -28,13 +28,15 @@ $(STAMP): pyproject.toml
 
 # The compiled reach engine: one numba kernel for all models, compiled once per machine
 # (about a minute) into numba's cache, here rather than in each test worker; and the
-# closed-loop kernels of the office unicycle (about 6 s), which most tests simulate.
+# closed-loop kernels of the office unicycle (about 6 s), which most tests simulate; the two
+# compile at once, one per core.
 $(KERNEL): $(STAMP) hierlt/reach/_kernel.py hierlt/reach/_tapes.py hierlt/dynamics/intervals.py \
-           hierlt/dynamics/codegen.py hierlt/sim/kernel.py
-	$(BIN)/python -c 'from hierlt.reach.kernel import warm; print(f"reach kernel ready in {warm():.0f} s")'
+           hierlt/dynamics/codegen.py hierlt/dynamics/trig.py hierlt/sim/kernel.py
+	$(BIN)/python -c 'from hierlt.reach.kernel import warm; print(f"reach kernel ready in {warm():.0f} s")' & \
+	reach=$$!; \
 	$(BIN)/python -c 'import hierlt, hierlt.sim.kernel as k; \
 	  office = k.problem_kernels(hierlt.load_problem("problems/office.yaml")); \
-	  print(f"closed-loop kernels of the office ready in {office.warm():.0f} s")'
+	  print(f"closed-loop kernels of the office ready in {office.warm():.0f} s")' && wait $$reach
 	@touch $(KERNEL)
 
 # The tests start about 50 Python processes (CLI runs, pool workers): with
