@@ -1,5 +1,5 @@
 """Interrupts and workers: ``hierltl synthesize --jobs 2`` on a problem with two long
-routes (``HOPELESS``, under a 1G memory budget) ends, with every process it started,
+routes (``HOPELESS``, under a 2G memory budget) ends, with every process it started,
 within one second of SIGINT or SIGTERM (exit 130, its checkpoints kept), and its
 workers die with it after kill -9.
 
@@ -86,9 +86,9 @@ def _signalled(routed: Path, work: Path, sig: int) -> Stopped:
     out = shutil.copytree(routed / "run", work / "run")
     log = work / "stderr"
     with log.open("wb") as stderr:
-        proc = subprocess.Popen([*CLI, "--max-memory", "1G", "synthesize",
+        proc = subprocess.Popen([*CLI, "--max-memory", "2G", "synthesize",
                                  str(routed / "hopeless.yaml"), "--jobs", "2", "-o", str(out),
-                                 "--checkpoint-every", "0.5", "--progress"],
+                                 "--checkpoint-every", "0.2", "--progress"],
                                 stdout=subprocess.DEVNULL, stderr=stderr)
     try:
         kids: set[int] = set()
