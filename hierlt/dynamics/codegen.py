@@ -37,7 +37,7 @@ import sys
 import tempfile
 import threading
 from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor, wait
 from pathlib import Path
 from types import ModuleType
 from typing import TYPE_CHECKING, TypeVar
@@ -147,15 +147,23 @@ def stop_threads() -> None:
 
 def in_blocks(rows: Callable[[int, int], T], N: int, threads_from: int = PARALLEL_MIN_ROWS) -> list[T]:
     """``rows(a, b)`` over contiguous blocks of ``[0, N)``: one block on the calling
-    thread below ``threads_from`` rows, else one per numba thread (``rows`` releases
-    the GIL). Returns the results of the blocks, in order; a block's error is raised."""
+    thread below ``threads_from`` rows, else one per numba thread, the first on the calling
+    thread (``rows`` releases the GIL). Returns the results of the blocks, in order, once
+    every block has ended; a block's error is raised."""
     import numba
 
     count = 1 if N < threads_from else min(numba.get_num_threads(), N)
     if count <= 1:
         return [rows(0, N)]
     cuts = [N * k // count for k in range(count + 1)]
-    return list(_threads(count).map(rows, cuts[:-1], cuts[1:]))
+    # the calling thread takes the first block: one thread fewer to wake (an idle core of a
+    # virtual machine can take a tenth of a millisecond to start)
+    others = [_threads(count - 1).submit(rows, a, b) for a, b in zip(cuts[1:-1], cuts[2:])]
+    try:
+        first = rows(cuts[0], cuts[1])
+    finally:
+        wait(others)  # the blocks write into shared arrays: none may outlive the call
+    return [first, *(f.result() for f in others)]
 
 
 class _Printer(PythonCodePrinter):

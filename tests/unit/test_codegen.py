@@ -200,7 +200,8 @@ def test_generator_handles_functions_the_parser_rejects_today():
 
 def test_large_batches_run_on_numbas_thread_count(monkeypatch):
     """A batch of PARALLEL_MIN_ROWS rows or more is split over numba.get_num_threads()
-    threads (one in a pool worker: none started), a smaller one runs on the caller's."""
+    threads, the caller's and the others of a pool (one in a pool worker: none started),
+    a smaller one runs on the caller's."""
     import numba
 
     import hierlt.dynamics.codegen as codegen
@@ -220,7 +221,7 @@ def test_large_batches_run_on_numbas_thread_count(monkeypatch):
             numba.set_num_threads(2)
             np.testing.assert_array_equal(dyn.flow(z, u, d, tau), one)
             dyn.flow(z[:-1], u[:-1], d[:-1], tau)                  # below the threshold
-            assert asked == [2]
+            assert asked == [1]  # one pool thread: the caller runs the first block
     finally:
         numba.set_num_threads(before)
 
@@ -367,3 +368,47 @@ def test_rows_with_huge_or_nan_trig_arguments_are_computed_with_libm():
     np.testing.assert_allclose(step[huge & np.isfinite(z[:, 2])],
                                reference_rk4(dyn, z, u, d, h[:, None])[huge & np.isfinite(z[:, 2])],
                                rtol=RTOL)
+
+
+def test_in_blocks_runs_the_first_block_itself_and_no_block_outlives_the_call():
+    import threading
+    import time
+
+    import numba
+
+    from hierlt.dynamics.codegen import in_blocks
+
+    if numba.config.NUMBA_NUM_THREADS < 2:
+        pytest.skip("numba has one thread here")
+    before = numba.get_num_threads()
+    numba.set_num_threads(2)
+    try:
+        where: dict[int, threading.Thread] = {}
+
+        def rows(a: int, b: int) -> tuple[int, int]:
+            where[a] = threading.current_thread()
+            return a, b
+
+        assert in_blocks(rows, 10, threads_from=2) == [(0, 5), (5, 10)]
+        assert where[0] is threading.current_thread() is not where[5]
+        ended: list[int] = []
+
+        def first_fails(a: int, b: int) -> None:
+            if a == 0:
+                raise ValueError("first")
+            time.sleep(0.2)
+            ended.append(b)
+
+        with pytest.raises(ValueError, match="first"):
+            in_blocks(first_fails, 10, threads_from=2)
+        assert ended == [10]  # the other block had ended before the error was raised
+
+        def second_fails(a: int, b: int) -> int:
+            if a:
+                raise KeyError("second")
+            return 1
+
+        with pytest.raises(KeyError, match="second"):
+            in_blocks(second_fails, 10, threads_from=2)
+    finally:
+        numba.set_num_threads(before)
