@@ -74,7 +74,7 @@ _NUMPY = {"exp": np.exp, "log": np.log, "sin": np.sin, "cos": np.cos, "tan": np.
           "tanh": np.tanh, "atan": np.arctan, "asin": np.arcsin, "acos": np.arccos,
           "sinh": np.sinh, "cosh": np.cosh, "asinh": np.arcsinh, "acosh": np.arccosh,
           "atanh": np.arctanh}
-_FUNCS = {_NUMPY[name]: k for k, name in enumerate(intervals.FUNCTION_NAMES.values())}
+_FUNCS: dict[Any, int] = {_NUMPY[name]: k for k, name in enumerate(intervals.FUNCTION_NAMES.values())}
 _FUNCS[np.sqrt] = F_SQRT
 # the kernel's sine and cosine are the polynomials of hierlt.dynamics.trig, not libm's
 _FUNCS[trig.sin], _FUNCS[trig.cos] = _FUNCS.pop(np.sin), _FUNCS.pop(np.cos)
@@ -254,7 +254,7 @@ def _entries(pairs: Sequence[tuple[int, int]], n: int) -> tuple[IntArray, IntArr
     return arr, np.searchsorted(arr[:, 0], np.arange(n + 1)).astype(np.int64)
 
 
-def _reads(tape: tuple[IntArray, ...], n: int, p: int, q: int
+def _reads(tape: tuple[NDArray[Any], ...], n: int, p: int, q: int
            ) -> tuple[IntArray, IntArray, IntArray, IntArray]:
     """The states and the disturbances that the point code of each ``f_i`` reads (from
     :func:`point_tape`'s ``tape``), as indices and the start of each ``i``'s: the duplicated

@@ -179,6 +179,16 @@ def _solve(problem: Problem, route: np.ndarray, deadline: float | None, queue: A
     When the route fails, its alternatives are tried in order (plan revision)
     while :func:`_worth_trying`; the result records which one succeeded.
     """
+    with _counted():
+        return _solve_counted(problem, route, deadline, queue, name, folder, resume, every, local,
+                              alternatives, max_memory)
+
+
+def _solve_counted(problem: Problem, route: np.ndarray, deadline: float | None, queue: Any,
+                   name: str, folder: Path | None, resume: bool, every: float,
+                   local: Callable[[str, Progress], None] | None, alternatives: Any,
+                   max_memory: int | None) -> tuple[RouteResult, Certificate | None, bool]:
+    """The body of :func:`_solve`, with its route counted in :data:`_RUNNING`."""
     store = _Checkpoints(folder, problem) if folder is not None else None
     cands: Iterable[np.ndarray] = _candidates(route, alternatives, name)
     state, start = None, 0
@@ -228,6 +238,7 @@ class _Sink:
         self.queue, self.name, self.local = queue, name, local
 
     def __call__(self, p: Progress) -> None:
+        share_cores()
         if self.queue is not None:
             try:
                 self.queue.put((self.name, p))
@@ -273,15 +284,50 @@ def die_with_parent(parent: int) -> None:
 #: the worker got at its start (a queue of the pool cannot be pickled with each task)
 _POOL_QUEUE = "hierlt:pool-queue"
 _WORKER_QUEUE: Any = None
+#: In a worker of the local pool: the pool's count of routes being solved (shared memory)
+_RUNNING: Any = None
 
 
-def _init_worker(parent: int, queue: Any = None) -> None:
+def share_cores() -> int:
+    """In a worker of the local pool, set this thread's numba threads to its share of the
+    cores, ``cores // routes being solved`` (at least 1): a route left alone at the end
+    of a pool takes the idle cores' kernel threads. Returns the count set (0: not in such
+    a worker). The results do not depend on it (:func:`hierlt.dynamics.codegen.in_blocks`)."""
+    if _RUNNING is None:
+        return 0
+    import numba
+
+    mine = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else range(os.cpu_count() or 1)
+    cores = min(numba.config.NUMBA_NUM_THREADS, len(mine))  # type: ignore[attr-defined]
+    count = max(1, cores // max(1, _RUNNING.value))
+    if count != numba.get_num_threads():
+        numba.set_num_threads(count)
+    return count
+
+
+@contextlib.contextmanager
+def _counted() -> Iterator[None]:
+    """Count this worker's route in :data:`_RUNNING` while it is solved."""
+    if _RUNNING is None:
+        yield
+        return
+    with _RUNNING.get_lock():
+        _RUNNING.value += 1
+    try:
+        yield
+    finally:
+        with _RUNNING.get_lock():
+            _RUNNING.value -= 1
+
+
+def _init_worker(parent: int, queue: Any = None, running: Any = None) -> None:
     """Initializer of the pool's workers: :func:`die_with_parent`, the pool's progress
-    ``queue`` (see :data:`_POOL_QUEUE`), and one numba thread per worker (the pool's
+    ``queue`` (see :data:`_POOL_QUEUE`), its count of routes being solved (``running``,
+    for :func:`share_cores`), and one numba thread per worker until then (the pool's
     processes already share the cores)."""
-    global _WORKER_QUEUE
+    global _WORKER_QUEUE, _RUNNING
     die_with_parent(parent)
-    _WORKER_QUEUE = queue
+    _WORKER_QUEUE, _RUNNING = queue, running
     try:
         import numba
     except ImportError:  # pragma: no cover  # numba is a dependency
@@ -413,7 +459,8 @@ def _in_pool(todo: Mapping[str, Callable[[Any], tuple[Any, ...]]], jobs: int,
         queue = manager.Queue()
     pool = executor or ProcessPoolExecutor(max_workers=min(jobs, len(todo)), mp_context=ctx,
                                            initializer=_init_worker,
-                                           initargs=(os.getpid(), queue if own else None))
+                                           initargs=(os.getpid(), queue if own else None,
+                                                     ctx.Value("i", 0) if own else None))
     task_queue = _POOL_QUEUE if own and queue is not None else queue
     clean = False
 

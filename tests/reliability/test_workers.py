@@ -131,6 +131,23 @@ def test_a_worker_killed_while_it_sends_its_result_cannot_hang_the_pool(
     assert "Traceback" not in err and "Exception" not in err, err
 
 
+def _running(*args: object) -> None:
+    """Report how many routes the pool counts as being solved (as an error)."""
+    raise RuntimeError(f"running: {parallel._RUNNING.value}")
+
+
+@pytest.mark.timeout(120)
+def test_the_pool_counts_the_routes_its_workers_solve(toy, monkeypatch) -> None:
+    """What :func:`parallel.share_cores` divides the cores by (forked, so that the
+    workers see the patched body)."""
+    problem, routes = toy
+    monkeypatch.setattr(parallel, "start_method", lambda: "fork")
+    monkeypatch.setattr(parallel, "_solve_counted", _running)
+    with pytest.raises(RuntimeError, match=r"^running: [12]$"):
+        parallel.synthesize_routes(problem, routes, jobs=2)
+    assert not _pool_workers()
+
+
 @pytest.mark.timeout(120)
 def test_pool_workers_use_one_numba_thread(toy, monkeypatch, start) -> None:
     """Each of ``--jobs N`` workers runs numba kernels on one thread, not on every core."""

@@ -203,3 +203,43 @@ def test_cli_scheduler_runs_on_a_dask_cluster(corridor, tmp_path: Path):
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout)
     assert out["success"] and set(out["routes"]) == set(routes.routes)
+
+
+def _shares() -> tuple[int, int, int, int]:
+    """In a pool worker: the numba threads of one route alone, of one among two, after
+    the other ended, and what a progress report sets while two run."""
+    import numba
+
+    from hierlt.synth import parallel
+
+    with parallel._counted():
+        alone = parallel.share_cores()
+        with parallel._counted():
+            two = parallel.share_cores()
+            numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+            parallel._Sink(None, "r", None)(None)  # type: ignore[arg-type]
+            reported = numba.get_num_threads()
+        after = parallel.share_cores()
+    return alone, two, after, reported
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("method", ["fork", "spawn"])
+def test_a_route_left_alone_in_the_pool_takes_the_idle_cores(method):
+    import multiprocessing as mp
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+
+    import numba
+
+    from hierlt.synth import parallel
+
+    cores = min(numba.config.NUMBA_NUM_THREADS, len(os.sched_getaffinity(0)))
+    assert parallel.share_cores() == 0  # not in a worker: untouched
+    ctx = mp.get_context(method)
+    running = ctx.Value("i", 0)
+    with ProcessPoolExecutor(1, mp_context=ctx, initializer=parallel._init_worker,
+                             initargs=(os.getpid(), None, running)) as pool:
+        alone, two, after, reported = pool.submit(_shares).result()
+    assert (alone, two, after, reported) == (cores, max(1, cores // 2), cores, max(1, cores // 2))
+    assert running.value == 0
