@@ -8,17 +8,18 @@ Modules, in the order the synthesis uses them:
   place?" (summed-area tables) and the intersample tube check;
 - :mod:`~hierlt.synth.refine`: Algorithm 1 on one route;
 - :mod:`~hierlt.synth.certificate`: the independent re-check of a controller;
-- :mod:`~hierlt.synth.parallel`: all routes in parallel, checkpoints and the
-  artifact form of a route;
+- :mod:`~hierlt.synth.parallel`: all routes in parallel and the artifact form of a
+  route;
+- :mod:`~hierlt.synth.checkpoints`: the per-route checkpoint files of a run;
 - :mod:`~hierlt.synth.schedule`: the order in which the pool's workers take the routes.
 """
 
 from .certificate import Certificate, certify
+from .checkpoints import checkpoint_file
 from .context import check_lookahead
 from .coverage import TOUCH, Coverage, SummedArea, tube_admissible
 from .parallel import (
     SynthesisResult,
-    checkpoint_file,
     route_from_tree,
     route_name,
     route_tree,

@@ -6,7 +6,7 @@ each route, in parallel processes through the
 client can stand in for the local pool), tries the alternative routes of a
 pair that fails (plan revision), and certifies each controller
 (:mod:`hierlt.synth.certificate`). Finished and running routes are saved as
-per-route checkpoints; :func:`route_tree` is the artifact form of one route
+per-route checkpoints (:mod:`hierlt.synth.checkpoints`); :func:`route_tree` is the artifact form of one route
 that ``synth.h5`` and the checkpoints share.
 """
 
@@ -15,7 +15,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import functools
-import hashlib
 import os
 import time
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
@@ -26,13 +25,13 @@ from typing import Any
 
 import numpy as np
 
-from .. import artifacts
 from ..artifacts.kinds import route_from_tree, route_tree  # the file format's owner
-from ..errors import ArtifactError, HierltError
+from ..errors import HierltError
 from ..problem import Problem
 from . import schedule
 from .certificate import Certificate, certify
-from .refine import Layer3, Progress, RefinerState, RouteResult, refine_route
+from .checkpoints import RouteCheckpoints
+from .refine import Layer3, Progress, RouteResult, refine_route
 
 __all__ = [
     "SynthesisResult",
@@ -66,65 +65,6 @@ class SynthesisResult:
         return all(r.success for r in self.routes.values()) and all(
             c.ok for c in self.certificates.values())
 
-
-
-def checkpoint_file(folder: Path, name: str, kind: str = "done") -> Path:
-    """The checkpoint of route ``name`` in ``folder``: ``done`` (its result and certificate,
-    in a group ``route``) or ``partial`` (a refiner state)."""
-    return folder / f"{name.replace('->', '__to__')}.{kind}.h5"
-
-
-class _Checkpoints:
-    """Per-route checkpoint files in one folder: ``<route>.done.h5`` for a finished
-    route, ``<route>.partial.h5`` for a snapshot of a running one."""
-
-    def __init__(self, folder: Path, problem: Problem) -> None:
-        self.folder = folder
-        self.key = problem.stage_hash("synth")
-        self.problem = problem.name
-
-    def _path(self, name: str, kind: str) -> Path:
-        return checkpoint_file(self.folder, name, kind)
-
-    def _meta(self, route: np.ndarray) -> artifacts.Meta:
-        digest = hashlib.sha256(np.ascontiguousarray(route, dtype=np.int64).tobytes()).hexdigest()
-        return artifacts.Meta("checkpoint", self.key, problem=self.problem, route_sha256=digest)
-
-    def save_done(self, name: str, res: RouteResult, cert: Certificate | None) -> None:
-        artifacts.write(self._path(name, "done"),
-                        {"route": artifacts.encode("hierlt.synth.route", (res, cert))},
-                        self._meta(res.route))
-        self._path(name, "partial").unlink(missing_ok=True)
-
-    def save_partial(self, name: str, state: RefinerState) -> None:
-        artifacts.write(self._path(name, "partial"),
-                        {"state": artifacts.encode("hierlt.checkpoint.state", state)},
-                        self._meta(state.route))
-
-    def _load(self, name: str, kind: str, route: np.ndarray) -> Any:
-        """The decoded checkpoint (``{"route": (res, cert)}`` or ``{"state": state}``), if
-        it is one of this problem and route."""
-        path = self._path(name, kind)
-        if not path.exists():
-            return None
-        try:
-            art = artifacts.read(path, "checkpoint")
-        except ArtifactError:
-            return None
-        want = self._meta(route)
-        if (art.meta.inputs_sha256, art.meta.route_sha256) != (want.inputs_sha256,
-                                                               want.route_sha256):
-            return None
-        return artifacts.decode(art)
-
-    def load_done(self, name: str, route: np.ndarray
-                  ) -> tuple[RouteResult, Certificate | None] | None:
-        tree = self._load(name, "done", route)
-        return tree.get("route") if tree else None
-
-    def load_partial(self, name: str, route: np.ndarray) -> RefinerState | None:
-        tree = self._load(name, "partial", np.asarray(route, dtype=np.int64))
-        return tree.get("state") if tree else None
 
 
 _WORKER_L3: dict[str, Layer3] = {}
@@ -189,7 +129,7 @@ def _solve_counted(problem: Problem, route: np.ndarray, deadline: float | None, 
                    local: Callable[[str, Progress], None] | None, alternatives: Any,
                    max_memory: int | None) -> tuple[RouteResult, Certificate | None, bool]:
     """The body of :func:`_solve`, with its route counted in :data:`_RUNNING`."""
-    store = _Checkpoints(folder, problem) if folder is not None else None
+    store = RouteCheckpoints(folder, problem) if folder is not None else None
     cands: Iterable[np.ndarray] = _candidates(route, alternatives, name)
     state, start = None, 0
     if store is not None and resume:  # find the route of the checkpoint (the alternatives too)
@@ -503,7 +443,7 @@ def _in_pool(todo: Mapping[str, Callable[[Any], tuple[Any, ...]]], jobs: int,
             queue.close()
 
 
-def _overrun(problem: Problem, name: str, route: np.ndarray, store: _Checkpoints | None
+def _overrun(problem: Problem, name: str, route: np.ndarray, store: RouteCheckpoints | None
              ) -> tuple[RouteResult, None, bool]:
     """The result of a route whose worker was stopped past the deadline: its last
     partial checkpoint (or its initial partition), with status ``time_limit``."""
@@ -514,7 +454,7 @@ def _overrun(problem: Problem, name: str, route: np.ndarray, store: _Checkpoints
                                        f"{GRACE:g} s and was stopped)"), None, state is not None
 
 
-def _load_finished(routes: Mapping[str, np.ndarray], store: _Checkpoints | None,
+def _load_finished(routes: Mapping[str, np.ndarray], store: RouteCheckpoints | None,
                    results: dict[str, RouteResult], certificates: dict[str, Certificate],
                    notify: Callable[[str], None] | None) -> dict[str, np.ndarray]:
     """Fill in the routes finished in checkpoints (none without ``store``); return the others."""
@@ -606,7 +546,7 @@ def synthesize_routes(
     deadline = None if time_limit is None else time.monotonic() + time_limit
     jobs = jobs or os.cpu_count() or 1
     folder = Path(checkpoint_dir) if checkpoint_dir is not None else None
-    store = _Checkpoints(folder, problem) if folder is not None else None
+    store = RouteCheckpoints(folder, problem) if folder is not None else None
     alts = alternatives if alternatives is not None else {}
     results: dict[str, RouteResult] = {}
     certificates: dict[str, Certificate] = {}
