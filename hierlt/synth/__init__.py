@@ -7,6 +7,7 @@ Modules, in the order the synthesis uses them:
 - :mod:`~hierlt.synth.coverage`: the exact test "does this box meet an invalid
   place?" (summed-area tables) and the intersample tube check;
 - :mod:`~hierlt.synth.refine`: Algorithm 1 on one route;
+- :mod:`~hierlt.synth.margins`: the robustness margin of each step (bisections);
 - :mod:`~hierlt.synth.certificate`: the independent re-check of a controller;
 - :mod:`~hierlt.synth.parallel`: all routes in parallel and the artifact form of a
   route;

@@ -33,6 +33,7 @@ answer:
 
 from __future__ import annotations
 
+import functools
 import logging
 import time
 from collections.abc import Callable
@@ -42,6 +43,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..limits import interrupt_requested
+from . import margins
 from .budget import (
     _CHUNK,
     _nbytes,
@@ -76,11 +78,6 @@ log = logging.getLogger(__name__)
 #: A round of :meth:`_Refiner.valid_set` computing fewer reach boxes than this adds the next
 #: candidates of its symbols, up to this many (numpy's cost per box falls with the batch).
 _BATCH = 1024
-
-#: Rounds of the smallest-margin bisection that one test decides once at most
-#: MARGIN_BATCH boxes are left (:meth:`_Refiner._min_clearance`): 15 trial margins a call.
-MARGIN_LEVELS = 4
-MARGIN_BATCH = 64
 
 
 @dataclass(frozen=True)
@@ -269,59 +266,19 @@ class _Refiner:
         return self.target_ok(k, pts - e, np.add(pts, e, out=e))
 
     def _clearance(self, k: int, rlo: np.ndarray, rhi: np.ndarray) -> np.ndarray:
-        """Margin achieved by valid reach boxes (K, n): the largest distance ``m`` such that
-        the boxes grown by ``m`` along the workspace dimensions (on top of the pads) still pass
-        :meth:`target_ok`, plus the smallest required margin; by bisection (a lower bound,
-        within 1e-9 of the cell size), shape (K,)."""
-        size = float(self.l3.ws.cell_size.max())
-        good, bad = np.zeros(len(rlo)), np.full(len(rlo), size)
-        for _ in range(32):
-            mid = (good + bad) / 2
-            ok = self.target_ok(k, rlo, rhi, mid)
-            good, bad = np.where(ok, mid, good), np.where(ok, bad, mid)
-        return good + self.l3.margin[self.l3.axes].min()
+        """Margin achieved by valid reach boxes (K, n) of step ``k``, shape (K,)
+        (:func:`hierlt.synth.margins.clearance`, plus the smallest required margin)."""
+        got = margins.clearance(functools.partial(self.target_ok, k), self._size(), rlo, rhi)
+        return got + self.l3.margin[self.l3.axes].min()
 
     def _min_clearance(self, k: int, rlo: np.ndarray, rhi: np.ndarray) -> float:
-        """``_clearance(k, rlo, rhi).min()`` by one bisection on the smallest margin: a box
-        that passes at a trial margin the others fail cannot hold the minimum and is
-        dropped, so later rounds test only the few nearest boxes. It follows the bisection
-        of the box with the smallest margin, so it agrees with the minimum over boxes up to
-        the 1e-9 cell-size precision of either.
+        """``_clearance(k, rlo, rhi).min()`` (:func:`hierlt.synth.margins.min_clearance`)."""
+        got = margins.min_clearance(functools.partial(self.target_ok, k), self._size(), rlo, rhi)
+        return got + float(self.l3.margin[self.l3.axes].min())
 
-        Once few boxes are left, one call of :meth:`target_ok` decides the next
-        :data:`MARGIN_LEVELS` rounds: it tests every trial margin they could reach (the
-        bisection's tree, 2**L - 1 of them), and the rounds follow the answers. A test is
-        monotone in the margin, so the boxes that an earlier round would have dropped pass
-        the smaller margins of later ones and change no answer: the rounds are those of
-        the bisection one round at a time (tested), at 32 rounds in about 9 calls.
-        """
-        good, bad = 0.0, float(self.l3.ws.cell_size.max())
-        act = np.arange(len(rlo))
-        rounds = 32
-        while rounds:
-            levels = min(rounds, 1 if len(act) > MARGIN_BATCH else MARGIN_LEVELS)
-            rounds -= levels
-            # the trial margins of the next rounds, in heap order: node i's trial is the
-            # middle of its interval; 2i+1 follows a failure (bad = mid), 2i+2 a pass
-            spans: list[tuple[float, float]] = [(good, bad)]
-            mids: list[float] = []
-            while len(mids) < 2 ** levels - 1:
-                g, b = spans[len(mids)]
-                mids.append((g + b) / 2)
-                spans += [(g, mids[-1]), (mids[-1], b)]
-            trial = np.repeat(mids, len(act))
-            ok = self.target_ok(k, np.tile(rlo[act], (len(mids), 1)),
-                                np.tile(rhi[act], (len(mids), 1)), trial
-                                ).reshape(len(mids), len(act))
-            node, failed = 0, -1
-            for _ in range(levels):
-                if ok[node].all():
-                    good, node = mids[node], 2 * node + 2
-                else:
-                    bad, failed, node = mids[node], node, 2 * node + 1
-            if failed >= 0:  # the boxes failing at the smallest margin that failed
-                act = act[~ok[failed]]
-        return good + float(self.l3.margin[self.l3.axes].min())
+    def _size(self) -> float:
+        """The largest margin a bisection tries: the largest cell size."""
+        return float(self.l3.ws.cell_size.max())
 
     def target_version(self, k: int) -> int:
         """Grows whenever a valid set that step ``k`` may land on grows."""
