@@ -6,8 +6,8 @@ each route, in parallel processes through the
 client can stand in for the local pool), tries the alternative routes of a
 pair that fails (plan revision), and certifies each controller
 (:mod:`hierlt.synth.certificate`). Finished and running routes are saved as
-per-route checkpoints (:mod:`hierlt.synth.checkpoints`); :func:`route_tree` is the artifact form of one route
-that ``synth.h5`` and the checkpoints share.
+per-route checkpoints (:mod:`hierlt.synth.checkpoints`); :func:`route_tree` is
+the artifact form of one route that ``synth.h5`` and the checkpoints share.
 """
 
 from __future__ import annotations
@@ -50,8 +50,6 @@ def route_name(pair: Sequence[str]) -> str:
     return f"{pair[0]}->{pair[1]}"
 
 
-
-
 @dataclass(frozen=True)
 class SynthesisResult:
     """Controllers of all routes, with their certificates."""
@@ -64,7 +62,6 @@ class SynthesisResult:
     def success(self) -> bool:
         return all(r.success for r in self.routes.values()) and all(
             c.ok for c in self.certificates.values())
-
 
 
 _WORKER_L3: dict[str, Layer3] = {}
