@@ -85,6 +85,16 @@ def test_the_office_unicycle_gives_the_references_boxes(office):
     assert_same(answers(compiled, lo, hi, u), answers(reference, lo, hi, u), SAME_TRIG)
 
 
+def test_headings_beyond_the_polynomials_range_give_the_references_boxes(office):
+    """theta near 6e5, beyond TRIG_MAX (2**19): the point tape's sine and cosine fall back
+    to libm's there, in the kernel as in the numpy reference."""
+    compiled, reference = office
+    lo, hi, u = office_boxes(30, 5)
+    lo[:, 2] += 6e5
+    hi[:, 2] += 6e5
+    assert_same(answers(compiled, lo, hi, u), answers(reference, lo, hi, u), SAME_TRIG)
+
+
 def test_every_function_of_the_interval_arithmetic():
     dyn = Dynamics.from_expressions(["x", "y"], ["u"], ["d"], ZOO)
     compiled, reference = pair(dyn, (np.array([-0.05]), np.array([0.05])),
