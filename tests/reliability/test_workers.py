@@ -150,7 +150,8 @@ def test_the_pool_counts_the_routes_its_workers_solve(toy, monkeypatch) -> None:
 
 @pytest.mark.timeout(120)
 def test_pool_workers_use_one_numba_thread(toy, monkeypatch, start) -> None:
-    """Each of ``--jobs N`` workers runs numba kernels on one thread, not on every core."""
+    """Each of ``--jobs N`` workers starts with one numba thread, not one per core (its
+    route's progress reports then set its share, :func:`parallel.share_cores`)."""
     import numba
 
     if numba.config.NUMBA_NUM_THREADS < 2:
