@@ -29,7 +29,7 @@ from hierlt.reach._tapes import _INF, HOT, OPTS, _down, _interval, _max, _min, _
 _I64 = np.int64  # a count passed on: typed int64, not as a literal (one compilation, not one per constant)
 
 #: boxes integrated together (a block of the batch)
-BLOCK = 64
+BLOCK = 128
 #: positions in the configuration array ``cfg`` (hierlt.reach.kernel.ReachKernel)
 (C_TAU, C_RTOL, C_ATOL, C_STEPS, C_MAX_STEPS, C_SUBSTEPS, C_ROUND, C_PICARD_ITERS,
  C_PICARD_INFLATE, C_ROUNDS, C_GLOBAL, C_SPLITS, C_JAC_REL, C_JAC_ABS, C_MARGIN) = range(15)
