@@ -159,9 +159,15 @@ def _rows(src, i, dst, j, nb):
 
 
 @njit(**HOT)
-def _field(y, nb, u, m, w, out):
+def _field(y, nb, u, m, w, out, k0, known):
     """The duplicated field ``h`` (``ReachSystem._field``) of columns ``[0, nb)``: y (2n, B)
-    -> out (2n, B), with the context of :func:`_context` and the inputs u (p, B)."""
+    -> out (2n, B), with the context of :func:`_context` and the inputs u (p, B).
+
+    With ``known``, the rows of an ``f_i`` that reads no state are copied from ``k0``,
+    the field at the start of this solve: such an ``f_i`` has no state in its
+    expression, so no off-diagonal entry either, and its rows depend only on the
+    inputs, ``D`` and the cases, which the solve holds fixed.
+    """
     pcode, ppar, pstart, pstop, pout, zent, zptr, dent, dptr, dl, dh = (
         m[6], m[7], m[8], m[9], m[10], m[11], m[12], m[13], m[14], m[18], m[19])
     zread, zrptr, dread, drptr = m[22], m[23], m[24], m[25]
@@ -171,6 +177,10 @@ def _field(y, nb, u, m, w, out):
     for j in range(p):
         _rows(u, j, v, n + j, nb)
     for i in range(n):
+        if known and zrptr[i] == zrptr[i + 1]:
+            _rows(k0, i, out, i, nb)
+            _rows(k0, n + i, out, n + i, nb)
+            continue
         for half in range(2):
             mine, other = (0, n) if half == 0 else (n, 0)
             for r in range(zrptr[i], zrptr[i + 1]):  # the states f_i reads
@@ -228,7 +238,7 @@ def _dormand_prince(y0, k0, nb, h, steps, nt, u, m, w, dpa, dpb, y, hlo, hhi):
                 hlo[r, t], hhi[r, t] = _min(y[j, t], y[n + j, t]), _max(y[j, t], y[n + j, t])
     for step in range(steps):
         if step:
-            _field(y, nb, u, m, w, K[0])
+            _field(y, nb, u, m, w, K[0], k0, True)
         else:
             for i in range(n2):
                 _rows(k0, i, K[0], i, nb)
@@ -249,7 +259,7 @@ def _dormand_prince(y0, k0, nb, h, steps, nt, u, m, w, dpa, dpb, y, hlo, hhi):
                     for t in range(nb):
                         tmp[i, t] += y[i, t]
                 _track(tmp, nb, rows, nt, n, hlo, hhi)
-                _field(tmp, nb, u, m, w, K[s])
+                _field(tmp, nb, u, m, w, K[s], k0, True)
             else:
                 for i in range(n2):
                     for t in range(nb):
@@ -300,7 +310,7 @@ def _solve(y0, nb, u, h, m, w, cfg, dpa, dpb):
     for t in range(nb):
         pos[t] = t
     cnt, mm = _I64(nb), _I64(cfg[C_STEPS])
-    _field(ys, cnt, us, m, w, k0)
+    _field(ys, cnt, us, m, w, k0, k0, False)
     _dormand_prince(ys, k0, cnt, h, mm, _I64(0), us, m, w, dpa, dpb, coarse, hlo, hhi)
     while cnt:
         _dormand_prince(ys, k0, cnt, h, 2 * mm, rows.shape[0], us, m, w, dpa, dpb, fine, hlo, hhi)
