@@ -278,8 +278,8 @@ def verify_content(path: str | Path, kind: str | None = None) -> str:
 
 def _write_tree(group: h5py.Group, tree: Mapping[str, Any], kind: str,
                 copies: Mapping[str, tuple[Path, str]], at: str = "") -> None:
-    group.attrs["encoding-type"] = str(tree.get("encoding-type", f"{_TYPE_PREFIX}{kind}"))
-    group.attrs["encoding-version"] = str(tree.get("encoding-version", "1.0"))
+    _attr(group, "encoding-type", str(tree.get("encoding-type", f"{_TYPE_PREFIX}{kind}")))
+    _attr(group, "encoding-version", str(tree.get("encoding-version", "1.0")))
     for key, value in tree.items():
         if key in _ENCODING_KEYS:
             continue
@@ -299,10 +299,10 @@ def _write_tree(group: h5py.Group, tree: Mapping[str, Any], kind: str,
                 group.create_dataset(key, data=value, compression="gzip" if big else None,
                                      compression_opts=1 if big else None, shuffle=big)
         elif isinstance(value, list | tuple):
-            group.attrs[key] = json.dumps(value)
-            group.attrs[f"{key}.json"] = True
+            _attr(group, key, json.dumps(value))
+            _attr(group, f"{key}.json", True)
         else:
-            group.attrs[key] = value
+            _attr(group, key, value)
 
 
 #: Bytes up to which a dataset is stored in its object header (HDF5's compact layout,
@@ -332,6 +332,29 @@ def _small_dataset(group: h5py.Group, key: str, value: np.ndarray) -> bool:
                            h5py.h5s.create_simple(data.shape), dcpl=_DCPL[compact])
     dset.write(h5py.h5s.ALL, h5py.h5s.ALL, data)
     return True
+
+
+#: numpy types of the attribute values written with h5py's low-level calls (:func:`_attr`)
+_ATTR_DTYPES = {str: h5py.string_dtype(), bool: np.dtype(np.bool_), np.bool_: np.dtype(np.bool_),
+                int: np.dtype(np.int64), np.int64: np.dtype(np.int64), float: np.dtype(np.float64),
+                np.float64: np.dtype(np.float64)}
+_SCALAR = h5py.h5s.create(h5py.h5s.SCALAR)
+
+
+def _attr(obj: h5py.Group, key: str, value: Any) -> None:
+    """``obj.attrs[key] = value``. A str, a bool, an int64 or a float64, on a name not yet
+    set, goes through h5py's low-level calls with the types h5py gives it (33
+    against 70 µs: the 0.2 m maze's route checkpoint has 1,553 attributes); the rest
+    through h5py."""
+    dtype = _ATTR_DTYPES.get(type(value))
+    if dtype is None or (dtype.kind == "i" and not -2**63 <= value < 2**63) \
+            or h5py.h5a.exists(obj.id, key.encode()):
+        obj.attrs[key] = value
+        return
+    # as h5py: the file type is the logical one, the memory type the bit-for-bit one
+    file_type, memory_type = (h5py.h5t.py_create(dtype, logical=True), h5py.h5t.py_create(dtype))
+    h5py.h5a.create(obj.id, key.encode(), file_type, _SCALAR).write(
+        np.array(value, dtype=dtype), mtype=memory_type)
 
 
 def _copied(group: h5py.Group, key: str, tree: Mapping[str, Any], source: Path, name: str

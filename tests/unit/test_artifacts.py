@@ -237,6 +237,45 @@ def test_small_datasets_are_written_as_h5py_writes_them(tmp_path: Path) -> None:
         assert h5py.check_enum_dtype(fa["b"].dtype) == h5py.check_enum_dtype(fb["b"].dtype)
 
 
+_ATTRS = {"s": "route p1->p2", "u": "héllo ✓", "empty": "", "t": True, "f": False,
+          "i": -7, "big": 2**62, "x": 0.1, "inf": float("inf"), "nf": np.float64(2.5),
+          "ni": np.int64(-3), "nb": np.bool_(True), "n32": np.float32(1.5), "tuple": (1, 2),
+          "é": 1.0}
+
+
+def test_attributes_are_written_as_h5py_writes_them(tmp_path: Path) -> None:
+    """The low-level path of scalar attributes against h5py's ``attrs[key] = value``: the
+    same HDF5 type, shape and value; what it does not take (float32, a tuple, a non-ASCII
+    name, an int beyond int64) and a name already set go through h5py."""
+    from hierlt.artifacts import store
+
+    with h5py.File(tmp_path / "a.h5", "w") as fa, h5py.File(tmp_path / "b.h5", "w") as fb:
+        for key, v in _ATTRS.items():
+            store._attr(fa, key, v)
+            fb.attrs[key] = v
+        store._attr(fa, "s", "again")  # replaced, as h5py replaces it
+        fb.attrs["s"] = "again"
+        for key in _ATTRS:
+            a, b = fa.attrs.get_id(key), fb.attrs.get_id(key)
+            assert a.get_type().equal(b.get_type()) and a.shape == b.shape, key
+            assert type(fa.attrs[key]) is type(fb.attrs[key]), key
+            np.testing.assert_array_equal(fa.attrs[key], fb.attrs[key])
+        assert h5py.check_enum_dtype(fa.attrs.get_id("t").dtype) == \
+            h5py.check_enum_dtype(fb.attrs.get_id("t").dtype)
+        for key in ("s", "é"):  # the character set of the name
+            assert h5py.h5a.get_info(fa.id, key.encode()).cset == \
+                h5py.h5a.get_info(fb.id, key.encode()).cset, key
+        rng = np.random.default_rng(4)  # strings of every length, ASCII and not
+        words = ["".join(map(chr, rng.integers(32, 0x3000 if k % 2 else 127, k % 97)))
+                 for k in range(300)]
+        for k, word in enumerate(words):
+            store._attr(fa, f"w{k}", word)
+        assert [fa.attrs[f"w{k}"] for k in range(300)] == words
+        for f in (fa, fb):  # h5py has no type for it: the same error
+            with pytest.raises(TypeError, match="no native HDF5 equivalent"):
+                store._attr(f, "huge", 2**70) if f is fa else f.attrs.__setitem__("huge", 2**70)
+
+
 def test_content_hash() -> None:
     a = _payload()
     assert content_hash(a) == content_hash(_payload())
