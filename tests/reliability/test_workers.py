@@ -131,21 +131,44 @@ def test_a_worker_killed_while_it_sends_its_result_cannot_hang_the_pool(
     assert "Traceback" not in err and "Exception" not in err, err
 
 
-def _running(*args: object) -> None:
-    """Report how many routes the pool counts as being solved (as an error)."""
-    raise RuntimeError(f"running: {parallel._RUNNING.value}")
+def test_solve_counts_its_route_while_it_runs(toy, monkeypatch) -> None:
+    """What :func:`parallel.share_cores` divides the cores by: ``_solve`` counts its route
+    in the pool's shared count while it runs (in this process: forking a test worker,
+    which has other threads, could hang)."""
+    import multiprocessing as mp
 
-
-@pytest.mark.timeout(120)
-def test_the_pool_counts_the_routes_its_workers_solve(toy, monkeypatch) -> None:
-    """What :func:`parallel.share_cores` divides the cores by (forked, so that the
-    workers see the patched body)."""
     problem, routes = toy
-    monkeypatch.setattr(parallel, "start_method", lambda: "fork")
-    monkeypatch.setattr(parallel, "_solve_counted", _running)
-    with pytest.raises(RuntimeError, match=r"^running: [12]$"):
+    running = mp.get_context("spawn").Value("i", 0)
+    seen: list[int] = []
+
+    def body(*args: object) -> None:
+        seen.append(running.value)
+        raise RuntimeError("stop")
+
+    monkeypatch.setattr(parallel, "_RUNNING", running)
+    monkeypatch.setattr(parallel, "_solve_counted", body)
+    name, route = next(iter(routes.items()))
+    with pytest.raises(RuntimeError, match="stop"):
+        parallel._solve(problem, route, None, None, name)
+    assert seen == [1] and running.value == 0
+
+
+def test_the_local_pool_gives_its_workers_a_shared_count(toy, monkeypatch) -> None:
+    """The count :func:`_solve` keeps reaches every worker through the initializer (and
+    an executor's workers get none)."""
+    problem, routes = toy
+    given: list[tuple] = []
+
+    class Recorded:
+        def __init__(self, *args: object, initargs: tuple = (), **kwargs: object) -> None:
+            given.append(initargs)
+            raise RuntimeError("recorded")
+
+    monkeypatch.setattr(parallel, "ProcessPoolExecutor", Recorded)
+    with pytest.raises(RuntimeError, match="recorded"):
         parallel.synthesize_routes(problem, routes, jobs=2)
-    assert not _pool_workers()
+    running = given[0][2]
+    assert running.value == 0 and hasattr(running, "get_lock")
 
 
 @pytest.mark.timeout(120)

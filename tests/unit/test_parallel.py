@@ -224,8 +224,9 @@ def _shares() -> tuple[int, int, int, int]:
 
 
 @pytest.mark.timeout(60)
-@pytest.mark.parametrize("method", ["fork", "spawn"])
-def test_a_route_left_alone_in_the_pool_takes_the_idle_cores(method):
+def test_a_route_left_alone_in_the_pool_takes_the_idle_cores():
+    """In a real worker (spawned: forking a test worker, which has other threads, could
+    hang; a forked worker inherits the count all the same)."""
     import multiprocessing as mp
     import os
     from concurrent.futures import ProcessPoolExecutor
@@ -236,7 +237,7 @@ def test_a_route_left_alone_in_the_pool_takes_the_idle_cores(method):
 
     cores = min(numba.config.NUMBA_NUM_THREADS, len(os.sched_getaffinity(0)))
     assert parallel.share_cores() == 0  # not in a worker: untouched
-    ctx = mp.get_context(method)
+    ctx = mp.get_context("spawn")
     running = ctx.Value("i", 0)
     with ProcessPoolExecutor(1, mp_context=ctx, initializer=parallel._init_worker,
                              initargs=(os.getpid(), None, running)) as pool:
