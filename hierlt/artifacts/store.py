@@ -334,10 +334,14 @@ def _small_dataset(group: h5py.Group, key: str, value: np.ndarray) -> bool:
     return True
 
 
-#: numpy types of the attribute values written with h5py's low-level calls (:func:`_attr`)
-_ATTR_DTYPES = {str: h5py.string_dtype(), bool: np.dtype(np.bool_), np.bool_: np.dtype(np.bool_),
-                int: np.dtype(np.int64), np.int64: np.dtype(np.int64), float: np.dtype(np.float64),
-                np.float64: np.dtype(np.float64)}
+#: The attribute values written with h5py's low-level calls (:func:`_attr`): their numpy
+#: type, and as h5py makes them, the file type (the logical one) and the memory type (the
+#: bit-for-bit one)
+_ATTR_TYPES = {t: (d, h5py.h5t.py_create(d, logical=True), h5py.h5t.py_create(d))
+               for t, d in ((str, h5py.string_dtype()), (bool, np.dtype(np.bool_)),
+                            (np.bool_, np.dtype(np.bool_)), (int, np.dtype(np.int64)),
+                            (np.int64, np.dtype(np.int64)), (float, np.dtype(np.float64)),
+                            (np.float64, np.dtype(np.float64)))}
 _SCALAR = h5py.h5s.create(h5py.h5s.SCALAR)
 
 
@@ -346,15 +350,14 @@ def _attr(obj: h5py.Group, key: str, value: Any) -> None:
     set, goes through h5py's low-level calls with the types h5py gives it (33
     against 70 µs: the 0.2 m maze's route checkpoint has 1,553 attributes); the rest
     through h5py."""
-    dtype = _ATTR_DTYPES.get(type(value))
-    if dtype is None or (dtype.kind == "i" and not -2**63 <= value < 2**63) \
-            or h5py.h5a.exists(obj.id, key.encode()):
+    types, name = _ATTR_TYPES.get(type(value)), key.encode()
+    if types is None or (types[0].kind == "i" and not -2**63 <= value < 2**63) \
+            or h5py.h5a.exists(obj.id, name):
         obj.attrs[key] = value
         return
-    # as h5py: the file type is the logical one, the memory type the bit-for-bit one
-    file_type, memory_type = (h5py.h5t.py_create(dtype, logical=True), h5py.h5t.py_create(dtype))
-    h5py.h5a.create(obj.id, key.encode(), file_type, _SCALAR).write(
-        np.array(value, dtype=dtype), mtype=memory_type)
+    dtype, file_type, memory_type = types
+    h5py.h5a.create(obj.id, name, file_type, _SCALAR).write(np.array(value, dtype=dtype),
+                                                            mtype=memory_type)
 
 
 def _copied(group: h5py.Group, key: str, tree: Mapping[str, Any], source: Path, name: str

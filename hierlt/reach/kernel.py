@@ -70,14 +70,13 @@ _FOLD: dict[type, Callable[[float, float], float]] = {
     ast.Div: lambda a, b: a / b, ast.Pow: lambda a, b: a**b,
 }
 #: numpy function -> its number in the kernel (``F_*``: the order of intervals._FUNCS, then sqrt)
-_NUMPY = {"exp": np.exp, "log": np.log, "sin": np.sin, "cos": np.cos, "tan": np.tan,
+#: (``sin`` and ``cos`` are the kernel's polynomials, :mod:`hierlt.dynamics.trig`, not libm's)
+_NUMPY = {"exp": np.exp, "log": np.log, "sin": trig.sin, "cos": trig.cos, "tan": np.tan,
           "tanh": np.tanh, "atan": np.arctan, "asin": np.arcsin, "acos": np.arccos,
           "sinh": np.sinh, "cosh": np.cosh, "asinh": np.arcsinh, "acosh": np.arccosh,
           "atanh": np.arctanh}
 _FUNCS: dict[Any, int] = {_NUMPY[name]: k for k, name in enumerate(intervals.FUNCTION_NAMES.values())}
 _FUNCS[np.sqrt] = F_SQRT
-# the kernel's sine and cosine are the polynomials of hierlt.dynamics.trig, not libm's
-_FUNCS[trig.sin], _FUNCS[trig.cos] = _FUNCS.pop(np.sin), _FUNCS.pop(np.cos)
 
 
 class Unsupported(Exception):

@@ -221,8 +221,10 @@ def die_with_parent(parent: int) -> None:
 #: the worker got at its start (a queue of the pool cannot be pickled with each task)
 _POOL_QUEUE = "hierlt:pool-queue"
 _WORKER_QUEUE: Any = None
-#: In a worker of the local pool: the pool's count of routes being solved (shared memory)
+#: In a worker of the local pool: the pool's count of routes being solved (shared memory),
+#: and the cores this process may run on
 _RUNNING: Any = None
+_CORES = 1
 
 
 def share_cores() -> int:
@@ -234,9 +236,7 @@ def share_cores() -> int:
         return 0
     import numba
 
-    mine = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else range(os.cpu_count() or 1)
-    cores = min(numba.config.NUMBA_NUM_THREADS, len(mine))  # type: ignore[attr-defined]
-    count = max(1, cores // max(1, _RUNNING.value))
+    count = max(1, _CORES // max(1, _RUNNING.value))
     if count != numba.get_num_threads():
         numba.set_num_threads(count)
     return count
@@ -262,13 +262,15 @@ def _init_worker(parent: int, queue: Any = None, running: Any = None) -> None:
     ``queue`` (see :data:`_POOL_QUEUE`), its count of routes being solved (``running``,
     for :func:`share_cores`), and one numba thread per worker until then (the pool's
     processes already share the cores)."""
-    global _WORKER_QUEUE, _RUNNING
+    global _WORKER_QUEUE, _RUNNING, _CORES
     die_with_parent(parent)
     _WORKER_QUEUE, _RUNNING = queue, running
     try:
         import numba
     except ImportError:  # pragma: no cover  # numba is a dependency
         return
+    mine = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else range(os.cpu_count() or 1)
+    _CORES = min(numba.config.NUMBA_NUM_THREADS, len(mine))  # type: ignore[attr-defined]
     numba.set_num_threads(1)
 
 

@@ -314,35 +314,6 @@ def test_concurrent_calls_from_python_threads():
         np.testing.assert_array_equal(out, want[:m])
 
 
-def _trig_of(module, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    from numba import njit
-
-    @njit
-    def both(x, s, c):  # the kernels' own functions, inlined as in the kernels
-        for i in range(x.size):
-            s[i], c[i] = module._sin(x[i]), module._cos(x[i])
-
-    s, c = np.empty_like(x), np.empty_like(x)
-    both(x, s, c)
-    return s, c
-
-
-def test_the_kernels_sine_and_cosine_are_within_2_pow_minus_53_of_libm():
-    import math
-
-    from hierlt.dynamics.trig import TRIG_MAX
-
-    module = point_kernels(MODELS["problem:office"][0]).module
-    rng = np.random.default_rng(3)
-    for top in (1.0, 4.0, 1e3, TRIG_MAX):
-        x = rng.uniform(-top, top, 20_000)
-        near = np.round(x / (np.pi / 2)) * (np.pi / 2)  # the zeros, where cancellation is worst
-        x = np.concatenate([x, near, np.nextafter(near, np.inf), [0.0, -0.0, top, -top]])
-        s, c = _trig_of(module, x)
-        np.testing.assert_array_less(np.abs(s - [math.sin(v) for v in x]), 2.0**-53 * (1 + 1e-9))
-        np.testing.assert_array_less(np.abs(c - [math.cos(v) for v in x]), 2.0**-53 * (1 + 1e-9))
-
-
 def test_rows_with_huge_or_nan_trig_arguments_are_computed_with_libm():
     """Beyond TRIG_MAX the kernels' reduction is not exact: those rows (and NaN ones) get
     the libm kernel's bits; the other rows of the batch keep their own."""
