@@ -1,17 +1,17 @@
 """The codec layer: one registry of group encodings, and a reader that checks them.
 
 Every group of an artifact has an ``encoding-type`` attribute (for example
-``hierlt.synth.step``) and an ``encoding-version``. The registry maps each
+``hierlt.synth.steps``) and an ``encoding-version``. The registry maps each
 type to its declared :class:`Layout` (the attributes, datasets and child
 groups it must have) and, optionally, an encoder and a decoder of a Python
 object, in the manner of anndata's ``_io/specs/registry.py``::
 
-    @register("hierlt.synth.step", "1.0")
-    class StepCodec:
+    @register("hierlt.synth.steps", "2.0")
+    class StepsCodec:
         @staticmethod
-        def encode(step) -> dict: ...       # the group as a payload tree
+        def encode(steps) -> dict: ...      # the group as a payload tree
         @staticmethod
-        def decode(tree) -> StepController: ...
+        def decode(tree) -> list[StepController]: ...
 
 The :class:`Reader` dispatches on the ``encoding-type`` attribute of each
 group, never on its path. It checks a group's attributes, and every dataset's
@@ -19,7 +19,7 @@ dtype, rank, shape and declared size before it reads any data, then value
 ranges and relations. Shape symbols (``"N"``, ``"K+1"``) are bound by the
 first dataset that uses them and must agree everywhere else: file-wide, or
 per group for the symbols a layout lists in ``local``. An unknown type, a
-newer major version, or a layout mismatch raises :class:`ArtifactError`
+newer or older major version, or a layout mismatch raises :class:`ArtifactError`
 naming the file and the HDF5 key. The layouts themselves are in
 :mod:`hierlt.artifacts.layouts`.
 """
@@ -39,13 +39,14 @@ import numpy as np
 from ..errors import ArtifactError
 
 __all__ = ["TYPE_PREFIX", "ENCODING_VERSIONS", "MAX_READ_BYTES", "Attr", "Data", "Layout",
-           "Codec", "define", "register", "lookup", "encode", "decode_tree", "major", "Budget",
-           "Reader"]
+           "Codec", "define", "register", "lookup", "encode", "decode_tree", "major", "older",
+           "Budget", "Reader"]
 
 TYPE_PREFIX = "hierlt."
 #: ``encoding-version`` written for each artifact kind; readers accept the same major.
-ENCODING_VERSIONS = {"plan": "1.0", "route": "1.0", "synth": "1.0", "sim": "1.0",
-                     "checkpoint": "1.0"}
+#: synth and checkpoint 2.0: a route's steps are packed (``hierlt.synth.steps`` 2.0).
+ENCODING_VERSIONS = {"plan": "1.0", "route": "1.0", "synth": "2.0", "sim": "1.0",
+                     "checkpoint": "2.0"}
 #: Default limit on the dataset bytes one read may allocate (all datasets together).
 MAX_READ_BYTES = 4 << 30
 #: gzip compresses at most about 1032:1, so a dataset declaring more than this ratio of
@@ -55,6 +56,12 @@ _SLACK = 1 << 20
 #: Largest attribute (bytes) a reader accepts.
 _MAX_ATTR_BYTES = 64 << 20
 _SYMBOL = re.compile(r"^([A-Za-z_]\w*)([+-]\d+)?$")
+
+
+def older(etype: str, version: str, reads: str) -> str:
+    """The message for a group or file of an older, unreadable major version."""
+    return (f"written by an older hierlt ({etype} encoding-version {version}; this hierlt "
+            f"reads {major(reads)}.x): rerun the stage that wrote it")
 
 
 def major(version: object) -> int:
@@ -330,6 +337,8 @@ class Reader:
         if major(version) > major(codec.version):
             raise self.fail(group.name, f"written by a newer hierlt ({etype} encoding-version "
                                         f"{version}; this hierlt reads up to {codec.version})")
+        if major(version) < major(codec.version):
+            raise self.fail(group.name, older(etype, version, codec.version))
         if codec.layout is None:
             return self._generic(group)
         return self._group(group, codec.layout)

@@ -16,22 +16,23 @@ decode to the result:
 ``hierlt.sim``              :class:`~hierlt.sim.SimulationResult` (``sim.h5``)
 ==========================  =====================================================
 
-Inner codecs, shared by ``synth.h5`` and the checkpoints: ``hierlt.synth.step``
-(a :class:`~hierlt.synth.StepController`), ``hierlt.synth.route`` (a
+Inner codecs, shared by ``synth.h5`` and the checkpoints: ``hierlt.synth.steps``
+(a route's list of :class:`~hierlt.synth.StepController`), ``hierlt.synth.route`` (a
 ``(RouteResult, Certificate or None)`` pair), ``hierlt.synth.routes`` (a dict of
 those) and ``hierlt.checkpoint.state`` (a :class:`~hierlt.synth.RefinerState`).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
 
-from .codec import ENCODING_VERSIONS, TYPE_PREFIX, define
+from . import layouts as _layouts  # noqa: F401  (declares the types first)
+from .codec import lookup
 
-__all__ = ["route_tree", "route_from_tree", "step_tree", "step_from_tree"]
+__all__ = ["route_tree", "route_from_tree", "steps_tree", "steps_from_tree"]
 
 
 def _strs(values: Any) -> np.ndarray:
@@ -47,8 +48,9 @@ def _groups(tree: Mapping[str, Any]) -> dict[str, Any]:
 
 def _codec(encoding_type: str, encode: Callable[[Any], dict[str, Any]],
            decode: Callable[[Mapping[str, Any]], Any]) -> None:
-    kind = encoding_type.removeprefix(TYPE_PREFIX)
-    codec = define(encoding_type, ENCODING_VERSIONS.get(kind, "1.0"))
+    codec = lookup(encoding_type)     # declared, with its version, in .layouts
+    if codec is None or codec.encoding_type != encoding_type:
+        raise ValueError(f"{encoding_type} has no layout in hierlt.artifacts.layouts")
     codec.encode, codec.decode = encode, decode
 
 
@@ -118,31 +120,69 @@ def _route_set_from(tree: Mapping[str, Any]) -> Any:
 
 # -- synth.h5 and the checkpoints ------------------------------------------
 
-def step_tree(s: Any) -> dict[str, Any]:
-    """The ``hierlt.synth.step`` group of a step controller (see docs/artifacts.md)."""
-    return {"encoding-type": "hierlt.synth.step", "cell": [int(c) for c in s.cell],
-            "lower": s.lower, "upper": s.upper, "level": s.level.astype(np.int8),
-            "index": s.index.astype(np.int64), "depth": s.depth.astype(np.int16),
-            "valid": s.valid.astype(np.bool_), "control": s.control.astype(np.int32),
-            "margin": float(s.margin)}
+#: The per-symbol arrays of a step, with the dtypes they are stored in.
+_SYMBOL_DTYPES = {"lower": np.float64, "upper": np.float64, "level": np.int8,
+                  "index": np.int64, "depth": np.int16, "valid": np.bool_, "control": np.int32}
 
 
-def step_from_tree(s: Mapping[str, Any]) -> Any:
-    """Inverse of :func:`step_tree` (a decoded step is returned as it is)."""
+def steps_tree(steps: Sequence[Any], n: int | None = None) -> dict[str, Any]:
+    """The ``hierlt.synth.steps`` group of a route's step controllers (docs/artifacts.md).
+
+    The steps are packed: the symbols of step k are rows ``start[k]:start[k+1]`` of
+    one dataset per field, so that a route is a dozen datasets, not seven per step.
+
+    Parameters
+    ----------
+    steps : sequence of StepController
+        S steps, with ``N_k`` symbols of dimension n each.
+    n : int, optional
+        The state dimension; needed only when ``steps`` is empty.
+
+    Returns
+    -------
+    dict
+        ``cell`` (S, w), ``margin`` (S,), ``start`` (S+1,), and the symbols' ``lower``,
+        ``upper``, ``level``, ``index`` (N, n), ``depth``, ``valid``, ``control`` (N,),
+        with N the sum of the ``N_k``.
+    """
+    if steps:
+        n = steps[0].lower.shape[1]
+    elif n is None:
+        raise ValueError("the state dimension n is needed to encode a route without steps")
+    sizes = [len(s.valid) for s in steps]
+    tree: dict[str, Any] = {
+        "encoding-type": "hierlt.synth.steps",
+        "cell": np.array([s.cell for s in steps], dtype=np.int64).reshape(len(steps), -1),
+        "margin": np.array([s.margin for s in steps], dtype=np.float64),
+        "start": np.concatenate([[0], np.cumsum(sizes, dtype=np.int64)]).astype(np.int64)}
+    for key, dtype in _SYMBOL_DTYPES.items():
+        parts = [np.asarray(getattr(s, key), dtype=dtype) for s in steps]
+        tree[key] = (np.concatenate(parts) if parts
+                     else np.zeros((0, n) if key in ("lower", "upper", "level", "index") else 0,
+                                   dtype=dtype))
+    return tree
+
+
+def steps_from_tree(tree: Mapping[str, Any]) -> list[Any]:
+    """Inverse of :func:`steps_tree`: the list of :class:`~hierlt.synth.StepController`
+    (their arrays are views of the group's datasets)."""
     from ..synth.partition import StepController
 
-    if isinstance(s, StepController):
-        return s
-    return StepController(
-        tuple(int(c) for c in s["cell"]), np.asarray(s["lower"], float),
-        np.asarray(s["upper"], float), np.asarray(s["level"], np.int64),
-        np.asarray(s["index"], np.int64), np.asarray(s["depth"], np.int64),
-        np.asarray(s["valid"], bool), np.asarray(s["control"], np.int64),
-        float(s.get("margin", float("nan"))))
+    start = np.asarray(tree["start"], np.int64)
+    wide = {key: np.asarray(tree[key], float if key in ("lower", "upper") else
+                            bool if key == "valid" else np.int64) for key in _SYMBOL_DTYPES}
+    out = []
+    for k, (cell, margin) in enumerate(zip(np.asarray(tree["cell"]), tree["margin"],
+                                           strict=True)):
+        rows = slice(int(start[k]), int(start[k + 1]))
+        out.append(StepController(tuple(int(c) for c in cell),
+                                  *(wide[key][rows] for key in _SYMBOL_DTYPES), float(margin)))
+    return out
 
 
-def route_tree(r: Any, cert: Any = None) -> dict[str, Any]:
-    """The ``hierlt.synth.route`` group of one route's result and certificate."""
+def route_tree(r: Any, cert: Any = None, n: int | None = None) -> dict[str, Any]:
+    """The ``hierlt.synth.route`` group of one route's result and certificate (``n``, the
+    state dimension, is needed only for a route without steps)."""
     return {
         "encoding-type": "hierlt.synth.route",
         "route": np.asarray(r.route, dtype=np.int64),
@@ -153,8 +193,7 @@ def route_tree(r: Any, cert: Any = None) -> dict[str, Any]:
         "certificate_ok": bool(cert.ok) if cert else False,
         "certificate_checked": int(cert.checked) if cert else 0,
         "certificate_message": cert.message if cert else "not certified",
-        "steps": {"encoding-type": "hierlt.synth.steps",
-                  **{f"{k:04d}": step_tree(s) for k, s in enumerate(r.steps)}},
+        "steps": steps_tree(r.steps, n),
     }
 
 
@@ -163,7 +202,9 @@ def route_from_tree(g: Mapping[str, Any]) -> tuple[Any, Any]:
     from ..synth.certificate import Certificate
     from ..synth.refine import RouteResult
 
-    steps = [step_from_tree(v) for _, v in sorted(_groups(g["steps"]).items())]
+    steps = g["steps"]
+    if not isinstance(steps, list):         # a tree not decoded from the leaves up
+        steps = steps_from_tree(steps)
     res = RouteResult(np.asarray(g["route"], np.int64), steps, bool(g["success"]),
                       str(g["status"]), str(g["message"]), int(g["iterations"]),
                       int(g["reach_pairs"]), float(g["seconds"]),
@@ -176,9 +217,11 @@ def route_from_tree(g: Mapping[str, Any]) -> tuple[Any, Any]:
     return res, cert
 
 
-def _routes_tree(res: Any) -> dict[str, Any]:
+def _routes_tree(value: tuple[Any, int]) -> dict[str, Any]:
+    res, n = value
     return {"encoding-type": "hierlt.synth.routes",
-            **{name: route_tree(r, res.certificates.get(name)) for name, r in res.routes.items()}}
+            **{name: route_tree(r, res.certificates.get(name), n)
+               for name, r in res.routes.items()}}
 
 
 def _routes_from(tree: Mapping[str, Any]) -> dict[str, tuple[Any, Any]]:
@@ -198,7 +241,7 @@ def _synth_tree(value: tuple[Any, Any]) -> dict[str, Any]:
                    "split": cfg.split, "workspace_dims": list(problem.workspace.dims),
                    "tau": problem.tau, "intersample": cfg.intersample,
                    "lookahead": cfg.lookahead},
-        "routes": _routes_tree(res),
+        "routes": _routes_tree((res, len(problem.state_names))),
         "seconds": float(res.seconds),
     }
 
@@ -344,5 +387,5 @@ _codec("hierlt.synth", _synth_tree, _synth_from)
 _codec("hierlt.sim", _sim_tree, _sim_from)
 _codec("hierlt.synth.routes", _routes_tree, _routes_from)
 _codec("hierlt.synth.route", lambda value: route_tree(*value), route_from_tree)
-_codec("hierlt.synth.step", step_tree, step_from_tree)
+_codec("hierlt.synth.steps", steps_tree, steps_from_tree)
 _codec("hierlt.checkpoint.state", _state_tree, _state_from)

@@ -35,7 +35,7 @@ def _root(kind: str, **layout: Any) -> None:
 
 def _lower_le_upper(tree: Mapping[str, Any]) -> str | None:
     bad = np.flatnonzero(np.any(tree["lower"] > tree["upper"], axis=-1))
-    return f"lower > upper at row {bad[0]}" if bad.size else None
+    return f"lower > upper at row {bad[0]}{_step_of(tree, bad[0])}" if bad.size else None
 
 
 # -- plan.h5 ---------------------------------------------------------------
@@ -71,16 +71,31 @@ define("hierlt.route.route", "1.0", Layout(
 def _steps_fit_route(tree: Mapping[str, Any]) -> str | None:
     # A route out of a region of several cells has a step for each of its cells too
     # (hierlt.synth.steps): at least one per route step; the certificate checks the count.
-    steps = sum(isinstance(v, Mapping) for v in tree["steps"].values())
+    steps = len(tree["steps"]["cell"])
     r = len(tree["route"]) - 1
     if tree["success"] and steps < r:
         return f"{steps} steps for a route of {r} steps"
     return None
 
 
+def _step_of(tree: Mapping[str, Any], row: int) -> str:
+    """`` (step k)`` of a symbol row of a packed steps group, or nothing in another group."""
+    if "start" not in tree:
+        return ""
+    return f" (step {int(np.searchsorted(tree['start'], row, side='right')) - 1})"
+
+
+def _starts(tree: Mapping[str, Any]) -> str | None:
+    start, rows = tree["start"], len(tree["valid"])
+    if start[0] != 0 or start[-1] != rows:
+        return f"start runs from {start[0]} to {start[-1]}, not from 0 to N = {rows}"
+    bad = np.flatnonzero(np.diff(start) < 0)
+    return f"start decreases after step {bad[0]}" if bad.size else None
+
+
 def _controls_valid(tree: Mapping[str, Any]) -> str | None:
     bad = np.flatnonzero(tree["valid"] & (tree["control"] < 0))
-    return f"valid symbol {bad[0]} has no control" if bad.size else None
+    return f"valid symbol {bad[0]}{_step_of(tree, bad[0])} has no control" if bad.size else None
 
 
 _root("synth", attrs={"seconds": _SECONDS},
@@ -108,15 +123,16 @@ define("hierlt.synth.route", "1.0", Layout(
            "certificate_checked": _COUNT, "certificate_message": _STR},
     datasets={"route": Data("i", ("R", "w"), min=0)},
     groups={"steps": "hierlt.synth.steps"}, local=("R",), checks=(_steps_fit_route,)))
-define("hierlt.synth.steps", "1.0", Layout(children="hierlt.synth.step"))
 _SYMBOLS = {"level": Data("i", ("N", "n"), min=0, max=62), "index": Data("i", ("N", "n"), min=0),
             "depth": Data("i", ("N",), min=0), "valid": Data("b", ("N",)),
             "control": Data("i", ("N",), min=-1, max="M-1")}
-define("hierlt.synth.step", "1.0", Layout(
-    attrs={"cell": Attr("list", length="w"), "margin": Attr("float", optional=True)},
-    datasets={"lower": Data("f", ("N", "n"), finite=True),
+# 2.0: the steps of a route packed in one dataset per field (1.0 had a group per step).
+define("hierlt.synth.steps", "2.0", Layout(
+    datasets={"cell": Data("i", ("S", "w"), min=0), "margin": Data("f", ("S",)),
+              "start": Data("i", ("S+1",), min=0),
+              "lower": Data("f", ("N", "n"), finite=True),
               "upper": Data("f", ("N", "n"), finite=True), **_SYMBOLS},
-    local=("N",), checks=(_lower_le_upper, _controls_valid)))
+    local=("S", "N"), checks=(_starts, _lower_le_upper, _controls_valid)))
 
 _root("checkpoint", groups={"route": "hierlt.synth.route", "state": "hierlt.checkpoint.state"},
       optional_groups=frozenset({"route", "state"}))

@@ -278,8 +278,11 @@ def verify_content(path: str | Path, kind: str | None = None) -> str:
 
 def _write_tree(group: h5py.Group, tree: Mapping[str, Any], kind: str,
                 copies: Mapping[str, tuple[Path, str]], at: str = "") -> None:
-    _attr(group, "encoding-type", str(tree.get("encoding-type", f"{_TYPE_PREFIX}{kind}")))
-    _attr(group, "encoding-version", str(tree.get("encoding-version", "1.0")))
+    etype = str(tree.get("encoding-type", f"{_TYPE_PREFIX}{kind}"))
+    registered = codec.lookup(etype)
+    _attr(group, "encoding-type", etype)
+    _attr(group, "encoding-version", str(tree.get("encoding-version", registered.version
+                                                  if registered else "1.0")))
     for key, value in tree.items():
         if key in _ENCODING_KEYS:
             continue
@@ -462,6 +465,8 @@ def _root(path: Path, f: h5py.File, kind: str | None) -> tuple[str, dict[str, An
         raise ArtifactError(f"{path}: written by a newer hierlt ({found} encoding-version "
                             f"{version}; this hierlt reads up to "
                             f"{ENCODING_VERSIONS.get(found, '?')})")
+    if codec.major(version) < codec.major(ENCODING_VERSIONS[found]):
+        raise ArtifactError(f"{path}: {codec.older(found, version, ENCODING_VERSIONS[found])}")
     schema = str(attrs.get("schema-version", SCHEMA_VERSION))
     if codec.major(schema) > codec.major(SCHEMA_VERSION):
         raise ArtifactError(f"{path}: written by a newer hierlt (schema-version {schema}; this "

@@ -35,6 +35,7 @@ class RouteCheckpoints:
         self.folder = folder
         self.key = problem.stage_hash("synth")
         self.problem = problem.name
+        self.n = len(problem.state_names)
 
     def _path(self, name: str, kind: str) -> Path:
         return checkpoint_file(self.folder, name, kind)
@@ -45,7 +46,7 @@ class RouteCheckpoints:
 
     def save_done(self, name: str, res: RouteResult, cert: Certificate | None) -> None:
         artifacts.write(self._path(name, "done"),
-                        {"route": artifacts.encode("hierlt.synth.route", (res, cert))},
+                        {"route": artifacts.encode("hierlt.synth.route", (res, cert, self.n))},
                         self._meta(res.route))
         self._path(name, "partial").unlink(missing_ok=True)
 

@@ -463,9 +463,9 @@ def test_verify_tampered_controller(toy2d_path: Path, toy2d_out, tmp_path: Path)
     with h5py.File(copy / "synth.h5", "a") as f:
         values = f["inputs/values"][()]
         name = sorted(f["routes"])[0]
-        step = f[f"routes/{name}/steps/0000"]
+        step = f[f"routes/{name}/steps"]          # k: a valid symbol of step 0
         control, valid = step["control"][()], step["valid"][()]
-        k = int(np.flatnonzero(valid)[0])
+        k = int(np.flatnonzero(valid[:step["start"][1]])[0])
         # the opposite input: the controller now drives the other way
         opposite = int(np.flatnonzero(np.all(values == -values[control[k]], axis=1))[0])
         assert opposite != control[k]
@@ -489,7 +489,7 @@ def test_verify_newer_synth_file(toy2d_path: Path, toy2d_out, tmp_path: Path) ->
     copy = tmp_path / "newer"
     shutil.copytree(out, copy)
     with h5py.File(copy / "synth.h5", "a") as f:
-        f.attrs["encoding-version"] = "2.0"
+        f.attrs["encoding-version"] = "3.0"
     failed(invoke("verify", toy2d_path, "--out", copy), 2, "written by a newer hierlt")
 
 

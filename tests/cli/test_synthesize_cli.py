@@ -38,7 +38,7 @@ def test_budget_runs_out_exit_1_and_partial_file(runner, tmp_path):
     with h5py.File(tmp_path / "o" / "synth.h5") as f:  # the partial result is kept
         g = f["routes/p1->p2"]
         assert not g.attrs["success"] and g.attrs["status"] == "max_iterations"
-        assert len(g["steps"]) == len(g["route"]) - 1
+        assert len(g["steps/cell"]) == len(g["route"]) - 1
 
 
 @pytest.fixture
@@ -57,10 +57,9 @@ def test_results_do_not_depend_on_jobs(runner, tmp_path, synthesized):
     with h5py.File(out[1]) as a, h5py.File(out[2]) as b:
         assert list(a["routes"]) == list(b["routes"])
         for name in a["routes"]:
-            for k in a[f"routes/{name}/steps"]:
-                for key in ("lower", "upper", "control", "valid"):
-                    np.testing.assert_array_equal(a[f"routes/{name}/steps/{k}/{key}"][()],
-                                                  b[f"routes/{name}/steps/{k}/{key}"][()])
+            for key in ("start", "lower", "upper", "control", "valid"):
+                np.testing.assert_array_equal(a[f"routes/{name}/steps/{key}"][()],
+                                              b[f"routes/{name}/steps/{key}"][()])
         assert a.attrs["content-sha256"] == b.attrs["content-sha256"]
 
 

@@ -29,7 +29,7 @@ from hierlt.problem import load_problem
 pytestmark = pytest.mark.timeout(60)
 
 ROUTE = "p1->p2"
-STEP = f"routes/{ROUTE}/steps/0000"
+STEP = f"routes/{ROUTE}/steps"     # the packed steps of the route
 _CAP = 768 << 20          # bytes of address space a hostile read may add to the process
 
 
@@ -122,10 +122,23 @@ def _int(a: np.ndarray, value: int, at: int = 0) -> np.ndarray:
     return a
 
 
+def _first_steps(count: int) -> Callable[[h5py.File], None]:
+    """Keep the first ``count`` steps of the route (and their symbols only)."""
+    def change(f: h5py.File) -> None:
+        g = f[STEP]
+        start = g["start"][()]
+        rows = int(start[count])
+        for key in list(g):
+            data = g[key][()]
+            _replace(f, f"{STEP}/{key}", data[:count + 1] if key == "start" else
+                     data[:count] if key in ("cell", "margin") else data[:rows])
+
+    return change
+
+
 SYNTH_CASES = {
     "steps-group-deleted": (_del(f"routes/{ROUTE}/steps"), f"/routes/{ROUTE}/steps", "missing group"),
-    "route-group-deleted-steps": (_del(f"routes/{ROUTE}/steps/0001"), f"/routes/{ROUTE}",
-                                  "steps for a route of"),
+    "route-missing-steps": (_first_steps(1), f"/routes/{ROUTE}", "1 steps for a route of"),
     "inputs-deleted": (_del("inputs"), "/inputs", "missing group"),
     "dataset-deleted": (_del(f"{STEP}/control"), f"/{STEP}/control", "missing dataset"),
     "control-float": (_set(f"{STEP}/control", lambda a: a.astype(float)), f"/{STEP}/control",
@@ -154,13 +167,27 @@ SYNTH_CASES = {
     "attr-bad-json": (_attr("inputs", "names", "[not json"), "/inputs@names", "not JSON"),
     "names-too-short": (_attr("state", "names", '["x"]'), "/state/lower",
                         "should be n = 1 (as at /state@names)"),
-    "cell-wrong-length": (_attr(STEP, "cell", "[1, 2, 3]"), f"/{STEP}@cell",
-                          "has 3 entries, expected w = 2"),
+    "cell-wrong-w": (_set(f"{STEP}/cell", lambda a: np.hstack([a, a[:, :1]])), f"/{STEP}/cell",
+                     "axis 1 should be w = 2"),
+    "cell-negative": (_set(f"{STEP}/cell", lambda a: -a - 1), f"/{STEP}/cell", "below"),
+    "margin-too-short": (_set(f"{STEP}/margin", lambda a: a[:-1]), f"/{STEP}/margin",
+                         "axis 0 should be S"),
+    "start-too-short": (_set(f"{STEP}/start", lambda a: a[:-1]), f"/{STEP}/start",
+                        "axis 0 should be S+1"),
+    "start-not-from-0": (_set(f"{STEP}/start", lambda a: a + 1), f"/{STEP}", "not from 0 to N"),
+    "start-past-N": (_set(f"{STEP}/start", lambda a: _int(a, a[-1] + 1, -1)), f"/{STEP}",
+                     "not from 0 to N"),
+    "start-decreasing": (_set(f"{STEP}/start", lambda a: _int(a, a[2] + 1, 1)), f"/{STEP}",
+                         "start decreases after step 1"),
+    "lower-above-upper-late": (_set(f"{STEP}/lower", lambda a: _int(a, 100.0, -1)), f"/{STEP}",
+                               "(step "),
     "unknown-type": (_attr(f"routes/{ROUTE}", "encoding-type", "hierlt.synth.hologram"),
                      f"/routes/{ROUTE}", "unknown encoding-type"),
-    "misplaced-type": (_attr(f"routes/{ROUTE}", "encoding-type", "hierlt.synth.step"),
+    "misplaced-type": (_attr(f"routes/{ROUTE}", "encoding-type", "hierlt.synth.steps"),
                        f"/routes/{ROUTE}", "expected a group of encoding-type"),
-    "newer-group": (_attr(STEP, "encoding-version", "2.0"), f"/{STEP}", "written by a newer hierlt"),
+    "newer-group": (_attr(STEP, "encoding-version", "3.0"), f"/{STEP}", "written by a newer hierlt"),
+    "older-group": (_attr(STEP, "encoding-version", "1.0"), f"/{STEP}",
+                    "written by an older hierlt (hierlt.synth.steps encoding-version 1.0"),
     "stray-group": (lambda f: f.create_group("routes/x/y"), "/routes/x", "unknown encoding-type"),
 }
 
@@ -329,7 +356,7 @@ def test_volatile_attributes_are_not_content(copy) -> None:
 # Files written by a newer hierlt
 # ---------------------------------------------------------------------------
 
-@pytest.mark.parametrize(("attr", "value"), [("encoding-version", "2.0"),
+@pytest.mark.parametrize(("attr", "value"), [("encoding-version", "3.0"),
                                              ("schema-version", "3.1"),
                                              ("encoding-type", "hierlt.hologram")])
 def test_newer_file_is_refused(copy, attr: str, value: str) -> None:
@@ -340,6 +367,19 @@ def test_newer_file_is_refused(copy, attr: str, value: str) -> None:
         with pytest.raises(ArtifactError, match="written by a newer hierlt") as info:
             check()
         assert info.value.exit_code == 2
+
+
+def test_older_file_is_stale_and_rewritten(copy, toy2d_path: Path) -> None:
+    """A synth.h5 of the unpacked 1.0 layout: unreadable with a clear message, not newer,
+    so a run sees it stale and synthesizes again over it."""
+    path = _edit(copy("synth.h5"), lambda f: f.attrs.__setitem__("encoding-version", "1.0"))
+    for check in (lambda: read(path, "synth"), lambda: read_meta(path)):
+        with pytest.raises(ArtifactError, match="written by an older hierlt .synth "
+                                                "encoding-version 1.0; this hierlt reads 2.x"):
+            check()
+    assert not is_newer(path)
+    run = Run(load_problem(toy2d_path), path.parent)
+    assert run.status("synth").startswith("stale: ") and "older hierlt" in run.status("synth")
 
 
 def test_is_newer_is_false_for_others(made: Path, tmp_path: Path) -> None:

@@ -25,7 +25,7 @@ from hierltl_cli.main import app
 pytestmark = pytest.mark.timeout(120)
 
 ROUTE = "p1->p2"
-STEP = f"routes/{ROUTE}/steps/0000"
+STEP = f"routes/{ROUTE}/steps"     # the packed steps of the route
 
 
 def _edit(path: Path, change: Callable[[h5py.File], None], stamp: bool = True) -> None:
@@ -46,7 +46,7 @@ def _hole_in_step0(f: h5py.File) -> None:
     """Copy a symbol of step 0 over another of the same level: the same total volume, a hole
     where the other was."""
     g = f[STEP]
-    level = g["level"][()]
+    level = g["level"][()][:g["start"][1]]          # the rows of step 0
     i, j = next((i, j) for i in range(len(level)) for j in range(i + 1, len(level))
                 if (level[i] == level[j]).all())
     for name in ("lower", "upper", "level", "index", "depth", "valid", "control"):
