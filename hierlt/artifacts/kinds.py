@@ -156,7 +156,7 @@ def steps_tree(steps: Sequence[Any], n: int | None = None) -> dict[str, Any]:
         "margin": np.array([s.margin for s in steps], dtype=np.float64),
         "start": np.concatenate([[0], np.cumsum(sizes, dtype=np.int64)]).astype(np.int64)}
     for key, dtype in _SYMBOL_DTYPES.items():
-        parts = [np.asarray(getattr(s, key), dtype=dtype) for s in steps]
+        parts: list[np.ndarray] = [np.asarray(getattr(s, key), dtype=dtype) for s in steps]
         tree[key] = (np.concatenate(parts) if parts
                      else np.zeros((0, n) if key in ("lower", "upper", "level", "index") else 0,
                                    dtype=dtype))
@@ -176,7 +176,8 @@ def steps_from_tree(tree: Mapping[str, Any]) -> list[Any]:
                                            strict=True)):
         rows = slice(int(start[k]), int(start[k + 1]))
         out.append(StepController(tuple(int(c) for c in cell),
-                                  *(wide[key][rows] for key in _SYMBOL_DTYPES), float(margin)))
+                                  **{key: wide[key][rows] for key in _SYMBOL_DTYPES},
+                                  margin=float(margin)))
     return out
 
 

@@ -235,6 +235,56 @@ def _malformed(problem: Problem, k: int, step: StepController, cell: Any,
     return None
 
 
+def _all_well_formed(problem: Problem, cells: Any, steps: Sequence[StepController],
+                     n_inputs: int) -> bool:
+    """Whether no step is :func:`_malformed` (``steps[k]`` a controller of ``cells[k]``,
+    an int array of shape (S, w)), by the same checks on all steps at once.
+
+    The rows of every step are stacked, with the step's number as the first key of
+    the overlap test. False when a check fails, and also when the stacked form does
+    not apply (the level vectors of all steps together are not a chain, or the volume
+    counts could overflow int64): the caller then runs :func:`_malformed` step by step,
+    which finds and words the first failure. On the 0.2 m maze's route (305 steps,
+    146,064 symbols) it takes 0.07 s against 0.25 s.
+    """
+    n = len(problem.state)
+    if any(not np.array_equal(np.asarray(st.cell), c) or _shapes(st, n) is not None
+           or len(st.valid) == 0 for st, c in zip(steps, cells, strict=True)):
+        return False
+    sizes = np.array([len(st.valid) for st in steps])
+    sid = np.repeat(np.arange(len(steps)), sizes)
+    level = np.concatenate([np.asarray(st.level, dtype=np.int64) for st in steps])
+    index = np.concatenate([np.asarray(st.index, dtype=np.int64) for st in steps])
+    init = _initial_pieces(problem)
+    pieces = init << level      # a level out of range gives 0 (numpy shifts past 63 bits) or
+    if ((index < 0) | (index >= pieces)).any():      # trips the guard of the volume's int64
+        return False
+    boxes = [step_box(problem, c) for c in cells]
+    blo, bhi = np.array([b[0] for b in boxes])[sid], np.array([b[1] for b in boxes])[sid]
+    w = (bhi - blo) / pieces                      # as _tiling, row by row: the same bits
+    lo = blo + index * w
+    hi = np.where(index + 1 == pieces, bhi, blo + (index + 1) * w)
+    if ((lo != np.concatenate([st.lower for st in steps]))
+            | (hi != np.concatenate([st.upper for st in steps]))).any():
+        return False
+    sums = level.sum(axis=1)
+    first = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    top = np.maximum.reduceat(sums, first)
+    # Symbols that do not overlap (checked below) count at most prod(init) << top: no
+    # int64 overflow below 2**61; larger counts are left to the step-by-step check.
+    if top.max() + int(np.prod(init)).bit_length() > 60:
+        return False
+    volume = np.add.reduceat(np.left_shift(1, top[sid] - sums), first)
+    if (volume != int(np.prod(init)) << top).any():
+        return False
+    if _overlap(np.column_stack([np.zeros_like(sid), level]),
+                np.column_stack([sid, index])) is not None:
+        return False
+    control = np.concatenate([np.asarray(st.control)[np.asarray(st.valid, dtype=bool)]
+                              for st in steps])
+    return not ((control < 0) | (control >= n_inputs)).any()
+
+
 class _Target:
     """Where the reach boxes of step ``k`` must land: the cell of the step it leads to,
     meeting only valid places there, or the goal's cells; with ``synthesis.lookahead >
@@ -324,10 +374,11 @@ def certify(problem: Problem, route: np.ndarray, steps: Sequence[StepController]
         return Certificate(False, 0, 1, f"{len(steps)} steps stored for a route of "
                                         f"{len(plan)} steps")
     inputs = problem.input_values
-    for k, step in enumerate(steps):
-        bad_step = _malformed(problem, k, step, plan.cells[k], len(inputs))
-        if bad_step is not None:
-            return Certificate(False, 0, 1, bad_step[0], (k, bad_step[1]))
+    if not _all_well_formed(problem, plan.cells, steps, len(inputs)):
+        for k, step in enumerate(steps):
+            bad_step = _malformed(problem, k, step, plan.cells[k], len(inputs))
+            if bad_step is not None:
+                return Certificate(False, 0, 1, bad_step[0], (k, bad_step[1]))
     reach = reach if reach is not None else make_reach(problem)
     cfg = problem.synthesis
     coverage = _coverages(problem, plan, steps)

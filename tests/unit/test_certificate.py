@@ -16,9 +16,10 @@ import helpers
 import numpy as np
 import pytest
 
-from hierlt.problem import parse_problem
+from hierlt.problem import load_problem, parse_problem
 from hierlt.synth import StepController, certify
-from hierlt.synth.certificate import _overlap
+from hierlt.synth.certificate import _all_well_formed, _malformed, _overlap
+from hierlt.synth.steps import route_steps
 
 LINE = helpers.line_text()
 
@@ -206,3 +207,144 @@ def test_unique_rows_equal_numpys(high):
     np.testing.assert_array_equal(inverse, want_inverse.reshape(-1))
     empty, _ = unique_rows(np.zeros((0, 3), dtype=np.int64))
     assert empty.shape == (0, 3)
+
+
+def _per_step_ok(problem, route, steps) -> bool:
+    plan = route_steps(problem.workspace, route, problem.synthesis.lookahead)
+    return all(_malformed(problem, k, s, plan.cells[k], len(problem.input_values)) is None
+               for k, s in enumerate(steps))
+
+
+def _stacked_ok(problem, route, steps) -> bool:
+    plan = route_steps(problem.workspace, route, problem.synthesis.lookahead)
+    return _all_well_formed(problem, plan.cells, steps, len(problem.input_values))
+
+
+def _tamper(rng: np.random.Generator, step: StepController) -> StepController:
+    """One random change to one symbol of a step: its level, index, box, control, cell,
+    a symbol dropped or doubled (many of these leave the step well formed)."""
+    i = int(rng.integers(step.size))
+    what = rng.integers(7)
+    arrays = {f: getattr(step, f).copy() for f in ("lower", "upper", "level", "index",
+                                                   "depth", "valid", "control")}
+    if what == 0:
+        arrays["level"][i] += rng.integers(-1, 2, arrays["level"].shape[1])
+    elif what == 1:
+        arrays["index"][i] += rng.integers(-1, 2, arrays["index"].shape[1])
+    elif what == 2:
+        d = rng.integers(arrays["lower"].shape[1])
+        arrays["lower" if rng.random() < 0.5 else "upper"][i, d] += rng.choice([0.0, 0.25, -1e-16])
+    elif what == 3:
+        arrays["control"][i] = rng.choice([-1, 0, 2, 3])
+    elif what == 4:
+        return change(step, cell=(step.cell[0] + int(rng.integers(-1, 2)),))
+    else:
+        keep = np.delete(np.arange(step.size), i) if what == 5 else \
+            np.append(np.arange(step.size), i)
+        arrays = {f: a[keep] for f, a in arrays.items()}
+    return change(step, **arrays)
+
+
+def _split(step: StepController, i: int) -> StepController:
+    """Step with symbol i split in two halves (a finer level, as a refinement makes)."""
+    lo, hi = step.lower[i], step.upper[i]
+    mid = (lo + hi) / 2
+    level, index = step.level[i] + 1, step.index[i] * 2
+    keep = np.delete(np.arange(step.size), i)
+    cat = lambda f, *rows: np.concatenate([getattr(step, f)[keep], np.array(rows)])  # noqa: E731
+    return change(step, lower=cat("lower", lo, mid), upper=cat("upper", mid, hi),
+                  level=cat("level", level, level), index=cat("index", index, index + 1),
+                  depth=cat("depth", step.depth[i] + 1, step.depth[i] + 1),
+                  valid=cat("valid", step.valid[i], step.valid[i]),
+                  control=cat("control", step.control[i], step.control[i]))
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_the_stacked_checks_agree_with_the_per_step_ones(line, seed: int) -> None:
+    """certify checks all steps at once (_all_well_formed) and only words a failure step
+    by step (_malformed): on 3-step routes of quarters refined at random, each tampered
+    once at random, the two agree (on the line the levels always form a chain, so the
+    stacked form always applies)."""
+    rng = np.random.default_rng(seed)
+    route = np.array([[0], [1], [2], [3]])
+    agree = {True: 0, False: 0}
+    for _ in range(60):
+        steps = [quarters(k) for k in range(3)]
+        for _ in range(int(rng.integers(4))):
+            k = int(rng.integers(3))
+            steps[k] = _split(steps[k], int(rng.integers(steps[k].size)))
+        if rng.random() < 0.8:
+            k = int(rng.integers(3))
+            steps[k] = _tamper(rng, steps[k])
+        want = _per_step_ok(line, route, steps)
+        assert _stacked_ok(line, route, steps) == want
+        agree[want] += 1
+    assert min(agree.values()) >= 5, agree     # both answers were tested
+
+
+def test_the_stacked_checks_pass_a_real_controller(toy2d_made, toy2d_path) -> None:
+    """On the toy problem's synthesized controllers, the fast path is the one taken."""
+    from hierlt import artifacts
+
+    problem = load_problem(toy2d_path)
+    res = artifacts.load(toy2d_made / "synth.h5", "synth")
+    for r in res.routes.values():
+        assert _stacked_ok(problem, r.route, r.steps)
+        assert _per_step_ok(problem, r.route, r.steps)
+
+
+def test_levels_that_are_a_chain_only_per_step(plane) -> None:
+    """Step 0 split along x only and step 1 along y only: each alone is a chain of level
+    vectors, the two together are not. The stacked form does not apply; certify falls
+    back to the per-step checks, which pass."""
+    def step(k: int, level: tuple[int, int]) -> StepController:
+        pieces = (1 << level[0], 2 << level[1])            # y starts split in 2
+        index = np.array([(i, j) for i in range(pieces[0]) for j in range(pieces[1])])
+        lower = np.column_stack([k + index[:, 0] / pieces[0], index[:, 1] / pieces[1]])
+        upper = np.column_stack([k + (index[:, 0] + 1) / pieces[0], (index[:, 1] + 1) / pieces[1]])
+        upper[index[:, 0] == pieces[0] - 1, 0] = k + 1.0
+        upper[index[:, 1] == pieces[1] - 1, 1] = 1.0
+        n = len(index)
+        return StepController((k,), lower, upper, np.tile(level, (n, 1)), index,
+                              np.full(n, sum(level)), np.ones(n, bool), np.full(n, 1))
+
+    steps = [step(0, (1, 0)), step(1, (0, 1))]
+    assert _per_step_ok(plane, ROUTE, steps)
+    assert not _stacked_ok(plane, ROUTE, steps)
+    cert = certify(plane, ROUTE, steps)
+    assert "tile" not in cert.message and "partition" not in cert.message, cert.message
+
+
+def test_a_hole_that_int64_volumes_would_hide(plane) -> None:
+    """A staircase of 72 symbols down to levels (35, 35) of the plane's step 0, without
+    its largest piece at level sum 1: half the step is a hole. In int64, every piece of
+    level sum 6 or less counts 0 (1 << 64 and more), and the others add up to 2**64 = 0,
+    the count the tiling should have (2 << 70 = 0): the stacked check must not count the
+    volume in int64 there, and the per-step one finds the hole with Python's integers."""
+    box = (np.array([0.0, 0.0]), np.array([1.0, 1.0]))
+    init = np.array([1, 2])
+    symbols = [((0, 0), (0, 1))]                       # the upper half of y
+    level, index = np.array([0, 0]), np.array([0, 0])
+    for t in range(70):                                 # split x, then y, ...; keep the upper
+        d = t % 2
+        level, index = level.copy(), index * np.eye(2, dtype=int)[d] + index  # index[d] * 2
+        level[d] += 1
+        upper = index.copy()
+        upper[d] += 1
+        symbols.append((tuple(level), tuple(upper)))
+    symbols.append((tuple(level), tuple(index)))
+    del symbols[1]                                      # the hole: level sum 1
+    lv = np.array([s[0] for s in symbols], dtype=np.int64)
+    ix = np.array([s[1] for s in symbols], dtype=np.int64)
+    pieces = init << lv
+    w = (box[1] - box[0]) / pieces
+    lower = box[0] + ix * w
+    upper = np.where(ix + 1 == pieces, box[1], box[0] + (ix + 1) * w)
+    n = len(symbols)
+    hole = StepController((0,), lower, upper, lv, ix, lv.sum(axis=1), np.ones(n, bool),
+                          np.full(n, 4))
+    assert _overlap(lv, ix) is None                     # no overlap, a chain of levels
+    steps = [hole, change(hole, cell=(1,), lower=lower + [1, 0], upper=upper + [1, 0])]
+    assert not _stacked_ok(plane, ROUTE, steps)
+    cert = certify(plane, ROUTE, steps)
+    assert not cert.ok and "(volume)" in cert.message and cert.failure == (0, 0), cert.message
