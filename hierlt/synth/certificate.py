@@ -235,22 +235,40 @@ def _malformed(problem: Problem, k: int, step: StepController, cell: Any,
     return None
 
 
+#: Symbol rows of the steps that :func:`_all_well_formed` checks together (memory: about
+#: 0.4 KB a row on the unicycle).
+_STACK_ROWS = 1 << 14
+
+
 def _all_well_formed(problem: Problem, cells: Any, steps: Sequence[StepController],
                      n_inputs: int) -> bool:
     """Whether no step is :func:`_malformed` (``steps[k]`` a controller of ``cells[k]``,
-    an int array of shape (S, w)), by the same checks on all steps at once.
+    an int array of shape (S, w)), by the same checks on many steps at once.
 
-    The rows of every step are stacked, with the step's number as the first key of
-    the overlap test. False when a check fails, and also when the stacked form does
-    not apply (the level vectors of all steps together are not a chain, or the volume
-    counts could overflow int64): the caller then runs :func:`_malformed` step by step,
-    which finds and words the first failure. On the 0.2 m maze's route (305 steps,
-    146,064 symbols) it takes 0.07 s against 0.25 s.
+    The rows of consecutive steps are stacked, about :data:`_STACK_ROWS` at a time, with
+    the step's number as the first key of the overlap test. False when a check fails,
+    and also when the stacked form does not apply (the level vectors of the stacked
+    steps are not one chain, or the volume counts could overflow int64): the caller
+    then runs :func:`_malformed` step by step, which finds and words the first failure.
+    On the 0.2 m maze's route (305 steps, 146,064 symbols) it takes 0.1 s against 0.25 s.
     """
     n = len(problem.state)
     if any(not np.array_equal(np.asarray(st.cell), c) or _shapes(st, n) is not None
            or len(st.valid) == 0 for st, c in zip(steps, cells, strict=True)):
         return False
+    ends = np.cumsum([len(st.valid) for st in steps])
+    a = 0
+    while a < len(steps):
+        b = max(a + 1, int(np.searchsorted(ends, (ends[a - 1] if a else 0) + _STACK_ROWS)))
+        if not _stack_well_formed(problem, cells[a:b], steps[a:b], n_inputs):
+            return False
+        a = b
+    return True
+
+
+def _stack_well_formed(problem: Problem, cells: Any, steps: Sequence[StepController],
+                       n_inputs: int) -> bool:
+    """:func:`_all_well_formed` on steps of the right cells and shapes, all stacked."""
     sizes = np.array([len(st.valid) for st in steps])
     sid = np.repeat(np.arange(len(steps)), sizes)
     level = np.concatenate([np.asarray(st.level, dtype=np.int64) for st in steps])

@@ -18,6 +18,7 @@ import pytest
 
 from hierlt.problem import load_problem, parse_problem
 from hierlt.synth import StepController, certify
+from hierlt.synth import certificate
 from hierlt.synth.certificate import _all_well_formed, _malformed, _overlap
 from hierlt.synth.steps import route_steps
 
@@ -259,12 +260,17 @@ def _split(step: StepController, i: int) -> StepController:
                   control=cat("control", step.control[i], step.control[i]))
 
 
-@pytest.mark.parametrize("seed", range(6))
-def test_the_stacked_checks_agree_with_the_per_step_ones(line, seed: int) -> None:
-    """certify checks all steps at once (_all_well_formed) and only words a failure step
+@pytest.mark.parametrize("rows", [None, 1, 6])
+@pytest.mark.parametrize("seed", range(4))
+def test_the_stacked_checks_agree_with_the_per_step_ones(line, seed: int, rows, monkeypatch
+                                                          ) -> None:
+    """certify checks many steps at once (_all_well_formed) and only words a failure step
     by step (_malformed): on 3-step routes of quarters refined at random, each tampered
     once at random, the two agree (on the line the levels always form a chain, so the
-    stacked form always applies)."""
+    stacked form always applies), whether all steps are stacked at once (None), one by
+    one (1) or about two at a time (6 rows)."""
+    if rows is not None:
+        monkeypatch.setattr(certificate, "_STACK_ROWS", rows)
     rng = np.random.default_rng(seed)
     route = np.array([[0], [1], [2], [3]])
     agree = {True: 0, False: 0}
