@@ -17,8 +17,7 @@ import numpy as np
 import pytest
 
 from hierlt.problem import load_problem, parse_problem
-from hierlt.synth import StepController, certify
-from hierlt.synth import certificate
+from hierlt.synth import StepController, certificate, certify
 from hierlt.synth.certificate import _all_well_formed, _malformed, _overlap
 from hierlt.synth.steps import route_steps
 
