@@ -436,6 +436,30 @@ def test_cached_step_stats_match_the_partition(monkeypatch, problem_file):
     assert res.success and len(seen) >= 4
 
 
+def test_pick_on_hand_made_counters(line):
+    """On the line's 3 steps, without refining: steps started later are younger; a step
+    refined more is picked later; a step with nothing to split is never picked; steps
+    before k are never picked."""
+    from hierlt.synth.refine import _Refiner
+
+    R = _Refiner(Layer3(line), np.array([[0], [1], [2], [3]]))
+    R.start(2)
+    R.start(1)
+    assert R.pick(1) == 2                 # both unrefined, step 2 started first
+    assert R.pick(2) == 2
+    R.refine(2, 1)
+    assert R.pick(1) == 1                 # step 2 is refined once now
+    R.start(0)
+    assert R.pick(0) == 1                 # older than step 0
+    R.steps[1].cache.live[:] = False      # nothing left to split in step 1
+    R._changed(1)
+    assert R.pick(0) == 0
+    for s in R.steps:
+        s.cache.live[:] = False
+        R._changed(R.steps.index(s))
+    assert R.pick(0) is None
+
+
 @pytest.mark.parametrize(("name", "lookahead"), [("toy2d", 1), ("toy2d", 2), ("office", 1)])
 def test_smallest_margin_equals_the_plain_bisection(monkeypatch, name, lookahead):
     """:meth:`_Refiner._min_clearance` decides several rounds per test, on the boxes the
