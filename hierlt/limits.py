@@ -15,6 +15,9 @@ Examples
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
+import functools
 import math
 import os
 import re
@@ -22,7 +25,7 @@ import re
 from .errors import BudgetExceeded, InputError
 
 __all__ = ["ENV_MAX_MEMORY", "parse_size", "format_size", "default_max_memory",
-           "check_memory", "request_interrupt", "interrupt_requested"]
+           "check_memory", "release_memory", "request_interrupt", "interrupt_requested"]
 
 _interrupt = {"requested": False}
 
@@ -112,3 +115,29 @@ def check_memory(estimate: float, what: str, max_memory: int | None = None) -> N
             f"{what} needs about {format_size(estimate)}, over the memory budget of "
             f"{format_size(limit)} (raise it with --max-memory / {ENV_MAX_MEMORY})",
             budget="max_memory")
+
+
+@functools.cache
+def _malloc_trim() -> object:
+    """glibc's ``malloc_trim``, or None (another C library, or none found)."""
+    try:
+        return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").malloc_trim
+    except (OSError, AttributeError):
+        return None
+
+
+def release_memory() -> bool:
+    """Give the heap memory that this process freed back to the system (glibc's
+    ``malloc_trim``; elsewhere nothing); whether it could.
+
+    The refinement of a route frees most of what it allocated when it returns, but the
+    C heap keeps those pages: what the certificate and the checkpoint allocate next
+    came on top of them (33 and 35 MB more peak RSS on the 0.2 m maze with
+    ``lookahead: 3``). Returning them takes about 50 ms there and lets the later work
+    reuse the same memory.
+    """
+    trim = _malloc_trim()
+    if trim is None:
+        return False
+    trim(0)  # type: ignore[operator]
+    return True

@@ -27,6 +27,7 @@ import numpy as np
 
 from ..artifacts.kinds import route_from_tree, route_tree  # the file format's owner
 from ..errors import HierltError
+from ..limits import default_max_memory, release_memory
 from ..problem import Problem
 from . import schedule
 from .certificate import Certificate, certify
@@ -158,6 +159,7 @@ def _solve_counted(problem: Problem, route: np.ndarray, deadline: float | None, 
         res = dataclasses.replace(first, message=first.message if tried == 1 else
                                   f"{first.message}; {tried - 1} alternative routes "
                                   f"failed too")
+    release_memory()  # the refiner's pages: the certificate and the checkpoint reuse them
     cert = certify(problem, res.route, res.steps) if res.success else None
     if store is not None:
         store.save_done(name, res, cert)
@@ -539,7 +541,6 @@ def synthesize_routes(
         ``if __name__ == "__main__":`` guard under the spawn start method,
         :func:`start_method`).
     """
-    from ..limits import default_max_memory
 
     t0 = time.perf_counter()
     deadline = None if time_limit is None else time.monotonic() + time_limit

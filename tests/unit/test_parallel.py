@@ -244,3 +244,57 @@ def test_a_route_left_alone_in_the_pool_takes_the_idle_cores():
         alone, two, after, reported = pool.submit(_shares).result()
     assert (alone, two, after, reported) == (cores, max(1, cores // 2), cores, max(1, cores // 2))
     assert running.value == 0
+
+
+def test_a_worker_releases_the_refiners_memory_before_the_certificate(monkeypatch, corridor):
+    """The refinement frees its caches when it returns; _solve gives the pages back
+    (release_memory) before the certificate and the checkpoint allocate theirs."""
+    from hierlt.synth import parallel
+
+    path, problem, routes = corridor
+    calls = []
+    monkeypatch.setattr(parallel, "release_memory", lambda: calls.append("release"))
+    certify = parallel.certify
+    monkeypatch.setattr(parallel, "certify",
+                        lambda *a, **k: calls.append("certify") or certify(*a, **k))
+    cells = next(iter(routes.routes.values()))
+    res, cert, _ = parallel._solve(problem, cells, None)
+    assert res.success and cert is not None and cert.ok
+    assert calls == ["release", "certify"]
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's malloc_trim")
+def test_release_memory_gives_freed_heap_pages_back():
+    """200 MB of small objects freed stay in the C heap (RSS barely falls); after
+    release_memory, most of them are gone from the RSS. In a fresh process, under a cap."""
+    code = """
+import resource
+resource.setrlimit(resource.RLIMIT_AS, (2 << 30, 2 << 30))
+from hierlt.limits import release_memory
+def rss():
+    return int([l for l in open("/proc/self/status") if l.startswith("VmRSS")][0].split()[1]) >> 10
+base = rss()
+junk = [bytes(1000) + bytes([i % 256]) for i in range(200_000)]
+keep = junk[-1]                       # the top of the heap stays in use
+full = rss()
+del junk
+freed = rss()
+ok = release_memory()
+print(base, full, freed, rss(), ok)
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=50, check=True).stdout.split()
+    base, full, freed, released = map(int, out[:4])
+    if out[4] != "True":
+        pytest.skip("no malloc_trim in this C library")
+    assert full - base > 150 and freed - base > 150, out      # freed, still resident
+    assert released - base < 50, out
+
+
+def test_release_memory_without_malloc_trim(monkeypatch):
+    """Another C library (musl, macOS): nothing to call, nothing fails."""
+    from hierlt import limits
+
+    monkeypatch.setattr(limits, "_malloc_trim", lambda: None)
+    assert limits.release_memory() is False
