@@ -256,26 +256,44 @@ def _synth_from(tree: Mapping[str, Any]) -> Any:
                            float(tree.get("seconds", 0.0)))
 
 
-#: The per-step arrays and counters of a checkpointed :class:`~hierlt.synth.RefinerState`.
-_STATE_KEYS = ("level", "index", "depth", "valid", "control", "refinements", "touched", "version")
-_STATE_STEPS = "hierlt.checkpoint.state.steps"
+#: The per-step counters of a checkpointed :class:`~hierlt.synth.RefinerState`, and its
+#: per-symbol arrays with the dtypes they are stored in.
+_STATE_COUNTERS = ("refinements", "touched", "version")
+_STATE_ARRAYS = {"level": np.int8, "index": np.int64, "depth": np.int16, "valid": np.bool_,
+                 "control": np.int32}
 
 
 def _state_tree(state: Any) -> dict[str, Any]:
-    steps = {f"{i:04d}": {"encoding-type": f"{_STATE_STEPS}.{i:04d}", **st}
-             for i, st in enumerate(state.steps)}
+    """The ``hierlt.checkpoint.state`` group; its steps packed as in ``hierlt.synth.steps``
+    (the symbols of step k are rows ``start[k]:start[k+1]``)."""
+    steps = state.steps
+    n = np.shape(steps[0]["level"])[1] if steps else 0
+    packed: dict[str, Any] = {
+        "encoding-type": "hierlt.checkpoint.state.steps",
+        "start": np.concatenate([[0], np.cumsum([len(st["valid"]) for st in steps],
+                                                dtype=np.int64)]).astype(np.int64),
+        **{key: np.array([int(st[key]) for st in steps], dtype=np.int64)
+           for key in _STATE_COUNTERS}}
+    for key, dtype in _STATE_ARRAYS.items():
+        parts: list[np.ndarray] = [np.asarray(st[key], dtype=dtype) for st in steps]
+        packed[key] = np.concatenate(parts) if parts else \
+            np.zeros((0, n) if key in ("level", "index") else 0, dtype=dtype)
     return {"route": state.route, "k": state.k, "iterations": state.iterations,
             "clock": state.clock, "reach_pairs": state.reach_pairs, "seconds": state.seconds,
-            "steps": {"encoding-type": _STATE_STEPS, **steps}}
+            "steps": packed}
 
 
 def _state_from(tree: Mapping[str, Any]) -> Any:
     from ..synth.result import RefinerState
 
-    steps = _groups(tree["steps"])
+    g = tree["steps"]
+    start = np.asarray(g["start"], np.int64)
+    steps = [{**{key: g[key][start[k]:start[k + 1]] for key in _STATE_ARRAYS},
+              **{key: int(g[key][k]) for key in _STATE_COUNTERS}}
+             for k in range(len(start) - 1)]
     return RefinerState(np.asarray(tree["route"]), int(tree["k"]), int(tree["iterations"]),
                         int(tree["clock"]), int(tree["reach_pairs"]), float(tree["seconds"]),
-                        [{key: steps[i][key] for key in _STATE_KEYS} for i in sorted(steps)])
+                        steps)
 
 
 # -- sim.h5 ----------------------------------------------------------------

@@ -141,11 +141,12 @@ define("hierlt.checkpoint.state", "1.0", Layout(
            "seconds": _FLOAT},
     datasets={"route": Data("i", ("R", "w"), min=0)},
     groups={"steps": "hierlt.checkpoint.state.steps"}, local=("R",)))
-define("hierlt.checkpoint.state.steps", "1.0",
-       Layout(children="hierlt.checkpoint.state.steps.[0-9][0-9][0-9][0-9]"))
-define("hierlt.checkpoint.state.steps.[0-9][0-9][0-9][0-9]", "1.0", Layout(
-    attrs={"refinements": _COUNT, "touched": _COUNT, "version": _COUNT},
-    datasets=_SYMBOLS, local=("N",), checks=(_controls_valid,)))
+# 2.0: the steps packed as in hierlt.synth.steps (1.0 had a group per step).
+define("hierlt.checkpoint.state.steps", "2.0", Layout(
+    datasets={"start": Data("i", ("S+1",), min=0), "refinements": Data("i", ("S",), min=0),
+              "touched": Data("i", ("S",), min=0), "version": Data("i", ("S",), min=0),
+              **_SYMBOLS},
+    local=("S", "N"), checks=(_starts, _controls_valid)))
 
 # -- sim.h5 ----------------------------------------------------------------
 

@@ -428,8 +428,9 @@ def test_define_refuses_two_versions(registry) -> None:
     registry.define("hierlt.test.v", "1.0")
     with pytest.raises(ValueError, match="registered with version 1.0"):
         registry.define("hierlt.test.v", "2.0")
-    assert registry.lookup("hierlt.checkpoint.state.steps.0042") is not None
-    assert registry.lookup("hierlt.checkpoint.state.steps.x") is None
+    registry.define("hierlt.test.part.[0-9][0-9]", "1.0")   # a pattern of types
+    assert registry.lookup("hierlt.test.part.42") is not None
+    assert registry.lookup("hierlt.test.part.x") is None
 
 
 def _set_attr_at(path: Path, key: str, name: str, value: str) -> None:

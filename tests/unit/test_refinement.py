@@ -221,6 +221,41 @@ def test_resume_from_any_snapshot_gives_the_same_controller(line, at):
     _same(whole, resumed)
 
 
+@pytest.mark.parametrize("tamper", [None, "start", "control", "version"])
+def test_a_partial_checkpoint_file_resumes_or_is_ignored(line, tmp_path, tamper):
+    """A snapshot written to its checkpoint file (steps packed) and read back resumes to
+    the same controller; one whose packed arrays were broken is not used (None), and a
+    run then starts over."""
+    import h5py
+
+    from hierlt.synth.checkpoints import RouteCheckpoints, checkpoint_file
+
+    route = np.array([[0], [1], [2], [3]])
+    snaps = []
+    whole = refine_route(Layer3(line), route, checkpoint=snaps.append, checkpoint_every=0.0)
+    store = RouteCheckpoints(tmp_path, line)
+    store.save_partial("a->b", snaps[2])
+    if tamper is not None:
+        with h5py.File(checkpoint_file(tmp_path, "a->b", "partial"), "a") as f:
+            g = f["state/steps"]
+            data = g[tamper][()]
+            data[-1] = {"start": data[-1] + 1, "control": -1, "version": -3}[tamper]
+            if tamper == "control":
+                data[np.flatnonzero(g["valid"][()])] = -1
+            del g[tamper]
+            g[tamper] = data
+    state = store.load_partial("a->b", route)
+    if tamper is not None:
+        assert state is None
+        return
+    assert len(state.steps) == len(snaps[2].steps)
+    for a, b in zip(state.steps, snaps[2].steps, strict=True):
+        assert a.keys() == b.keys()
+        for key in a:
+            np.testing.assert_array_equal(a[key], b[key])
+    _same(whole, refine_route(Layer3(line), route, resume=state))
+
+
 @pytest.mark.parametrize("resume", [False, True])
 def test_the_progress_counts_are_those_of_the_partition(toy2d_path, resume):
     """The symbols and valid symbols of every report are running sums over the steps (not
