@@ -149,18 +149,25 @@ def steps_tree(steps: Sequence[Any], n: int | None = None) -> dict[str, Any]:
         n = steps[0].lower.shape[1]
     elif n is None:
         raise ValueError("the state dimension n is needed to encode a route without steps")
-    sizes = [len(s.valid) for s in steps]
-    tree: dict[str, Any] = {
-        "encoding-type": "hierlt.synth.steps",
-        "cell": np.array([s.cell for s in steps], dtype=np.int64).reshape(len(steps), -1),
-        "margin": np.array([s.margin for s in steps], dtype=np.float64),
-        "start": np.concatenate([[0], np.cumsum(sizes, dtype=np.int64)]).astype(np.int64)}
-    for key, dtype in _SYMBOL_DTYPES.items():
-        parts: list[np.ndarray] = [np.asarray(getattr(s, key), dtype=dtype) for s in steps]
-        tree[key] = (np.concatenate(parts) if parts
-                     else np.zeros((0, n) if key in ("lower", "upper", "level", "index") else 0,
-                                   dtype=dtype))
-    return tree
+    return {"encoding-type": "hierlt.synth.steps",
+            "cell": np.array([s.cell for s in steps], dtype=np.int64).reshape(len(steps), -1),
+            "margin": np.array([s.margin for s in steps], dtype=np.float64),
+            **_pack([{key: getattr(s, key) for key in _SYMBOL_DTYPES} for s in steps],
+                    _SYMBOL_DTYPES, n)}
+
+
+def _pack(steps: Sequence[Mapping[str, Any]], dtypes: Mapping[str, Any], n: int
+          ) -> dict[str, np.ndarray]:
+    """The symbols of steps, each a mapping of field to array, packed: ``start`` (S+1,),
+    the row of each step's first symbol, and one array per field of ``dtypes`` (N, n)
+    or (N,), with the dtype given."""
+    out = {"start": np.concatenate([[0], np.cumsum([len(st["valid"]) for st in steps],
+                                                   dtype=np.int64)]).astype(np.int64)}
+    for key, dtype in dtypes.items():
+        parts: list[np.ndarray] = [np.asarray(st[key], dtype=dtype) for st in steps]
+        out[key] = np.concatenate(parts) if parts else \
+            np.zeros((0, n) if key in ("lower", "upper", "level", "index") else 0, dtype=dtype)
+    return out
 
 
 def steps_from_tree(tree: Mapping[str, Any]) -> list[Any]:
@@ -267,17 +274,10 @@ def _state_tree(state: Any) -> dict[str, Any]:
     """The ``hierlt.checkpoint.state`` group; its steps packed as in ``hierlt.synth.steps``
     (the symbols of step k are rows ``start[k]:start[k+1]``)."""
     steps = state.steps
-    n = np.shape(steps[0]["level"])[1] if steps else 0
-    packed: dict[str, Any] = {
-        "encoding-type": "hierlt.checkpoint.state.steps",
-        "start": np.concatenate([[0], np.cumsum([len(st["valid"]) for st in steps],
-                                                dtype=np.int64)]).astype(np.int64),
-        **{key: np.array([int(st[key]) for st in steps], dtype=np.int64)
-           for key in _STATE_COUNTERS}}
-    for key, dtype in _STATE_ARRAYS.items():
-        parts: list[np.ndarray] = [np.asarray(st[key], dtype=dtype) for st in steps]
-        packed[key] = np.concatenate(parts) if parts else \
-            np.zeros((0, n) if key in ("level", "index") else 0, dtype=dtype)
+    packed = {"encoding-type": "hierlt.checkpoint.state.steps",
+              **{key: np.array([int(st[key]) for st in steps], dtype=np.int64)
+                 for key in _STATE_COUNTERS},
+              **_pack(steps, _STATE_ARRAYS, np.shape(steps[0]["level"])[1] if steps else 0)}
     return {"route": state.route, "k": state.k, "iterations": state.iterations,
             "clock": state.clock, "reach_pairs": state.reach_pairs, "seconds": state.seconds,
             "steps": packed}

@@ -727,3 +727,16 @@ def test_newer_plan_file_is_not_overwritten(office_run) -> None:
         read(run.path("plan"))
     run.plan(force=True)
     assert read(run.path("plan")).attrs["encoding-version"] == ENCODING_VERSIONS["plan"]
+
+
+def test_a_route_without_steps_packs_to_empty_arrays(tmp_path: Path) -> None:
+    """A route that failed before it had a step: arrays of no row, with n columns (the
+    file's state dimension), written and read back as no step."""
+    from hierlt.artifacts.kinds import steps_from_tree, steps_tree
+
+    tree = steps_tree([], n=3)
+    assert tree["lower"].shape == (0, 3) and tree["valid"].shape == (0,)
+    assert tree["start"].tolist() == [0] and tree["cell"].shape[0] == 0
+    assert steps_from_tree(tree) == []
+    with pytest.raises(ValueError, match="state dimension"):
+        steps_tree([])
