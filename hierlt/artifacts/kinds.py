@@ -125,7 +125,8 @@ _SYMBOL_DTYPES = {"lower": np.float64, "upper": np.float64, "level": np.int8,
                   "index": np.int64, "depth": np.int16, "valid": np.bool_, "control": np.int32}
 
 
-def steps_tree(steps: Sequence[Any], n: int | None = None) -> dict[str, Any]:
+def steps_tree(steps: Sequence[Any], n: int | None = None, w: int | None = None
+               ) -> dict[str, Any]:
     """The ``hierlt.synth.steps`` group of a route's step controllers (docs/artifacts.md).
 
     The steps are packed: the symbols of step k are rows ``start[k]:start[k+1]`` of
@@ -135,8 +136,8 @@ def steps_tree(steps: Sequence[Any], n: int | None = None) -> dict[str, Any]:
     ----------
     steps : sequence of StepController
         S steps, with ``N_k`` symbols of dimension n each.
-    n : int, optional
-        The state dimension; needed only when ``steps`` is empty.
+    n, w : int, optional
+        The state and workspace dimensions; needed only when ``steps`` is empty.
 
     Returns
     -------
@@ -146,11 +147,12 @@ def steps_tree(steps: Sequence[Any], n: int | None = None) -> dict[str, Any]:
         with N the sum of the ``N_k``.
     """
     if steps:
-        n = steps[0].lower.shape[1]
-    elif n is None:
-        raise ValueError("the state dimension n is needed to encode a route without steps")
+        n, w = steps[0].lower.shape[1], len(steps[0].cell)
+    elif n is None or w is None:
+        raise ValueError("the state and workspace dimensions are needed to encode a route "
+                         "without steps")
     return {"encoding-type": "hierlt.synth.steps",
-            "cell": np.array([s.cell for s in steps], dtype=np.int64).reshape(len(steps), -1),
+            "cell": np.array([s.cell for s in steps], dtype=np.int64).reshape(len(steps), w),
             "margin": np.array([s.margin for s in steps], dtype=np.float64),
             **_pack([{key: getattr(s, key) for key in _SYMBOL_DTYPES} for s in steps],
                     _SYMBOL_DTYPES, n)}
@@ -201,7 +203,7 @@ def route_tree(r: Any, cert: Any = None, n: int | None = None) -> dict[str, Any]
         "certificate_ok": bool(cert.ok) if cert else False,
         "certificate_checked": int(cert.checked) if cert else 0,
         "certificate_message": cert.message if cert else "not certified",
-        "steps": steps_tree(r.steps, n),
+        "steps": steps_tree(r.steps, n, np.shape(r.route)[1]),
     }
 
 

@@ -734,9 +734,21 @@ def test_a_route_without_steps_packs_to_empty_arrays(tmp_path: Path) -> None:
     file's state dimension), written and read back as no step."""
     from hierlt.artifacts.kinds import steps_from_tree, steps_tree
 
-    tree = steps_tree([], n=3)
+    tree = steps_tree([], n=3, w=2)
     assert tree["lower"].shape == (0, 3) and tree["valid"].shape == (0,)
-    assert tree["start"].tolist() == [0] and tree["cell"].shape[0] == 0
+    assert tree["start"].tolist() == [0] and tree["cell"].shape == (0, 2)
     assert steps_from_tree(tree) == []
-    with pytest.raises(ValueError, match="state dimension"):
+    with pytest.raises(ValueError, match="workspace dimensions"):
         steps_tree([])
+    import helpers
+
+    from hierlt.problem import parse_problem
+    from hierlt.synth import RouteResult
+    from hierlt.synth.checkpoints import RouteCheckpoints
+
+    line = parse_problem(helpers.line_text(), file="line.yaml")
+    route = np.array([[0], [1], [2], [3]])
+    store = RouteCheckpoints(tmp_path, line)
+    store.save_done("a->b", RouteResult(route, [], False, "max_memory", "", 0, 0, 0.0), None)
+    res, cert = store.load_done("a->b", route)
+    assert res.steps == [] and res.status == "max_memory" and cert is None
