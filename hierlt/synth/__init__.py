@@ -6,6 +6,8 @@ Modules, in the order the synthesis uses them:
   (integer symbols and their reach cache) and the finished step controller;
 - :mod:`~hierlt.synth.coverage`: the exact test "does this box meet an invalid
   place?" (summed-area tables) and the intersample tube check;
+- :mod:`~hierlt.synth.targets`: where the reach boxes of each step must land (the
+  test of ``ValidSet``);
 - :mod:`~hierlt.synth.refine`: Algorithm 1 on one route;
 - :mod:`~hierlt.synth.margins`: the robustness margin of each step (bisections);
 - :mod:`~hierlt.synth.certificate`: the independent re-check of a controller;

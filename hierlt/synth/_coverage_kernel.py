@@ -5,7 +5,7 @@ One box at a time, the integer arithmetic of the numpy reference
 (a periodic one split in two where it wraps), then the summed-area count of
 the invalid fine cells over each combination of ranges. The answers are the
 reference's, box for box (tested). :func:`target_ok` fuses it with the test
-that a padded box lies in its target cell (``_Refiner.target_ok``).
+that a padded box lies in its target cell (:meth:`hierlt.synth.targets.Targets.ok`).
 
 The grid arguments ``grid = (dims, glo, h, res, periodic, eps, table,
 strides)`` are the coverage's dimensions, the grid's lower corner, fine cell

@@ -3,7 +3,7 @@ still land on valid places only (the ``margin`` of each step in ``synth.h5``).
 
 Both functions bisect on a test ``passes(lower, upper, grow)`` that is monotone in
 the margin (a box that passes at some margin passes at every smaller one); for a step
-of a route it is the refinement's :meth:`~hierlt.synth.refine._Refiner.target_ok`.
+of a route it is the refinement's :meth:`~hierlt.synth.targets.Targets.ok`.
 Each is a lower bound within ``size / 2**ROUNDS`` of the largest margin that passes.
 """
 

@@ -33,7 +33,6 @@ answer:
 
 from __future__ import annotations
 
-import functools
 import logging
 import time
 from collections.abc import Callable
@@ -43,7 +42,6 @@ import numpy as np
 
 from ..errors import InputError
 from ..limits import interrupt_requested
-from . import margins
 from .budget import (
     _CHUNK,
     _nbytes,
@@ -54,10 +52,11 @@ from .budget import (
     symbol_bytes,
 )
 from .context import Layer3, make_reach, pads, reach_steps
-from .coverage import Coverage, tube_admissible
+from .coverage import tube_admissible
 from .partition import PendingCache, StepController, StepPartition, _boxes, step_box
 from .result import RefinerState, RouteResult
-from .steps import Goal, route_steps, source_pads
+from .steps import route_steps, source_pads
+from .targets import Targets
 
 __all__ = [
     "Layer3",
@@ -108,10 +107,7 @@ class _Refiner:
             lo, hi = step_box(l3.problem, cell)
             self.steps.append(StepPartition.initial(tuple(int(i) for i in cell), lo, hi,
                                                     l3.init, M))
-        self.goal = Goal(l3.problem, self.plan.goal)
-        self._areas: dict[int, Goal] = {}  # step -> the cells ahead of it, lookahead > 1
-        self._coverage: dict[int, Coverage] = {}
-        self._bounded = np.flatnonzero(l3.bounded)  # the dimensions of the cell test
+        self.targets = Targets(l3, self.plan, self.steps)
         self.reach_pairs = 0
         self.point_pairs = 0
         self.clock = 0
@@ -141,7 +137,7 @@ class _Refiner:
     def _changed(self, j: int) -> None:
         """Step ``j``'s partition or valid set changed: its counts and its coverage are stale."""
         self._dirty.add(j)
-        self._coverage.pop(j, None)
+        self.targets.forget(j)
 
     def totals(self) -> tuple[int, int]:
         """Symbols and valid symbols over all steps (kept as sums: a route of 500 steps
@@ -149,15 +145,6 @@ class _Refiner:
         for j in list(self._dirty):
             self.stats(j)
         return self._sums[0], self._sums[1]
-
-    def coverage(self, k: int) -> Coverage:
-        """Coverage of step ``k`` (the target of the steps leading to it), cached until it
-        changes."""
-        if k not in self._coverage:
-            step = self.steps[k]
-            self._coverage[k] = Coverage(step, self.l3.grid_dims, self.l3.periodic,
-                                         step.box_lower, step.box_upper)
-        return self._coverage[k]
 
     def check(self, extra: int = 0) -> None:
         """Raise :class:`_Stop` past the deadline, or when the resident memory plus
@@ -257,91 +244,6 @@ class _Refiner:
             total += int(new.sum())
         return np.concatenate(r_out), np.concatenate(m_out)
 
-    def point_ok(self, k: int, pts: np.ndarray) -> np.ndarray:
-        """Necessary condition for validity: the point (with a margin for its own
-        integration error) lies in the next cell and on valid places only."""
-        e = np.abs(pts)  # 1e-6 * (1 + |pts|), in place: the arrays are (R * M, n)
-        e += 1.0
-        e *= 1e-6
-        return self.target_ok(k, pts - e, np.add(pts, e, out=e))
-
-    def _clearance(self, k: int, rlo: np.ndarray, rhi: np.ndarray) -> np.ndarray:
-        """Margin achieved by valid reach boxes (K, n) of step ``k``, shape (K,)
-        (:func:`hierlt.synth.margins.clearance`, plus the smallest required margin)."""
-        got = margins.clearance(functools.partial(self.target_ok, k), self._size(), rlo, rhi)
-        return got + self.l3.margin[self.l3.axes].min()
-
-    def _min_clearance(self, k: int, rlo: np.ndarray, rhi: np.ndarray) -> float:
-        """``_clearance(k, rlo, rhi).min()`` (:func:`hierlt.synth.margins.min_clearance`)."""
-        got = margins.min_clearance(functools.partial(self.target_ok, k), self._size(), rlo, rhi)
-        return got + float(self.l3.margin[self.l3.axes].min())
-
-    def _size(self) -> float:
-        """The largest margin a bisection tries: the largest cell size."""
-        return float(self.l3.ws.cell_size.max())
-
-    def target_version(self, k: int) -> int:
-        """Grows whenever a valid set that step ``k`` may land on grows."""
-        return sum(self.steps[j].version for j in self.plan.ahead(k) if j >= 0)
-
-    def target_ok(self, k: int, rlo: np.ndarray, rhi: np.ndarray,
-                  extra: np.ndarray | float | None = None) -> np.ndarray:
-        """Validity of reach boxes (K, n) of step ``k`` against the step it leads to: grown by
-        the cell pad they lie in its cell, grown by the cover pad they meet only valid places
-        there; against the goal, grown by the final pad they lie in the goal's cells.
-        ``extra`` (K,), or one float for all, grows them further along the workspace
-        dimensions."""
-        j, cell, cover = self._target_pads(k, extra)
-        if len(self.plan.ahead(k)) > 1:
-            return self._ahead_ok(k, rlo, rhi, cell, cover)
-        if j < 0:
-            return self.goal.contains(rlo, rhi, cell)
-        tgt = self.steps[j]
-        return self.coverage(j).padded_ok(rlo, rhi, cell, cover, self._bounded, tgt.box_lower,
-                                          tgt.box_upper)
-
-    def _target_pads(self, k: int, extra: np.ndarray | float | None
-                     ) -> tuple[int, np.ndarray, np.ndarray]:
-        """The step that step ``k`` leads to (-1: the goal) and the cell and cover pads of
-        :meth:`target_ok`, grown by ``extra`` along the workspace dimensions: pads of
-        shape (n,) for a float, (K, n) for ``extra`` of shape (K,)."""
-        l3 = self.l3
-        j = int(self.plan.target[k])
-        cell, cover = (l3.cell_pad, l3.cover_pad) if j >= 0 else (l3.final_pad, l3.cover_pad)
-        if extra is not None:
-            grow = np.multiply.outer(extra, l3.is_ws)
-            cell, cover = cell + grow, cover + grow
-        return j, cell, cover
-
-    def _ahead_ok(self, k: int, rlo: np.ndarray, rhi: np.ndarray,
-                  cell: np.ndarray, cover: np.ndarray) -> np.ndarray:
-        """:meth:`target_ok` against several steps (``synthesis.lookahead > 1``, without
-        drift or measurement error, so ``cell`` and ``cover`` are the margin): grown by
-        ``cell`` the boxes lie in the cells ahead of step ``k`` (the goal's for -1), and
-        grown by ``cover`` their part in each step's cell meets only valid places of that
-        step."""
-        ahead = self.plan.ahead(k)
-        if k not in self._areas:
-            self._areas[k] = Goal(self.l3.problem, self.plan.ahead_cells(k))
-        ok = self._areas[k].contains(rlo, rhi, cell)
-        if not ok.any():
-            return ok
-        if np.ndim(cover) == 2:
-            cover = cover[ok]
-        lo, hi, ax = rlo[ok] - cover, rhi[ok] + cover, self.l3.axes
-        good = np.ones(len(lo), dtype=bool)
-        for j in (j for j in ahead if j >= 0):
-            tgt = self.steps[j]
-            clo = np.maximum(lo[:, ax], tgt.box_lower[ax])
-            chi = np.minimum(hi[:, ax], tgt.box_upper[ax])
-            meets = good & (clo <= chi).all(axis=1)
-            if meets.any():
-                blo, bhi = lo[meets], hi[meets]
-                blo[:, ax], bhi[:, ax] = clo[meets], chi[meets]
-                good[meets] = self.coverage(j).avoids_invalid(blo, bhi)
-        ok[ok] = good
-        return ok
-
     def valid_set(self, k: int) -> bool:
         """Update V(sigma_k); True if it grew.
 
@@ -353,7 +255,7 @@ class _Refiner:
         (:meth:`_first_valid`), or the deepest (:meth:`_deepest_valid`).
         """
         step = self.steps[k]
-        version = self.target_version(k)
+        version = self.targets.version(k)
         rows = np.flatnonzero(step.cache.live & (step.cache.seen != version))
         step.cache.seen[rows] = version
         if len(rows) == 0:
@@ -365,7 +267,7 @@ class _Refiner:
                 step.cache.pt[need] = self._centre_successors(step, need)
                 step.cache.pthave[need] = True
             pts = step.cache.pt[rows].reshape(-1, self.l3.n)
-            cand = self.point_ok(k, pts).reshape(len(rows), M)
+            cand = self.targets.point_ok(k, pts).reshape(len(rows), M)
         else:
             cand = np.ones((len(rows), M), dtype=bool)
         if self.l3.config.control == "robust":
@@ -386,7 +288,7 @@ class _Refiner:
             # never check or split it again.
             alive = np.flatnonzero(step.cache.live)
             ids = step.cache.ids[alive]
-            step.cache.live[alive[self.coverage(k).covered(step.level[ids], step.index[ids])]] = False
+            step.cache.live[alive[self.targets.coverage(k).covered(step.level[ids], step.index[ids])]] = False
         return True
 
     def _first_valid(self, step: StepPartition, k: int, rows: np.ndarray, cand: np.ndarray
@@ -407,7 +309,7 @@ class _Refiner:
             ri, mi = np.nonzero(cand & ~passed & step.cache.have[:, rows].T)
             if len(ri):
                 r = rows[ri]
-                ok = self.target_ok(k, step.cache.lo[mi, r], step.cache.hi[mi, r]) \
+                ok = self.targets.ok(k, step.cache.lo[mi, r], step.cache.hi[mi, r]) \
                     & step.cache.ok[mi, r]
                 passed[ri[ok], mi[ok]] = True
                 cand[ri[~ok], mi[~ok]] = False
@@ -441,11 +343,11 @@ class _Refiner:
             if todo.any():
                 self._compute(step, *self._ahead_of_round(step, cand, idx[todo], rows, m[todo]))
             rlo, rhi = step.cache.lo[m, r], step.cache.hi[m, r]
-            ok = self.target_ok(k, rlo, rhi) & step.cache.ok[m, r]
+            ok = self.targets.ok(k, rlo, rhi) & step.cache.ok[m, r]
             cand[idx, m] = False
             depth = np.full(len(idx), -np.inf)
             if ok.any():
-                depth[ok] = self._clearance(k, rlo[ok], rhi[ok])
+                depth[ok] = self.targets.clearance(k, rlo[ok], rhi[ok])
             better = ok & (depth > clearance[idx])
             choice[idx[better]] = m[better]
             clearance[idx[better]] = depth[better]
@@ -460,7 +362,7 @@ class _Refiner:
                           self.l3.inputs[st.control[ids]]))
         for k, (rlo, rhi, *_) in enumerate(reach_steps(self.l3.reach, boxes,
                                                       self.l3.config.intersample)):
-            out.append(self._min_clearance(k, rlo, rhi) if len(rlo) else float("nan"))
+            out.append(self.targets.min_clearance(k, rlo, rhi) if len(rlo) else float("nan"))
         return out
 
     def snapshot(self, k: int, iterations: int, seconds: float) -> RefinerState:
@@ -488,10 +390,10 @@ class _Refiner:
             step.cache = PendingCache.empty(np.flatnonzero(~step.valid), M, n)
         for l, step in enumerate(self.steps):
             if l >= state.k:  # visited: its invalid symbols are invalid against the current targets
-                step.cache.seen[:] = self.target_version(l)
+                step.cache.seen[:] = self.targets.version(l)
             if self.l3.config.valid_set == "projection" and step.valid.any():
                 ids = step.cache.ids
-                step.cache.live &= ~self.coverage(l).covered(step.level[ids], step.index[ids])
+                step.cache.live &= ~self.targets.coverage(l).covered(step.level[ids], step.index[ids])
         self.clock, self.reach_pairs = state.clock, state.reach_pairs
         return state.iterations, state.k
 
@@ -503,10 +405,10 @@ class _Refiner:
             return bool(s.valid.any())
         if self.l3.config.valid_set == "projection":  # V_2D covers the cell
             if not self.l3.start_pad.any():
-                return self.coverage(k).complete()
+                return self.targets.coverage(k).complete()
             plo, phi = source_pads(self.plan, k, self.l3.start_pad, self.l3.axes)
             lo, hi = s.box_lower + plo, s.box_upper - phi
-            return bool(self.coverage(k).avoids_invalid(lo[None], hi[None])[0])
+            return bool(self.targets.coverage(k).avoids_invalid(lo[None], hi[None])[0])
         return bool(s.valid.all())
 
     def out_of_budget(self, iterations: int, budget: int, deadline: float | None

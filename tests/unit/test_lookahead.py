@@ -140,9 +140,9 @@ def test_a_step_is_rechecked_when_any_valid_set_ahead_grows(tmp_path: Path) -> N
 
     problem = load_problem(_line(tmp_path, "[0.5, 1.0, 1.5]", 2))
     R = _Refiner(Layer3(problem), np.array([[0], [1], [2], [3]]))
-    before = R.target_version(0)
+    before = R.targets.version(0)
     R.steps[2].version += 1                     # the second step ahead of step 0 grew
-    assert R.target_version(0) > before
+    assert R.targets.version(0) > before
     calls: list[int] = []
     R.valid_set = lambda l: calls.append(l) or l == 2  # type: ignore[method-assign]
     R.refine(2, 0)                              # step 2 grows, step 1 does not

@@ -287,7 +287,7 @@ def test_the_batched_search_finds_the_input_of_a_search_one_by_one(toy2d_path, m
                 if not step.cache.have[m, row]:
                     self._compute(step, np.array([row]), np.array([m]))
                 box = step.cache.lo[m, row][None], step.cache.hi[m, row][None]
-                if self.target_ok(k, *box)[0] and step.cache.ok[m, row]:
+                if self.targets.ok(k, *box)[0] and step.cache.ok[m, row]:
                     choice[i] = m
                     break
         cand[:] = False
@@ -497,15 +497,15 @@ def test_pick_on_hand_made_counters(line):
 
 @pytest.mark.parametrize(("name", "lookahead"), [("toy2d", 1), ("toy2d", 2), ("office", 1)])
 def test_smallest_margin_equals_the_plain_bisection(monkeypatch, name, lookahead):
-    """:meth:`_Refiner._min_clearance` decides several rounds per test, on the boxes the
+    """:meth:`Targets.min_clearance` decides several rounds per test, on the boxes the
     earliest of them had; on every step of a route it must give the value of the plain
     bisection, one round and one test at a time."""
-    from hierlt.synth import refine
+    from hierlt.synth.targets import Targets
 
     path = Path(__file__).parents[2] / "problems" / f"{name}.yaml"
     problem = helpers.cached_problem(path).with_changes("synthesis", lookahead=lookahead)
     route = next(iter(helpers.cached_routes(path)[1].routes.values()))
-    fast = refine._Refiner._min_clearance
+    fast = Targets.min_clearance
     compared = []
 
     def plain(self, k, rlo, rhi):
@@ -513,7 +513,7 @@ def test_smallest_margin_equals_the_plain_bisection(monkeypatch, name, lookahead
         act = np.arange(len(rlo))
         for _ in range(32):
             mid = (good + bad) / 2
-            ok = self.target_ok(k, rlo[act], rhi[act], np.full(len(act), mid))
+            ok = self.ok(k, rlo[act], rhi[act], np.full(len(act), mid))
             if ok.all():
                 good = mid
             else:
@@ -526,6 +526,6 @@ def test_smallest_margin_equals_the_plain_bisection(monkeypatch, name, lookahead
         compared.append(got)
         return got
 
-    monkeypatch.setattr(refine._Refiner, "_min_clearance", both)
+    monkeypatch.setattr(Targets, "min_clearance", both)
     res = refine_route(Layer3(problem), route)
     assert res.success and len(compared) == len(res.steps) and min(compared) > 0

@@ -78,10 +78,10 @@ def test_drift_erodes_the_valid_set() -> None:
     box = np.array([[3.45, 0.95, -0.1]]), np.array([[3.55, 1.05, 0.1]])
     for p, expected in ((problem, True), (honest, True)):
         R = _Refiner(Layer3(p), route)
-        assert R.target_ok(2, *box)[0] == expected
+        assert R.targets.ok(2, *box)[0] == expected
     edge = np.array([[3.02, 0.95, -0.1]]), np.array([[3.1, 1.05, 0.1]])
-    assert _Refiner(Layer3(problem), route).target_ok(2, *edge)[0]
-    assert not _Refiner(Layer3(honest), route).target_ok(2, *edge)[0]  # within the drift
+    assert _Refiner(Layer3(problem), route).targets.ok(2, *edge)[0]
+    assert not _Refiner(Layer3(honest), route).targets.ok(2, *edge)[0]  # within the drift
 
 
 # -- issue 14: the rotation time limit ------------------------------------------------
