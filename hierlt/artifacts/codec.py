@@ -58,10 +58,17 @@ _MAX_ATTR_BYTES = 64 << 20
 _SYMBOL = re.compile(r"^([A-Za-z_]\w*)([+-]\d+)?$")
 
 
+#: The command that writes each kind of artifact.
+_WRITER = {"plan": "plan", "route": "route", "synth": "synthesize", "sim": "simulate",
+           "checkpoint": "synthesize"}
+
+
 def older(etype: str, version: str, reads: str) -> str:
-    """The message for a group or file of an older, unreadable major version."""
+    """The message for a group or file (``etype`` its kind) of an older, unreadable major
+    version."""
+    stage = f"`hierltl {_WRITER[etype]}`" if etype in _WRITER else "the stage that wrote it"
     return (f"written by an older hierlt ({etype} encoding-version {version}; this hierlt "
-            f"reads {major(reads)}.x): rerun the stage that wrote it")
+            f"reads {major(reads)}.x): rerun {stage}")
 
 
 def major(version: object) -> int:

@@ -493,6 +493,18 @@ def test_verify_newer_synth_file(toy2d_path: Path, toy2d_out, tmp_path: Path) ->
     failed(invoke("verify", toy2d_path, "--out", copy), 2, "written by a newer hierlt")
 
 
+def test_verify_older_synth_file(toy2d_path: Path, toy2d_out, tmp_path: Path) -> None:
+    """synth.h5 of the unpacked layout (1.0): exit 2, naming the command to rerun."""
+    out, _ = toy2d_out
+    copy = tmp_path / "older"
+    shutil.copytree(out, copy)
+    with h5py.File(copy / "synth.h5", "a") as f:
+        f.attrs["encoding-version"] = "1.0"
+    failed(invoke("verify", toy2d_path, "--out", copy), 2,
+           "written by an older hierlt (synth encoding-version 1.0; this hierlt reads 2.x): "
+           "rerun `hierltl synthesize`")
+
+
 def test_verify_other_problem_settings(toy2d_path: Path, toy2d_out, tmp_path: Path) -> None:
     out, _ = toy2d_out
     other = tmp_path / "toy2d.yaml"

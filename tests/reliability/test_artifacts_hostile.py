@@ -187,7 +187,8 @@ SYNTH_CASES = {
                        f"/routes/{ROUTE}", "expected a group of encoding-type"),
     "newer-group": (_attr(STEP, "encoding-version", "3.0"), f"/{STEP}", "written by a newer hierlt"),
     "older-group": (_attr(STEP, "encoding-version", "1.0"), f"/{STEP}",
-                    "written by an older hierlt (hierlt.synth.steps encoding-version 1.0"),
+                    "written by an older hierlt (hierlt.synth.steps encoding-version 1.0; this "
+                    "hierlt reads 2.x): rerun the stage that wrote it"),
     "stray-group": (lambda f: f.create_group("routes/x/y"), "/routes/x", "unknown encoding-type"),
 }
 
@@ -375,7 +376,8 @@ def test_older_file_is_stale_and_rewritten(copy, toy2d_path: Path) -> None:
     path = _edit(copy("synth.h5"), lambda f: f.attrs.__setitem__("encoding-version", "1.0"))
     for check in (lambda: read(path, "synth"), lambda: read_meta(path)):
         with pytest.raises(ArtifactError, match="written by an older hierlt .synth "
-                                                "encoding-version 1.0; this hierlt reads 2.x"):
+                                                "encoding-version 1.0; this hierlt reads 2.x.: "
+                                                "rerun `hierltl synthesize`"):
             check()
     assert not is_newer(path)
     run = Run(load_problem(toy2d_path), path.parent)
