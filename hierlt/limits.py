@@ -21,6 +21,7 @@ import functools
 import math
 import os
 import re
+from collections.abc import Callable
 
 from .errors import BudgetExceeded, InputError
 
@@ -118,7 +119,7 @@ def check_memory(estimate: float, what: str, max_memory: int | None = None) -> N
 
 
 @functools.cache
-def _malloc_trim() -> object:
+def _malloc_trim() -> Callable[[int], int] | None:
     """glibc's ``malloc_trim``, or None (another C library, or none found)."""
     try:
         return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").malloc_trim
@@ -132,12 +133,12 @@ def release_memory() -> bool:
 
     The refinement of a route frees most of what it allocated when it returns, but the
     C heap keeps those pages: what the certificate and the checkpoint allocate next
-    came on top of them (33 and 35 MB more peak RSS on the 0.2 m maze with
+    came on top of them (35 and 33 MB more peak RSS on the 0.2 m maze with
     ``lookahead: 3``). Returning them takes about 50 ms there and lets the later work
     reuse the same memory.
     """
     trim = _malloc_trim()
     if trim is None:
         return False
-    trim(0)  # type: ignore[operator]
+    trim(0)
     return True

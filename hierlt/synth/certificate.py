@@ -250,7 +250,7 @@ def _all_well_formed(problem: Problem, cells: Any, steps: Sequence[StepControlle
     and also when the stacked form does not apply (the level vectors of the stacked
     steps are not one chain, or the volume counts could overflow int64): the caller
     then runs :func:`_malformed` step by step, which finds and words the first failure.
-    On the 0.2 m maze's route (305 steps, 146,064 symbols) it takes 0.1 s against 0.25 s.
+    On the 0.2 m maze's route (305 steps, 146,064 symbols) it takes 0.06 s against 0.25 s.
     """
     n = len(problem.state)
     if any(not np.array_equal(np.asarray(st.cell), c) or _shapes(st, n) is not None

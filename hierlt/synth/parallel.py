@@ -541,7 +541,6 @@ def synthesize_routes(
         ``if __name__ == "__main__":`` guard under the spawn start method,
         :func:`start_method`).
     """
-
     t0 = time.perf_counter()
     deadline = None if time_limit is None else time.monotonic() + time_limit
     jobs = jobs or os.cpu_count() or 1
