@@ -484,25 +484,19 @@ def test_verify_without_synth(office_path: Path, tmp_path: Path) -> None:
     failed(invoke("verify", office_path, "--out", tmp_path), 2, "no such artifact")
 
 
-def test_verify_newer_synth_file(toy2d_path: Path, toy2d_out, tmp_path: Path) -> None:
+@pytest.mark.parametrize(("version", "says"), [
+    ("3.0", "written by a newer hierlt"),
+    ("1.0", "written by an older hierlt (synth encoding-version 1.0; this hierlt reads 2.x): "
+            "rerun `hierltl synthesize`"),     # the unpacked layout: names what to rerun
+], ids=["newer", "older"])
+def test_verify_synth_file_of_another_version(toy2d_path: Path, toy2d_out, tmp_path: Path,
+                                              version: str, says: str) -> None:
     out, _ = toy2d_out
-    copy = tmp_path / "newer"
+    copy = tmp_path / "other"
     shutil.copytree(out, copy)
     with h5py.File(copy / "synth.h5", "a") as f:
-        f.attrs["encoding-version"] = "3.0"
-    failed(invoke("verify", toy2d_path, "--out", copy), 2, "written by a newer hierlt")
-
-
-def test_verify_older_synth_file(toy2d_path: Path, toy2d_out, tmp_path: Path) -> None:
-    """synth.h5 of the unpacked layout (1.0): exit 2, naming the command to rerun."""
-    out, _ = toy2d_out
-    copy = tmp_path / "older"
-    shutil.copytree(out, copy)
-    with h5py.File(copy / "synth.h5", "a") as f:
-        f.attrs["encoding-version"] = "1.0"
-    failed(invoke("verify", toy2d_path, "--out", copy), 2,
-           "written by an older hierlt (synth encoding-version 1.0; this hierlt reads 2.x): "
-           "rerun `hierltl synthesize`")
+        f.attrs["encoding-version"] = version
+    failed(invoke("verify", toy2d_path, "--out", copy), 2, says)
 
 
 def test_verify_other_problem_settings(toy2d_path: Path, toy2d_out, tmp_path: Path) -> None:
