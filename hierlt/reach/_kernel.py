@@ -35,13 +35,20 @@ BLOCK = 128
  C_PICARD_INFLATE, C_ROUNDS, C_GLOBAL, C_SPLITS, C_JAC_REL, C_JAC_ABS, C_MARGIN) = range(15)
 
 
+#: positions in the model tuple ``m`` (hierlt.reach.kernel.ReachKernel): the F tape (code,
+#: param, outputs), the Jacobian tape, the point tape (code, param, start, stop, out); the
+#: off-diagonal Jacobian entries on states (zent, zptr) and on disturbances (dent, dptr);
+#: the states the Jacobian depends on, as a mask and as indices (jac_rows, jac_idx: the
+#: integration tracks their hull), and those F depends on (f_rows); D (dl, dh) and the
+#: state space (zl, zh); the states and disturbances each f_i's point code reads (indices,
+#: start of each i's; hierlt.reach.kernel._reads)
+(M_FCODE, M_FPAR, M_FOUT, M_JCODE, M_JPAR, M_JOUT, M_PCODE, M_PPAR, M_PSTART, M_PSTOP, M_POUT,
+ M_ZENT, M_ZPTR, M_DENT, M_DPTR, M_JAC_ROWS, M_JAC_IDX, M_F_ROWS, M_DL, M_DH, M_ZL, M_ZH,
+ M_ZREAD, M_ZRPTR, M_DREAD, M_DRPTR) = range(26)
+
+
 # ------------------------------------------------------------ the reach step
-# The model ``m`` (hierlt.reach.kernel.ReachKernel): 0-2 F tape (code, param,
-# outputs), 3-5 Jacobian tape, 6-10 point tape (code, param, start, stop, out),
-# 11-14 zent, zptr, dent, dptr, 15 jac_rows, 16 jac_idx, 17 f_rows, 18-21 dl,
-# dh, zl, zh, 22-25 the states and disturbances each f_i's point code reads
-# (indices, start of each i's; hierlt.reach.kernel._reads). Boxes are rows of
-# (B, n) arrays in the per-box parts, columns of (rows, B) arrays in the
+# Boxes are rows of (B, n) arrays in the per-box parts, columns of (rows, B) arrays in the
 # integration, which runs on a block of boxes at once.
 @njit(**HOT)
 def _args(vlo, vhi, lo, hi, u, dl, dh):
@@ -168,9 +175,11 @@ def _field(y, nb, u, m, w, out, k0, known):
     expression, so no off-diagonal entry either, and its rows depend only on the
     inputs, ``D`` and the cases, which the solve holds fixed.
     """
-    pcode, ppar, pstart, pstop, pout, zent, zptr, dent, dptr, dl, dh = (
-        m[6], m[7], m[8], m[9], m[10], m[11], m[12], m[13], m[14], m[18], m[19])
-    zread, zrptr, dread, drptr = m[22], m[23], m[24], m[25]
+    pcode, ppar, pstart, pstop, pout = (m[M_PCODE], m[M_PPAR], m[M_PSTART], m[M_PSTOP],
+                                        m[M_POUT])
+    zent, zptr, dent, dptr, dl, dh = (m[M_ZENT], m[M_ZPTR], m[M_DENT], m[M_DPTR], m[M_DL],
+                                      m[M_DH])
+    zread, zrptr, dread, drptr = m[M_ZREAD], m[M_ZRPTR], m[M_DREAD], m[M_DRPTR]
     own, alpha, c, v, res = w[8], w[9], w[14], w[15], w[16]
     n, p, q, nz = pout.shape[0], u.shape[0], dl.shape[0], zent.shape[0]
     nsym = n + p + q
@@ -225,7 +234,7 @@ def _track(x, nb, rows, nt, n, hlo, hhi):
 def _dormand_prince(y0, k0, nb, h, steps, nt, u, m, w, dpa, dpb, y, hlo, hhi):
     """``steps`` Dormand-Prince 5 steps (``integrator.dormand_prince``) into ``y`` (2n, B),
     and the hull of the stage points in the first ``nt`` states of ``rows`` (0 or all)."""
-    K, tmp, rows = w[17], w[18], m[16]
+    K, tmp, rows = w[17], w[18], m[M_JAC_IDX]
     n2 = y0.shape[0]
     n = n2 // 2
     dt = h / steps
@@ -299,7 +308,7 @@ def _solve(y0, nb, u, h, m, w, cfg, dpa, dpb):
     ys, us, k0, coarse, fine, tol, hlo, hhi, pos = (
         w[19], w[20], w[21], w[22], w[23], w[24], w[25], w[26], w[27])
     own, alpha, c = w[8], w[9], w[14]
-    rows = m[16]
+    rows = m[M_JAC_IDX]
     n2, p = y0.shape[0], u.shape[0]
     n = n2 // 2
     rtol, atol, max_steps = cfg[C_RTOL], cfg[C_ATOL], int(cfg[C_MAX_STEPS])
@@ -350,13 +359,14 @@ def _level(lo, hi, u, nb, parts, m, w, cfg, dpa, dpb, tlo, thi, fail, elo, ehi, 
     and ``fail`` 0; else ``fail`` is 1 (not finite), 2 (no enclosure) or 3
     (an enclosure in elo, ehi, but no valid or converged integration).
     """
-    jac_rows, jac_idx, zl, zh = m[15], m[16], m[20], m[21]
+    jac_rows, jac_idx, zl, zh = m[M_JAC_ROWS], m[M_JAC_IDX], m[M_ZL], m[M_ZH]
     y0, uc, act, bad, ylo, yhi, hl, hh, conv = (
         w[28], w[29], w[30], w[31], w[32], w[33], w[34], w[35], w[36])
     n, p = lo.shape[1], u.shape[1]
-    f = (m[0], m[1], m[2], m[17], m[18], m[19])
+    f = (m[M_FCODE], m[M_FPAR], m[M_FOUT], m[M_F_ROWS], m[M_DL], m[M_DH])
     fw = (w[2], w[3], w[4], w[5], w[6], w[7], w[0], w[1])
-    jt = (m[3], m[4], m[5], m[13], m[14], m[15], m[18], m[19])
+    jt = (m[M_JCODE], m[M_JPAR], m[M_JOUT], m[M_DENT], m[M_DPTR], m[M_JAC_ROWS], m[M_DL],
+          m[M_DH])
     jw = (w[10], w[11], w[12], w[13])
     own, alpha, c = w[8], w[9], w[14]
     iters, inflate = int(cfg[C_PICARD_ITERS]), cfg[C_PICARD_INFLATE]
@@ -439,11 +449,13 @@ def _fallback(t, code, parts, lo, hi, u, m, w, cfg, dpa, dpb, tlo, thi, elo, ehi
     top, depth = 0, 0
     while True:
         if code > 1:  # ReachSystem._singular, then halve or give up
-            _bounds(m[0], m[1], m[2], lo[t], hi[t], u[t], m[18], m[19], w[0], w[1], w[2], w[3])
+            _bounds(m[M_FCODE], m[M_FPAR], m[M_FOUT], lo[t], hi[t], u[t], m[M_DL], m[M_DH],
+                    w[0], w[1], w[2], w[3])
             for i in range(n):
                 if not (np.isfinite(w[2][i]) and np.isfinite(w[3][i])):
                     return 1
-            jt = (m[3], m[4], m[5], m[13], m[14], m[15], m[18], m[19])
+            jt = (m[M_JCODE], m[M_JPAR], m[M_JOUT], m[M_DENT], m[M_DPTR], m[M_JAC_ROWS], m[M_DL],
+                  m[M_DH])
             hopeless = _context(lo[t], hi[t], u[t], jt, (w[10], w[11], w[12], w[13]), w[8], w[9],
                                 w[14], 0)
             if not hopeless and depth < int(cfg[C_SPLITS]):
@@ -474,8 +486,9 @@ def _fallback(t, code, parts, lo, hi, u, m, w, cfg, dpa, dpb, tlo, thi, elo, ehi
 @njit(**OPTS)
 def _workspace(n, p, q, m, B):
     """Scratch arrays of one call (the indices used above)."""
-    nsym, E, r = n + p + q, m[5].shape[0], m[16].shape[0]
-    kf, kj, kp = nsym + m[0].shape[0], nsym + m[3].shape[0], nsym + m[6].shape[0]
+    nsym, E, r = n + p + q, m[M_JOUT].shape[0], m[M_JAC_IDX].shape[0]
+    kf, kj = nsym + m[M_FCODE].shape[0], nsym + m[M_JCODE].shape[0]
+    kp = nsym + m[M_PCODE].shape[0]
     return (
         np.empty(kf), np.empty(kf),  # 0, 1: F tape
         np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n),  # 2-7
@@ -511,7 +524,7 @@ def reach_rows(lower, upper, inputs, start, stop, out, status, m, cfg, dpa, dpb)
     dpa, dpb : ndarray, shape (6, 5) and (6,)
         The Dormand-Prince 5 coefficients.
     """
-    n, p, q = lower.shape[1], inputs.shape[1], m[18].shape[0]
+    n, p, q = lower.shape[1], inputs.shape[1], m[M_DL].shape[0]
     B = min(BLOCK, max(stop - start, 1))
     w = _workspace(n, p, q, m, B)
     lo, hi, tlo, thi = np.empty((B, n)), np.empty((B, n)), np.empty((B, n)), np.empty((B, n))
