@@ -373,11 +373,13 @@ class _Refiner:
                             steps)
 
     def restore(self, state: RefinerState) -> tuple[int, int]:
-        """Continue from a snapshot of this route; returns its (iterations, step)."""
+        """Continue from a snapshot of this route; returns its (iterations, step). The
+        counts and coverages of every step are made anew, so the refiner need not be fresh."""
         if not np.array_equal(state.route, self.route) or len(state.steps) != len(self.steps):
             raise InputError("the checkpoint belongs to another route")
         M, n = len(self.l3.inputs), self.l3.n
-        for step, saved in zip(self.steps, state.steps, strict=True):
+        for j, (step, saved) in enumerate(zip(self.steps, state.steps, strict=True)):
+            self._changed(j)
             step.level = np.asarray(saved["level"], dtype=np.int64)
             step.index = np.asarray(saved["index"], dtype=np.int64)
             step.lower, step.upper = _boxes(step.box_lower, step.box_upper, step.init,

@@ -221,6 +221,25 @@ def test_resume_from_any_snapshot_gives_the_same_controller(line, at):
     _same(whole, resumed)
 
 
+def test_restore_on_a_refiner_that_has_worked(line):
+    """A snapshot restored on a refiner that has refined already gives the counts and the
+    coverages of one restored on a fresh refiner (its caches are made anew)."""
+    from hierlt.synth.refine import _Refiner
+
+    route = np.array([[0], [1], [2], [3]])
+    snaps = []
+    refine_route(Layer3(line), route, checkpoint=snaps.append, checkpoint_every=0.0)
+    fresh, used = _Refiner(Layer3(line), route), _Refiner(Layer3(line), route)
+    for k in (2, 1, 0):
+        used.start(k)
+        used.refine(k, k)
+    before = [used.targets.coverage(k).invalid.total for k in range(3)]
+    assert fresh.restore(snaps[0]) == used.restore(snaps[0])
+    assert fresh.totals() == used.totals()
+    after = [used.targets.coverage(k).invalid.total for k in range(3)]
+    assert after == [fresh.targets.coverage(k).invalid.total for k in range(3)] != before
+
+
 @pytest.mark.parametrize("tamper", [None, "start", "control", "version"])
 def test_a_partial_checkpoint_file_resumes_or_is_ignored(line, tmp_path, tamper):
     """A snapshot written to its checkpoint file (steps packed) and read back resumes to
