@@ -190,6 +190,7 @@ def test_a_requested_interrupt_sticks(tmp_path: Path, monkeypatch) -> None:
 def test_rss_bytes_follows_this_process_and_a_forked_child():
     """The kept-open /proc/self/statm is read afresh each call, and a forked child reads
     its own (after allocating 100 MB there, as a fresh open of the file says)."""
+    import mmap
     import os
 
     import numpy as np
@@ -200,8 +201,15 @@ def test_rss_bytes_follows_this_process_and_a_forked_child():
         with open("/proc/self/statm", "rb") as f:
             return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
 
+    def touched(size: int) -> np.ndarray:
+        """``size`` bytes of new pages, written: mapped for this call, where heap memory
+        that an earlier test freed (and that is still resident) could be reused."""
+        block = np.frombuffer(mmap.mmap(-1, size), dtype=np.uint8)
+        block[:] = 1
+        return block
+
     before = rss_bytes()
-    big = np.ones(50_000_000 // 8)  # 50 MB, touched
+    big = touched(50_000_000)
     assert rss_bytes() - before > 40_000_000
     assert abs(rss_bytes() - fresh()) < 8_000_000
     del big
@@ -210,7 +218,7 @@ def test_rss_bytes_follows_this_process_and_a_forked_child():
     if pid == 0:  # the child: its 100 MB show in what it reads, as in a fresh open
         os.close(r)
         start = rss_bytes()
-        blob = np.ones(100_000_000 // 8)
+        blob = touched(100_000_000)
         os.write(w, f"{rss_bytes() - start} {rss_bytes()} {fresh()} {blob.size}".encode())
         os._exit(0)
     os.close(w)
