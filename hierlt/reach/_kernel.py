@@ -46,6 +46,14 @@ BLOCK = 128
  M_ZENT, M_ZPTR, M_DENT, M_DPTR, M_JAC_ROWS, M_JAC_IDX, M_F_ROWS, M_DL, M_DH, M_ZL, M_ZH,
  M_ZREAD, M_ZRPTR, M_DREAD, M_DRPTR) = range(26)
 
+#: positions in the scratch tuple ``w`` of one call (:func:`_workspace`): the F tape's
+#: values and the a priori enclosure's (n,) arrays; the cases' own and alpha (E, B); the
+#: Jacobian tape's values and its (n,) arguments; c (n, B), the point tape (kp, B) and its
+#: two results; the integrator's stages and their sum; the step doubling's columns; the
+#: level's inputs, states and results
+(W_FVLO, W_FVHI, W_FLO, W_FHI, W_CLO, W_CHI, W_NLO, W_NHI, W_OWN, W_ALPHA, W_JVLO, W_JVHI,
+ W_ALO, W_AHI, W_C, W_V, W_RES, W_K, W_TMP, W_YS, W_US, W_K0, W_COARSE, W_FINE, W_TOL, W_HLO,
+ W_HHI, W_POS, W_Y0, W_UC, W_ACT, W_BAD, W_YLO, W_YHI, W_HL, W_HH, W_CONV) = range(37)
 
 # ------------------------------------------------------------ the reach step
 # Boxes are rows of (B, n) arrays in the per-box parts, columns of (rows, B) arrays in the
@@ -180,7 +188,7 @@ def _field(y, nb, u, m, w, out, k0, known):
     zent, zptr, dent, dptr, dl, dh = (m[M_ZENT], m[M_ZPTR], m[M_DENT], m[M_DPTR], m[M_DL],
                                       m[M_DH])
     zread, zrptr, dread, drptr = m[M_ZREAD], m[M_ZRPTR], m[M_DREAD], m[M_DRPTR]
-    own, alpha, c, v, res = w[8], w[9], w[14], w[15], w[16]
+    own, alpha, c, v, res = w[W_OWN], w[W_ALPHA], w[W_C], w[W_V], w[W_RES]
     n, p, q, nz = pout.shape[0], u.shape[0], dl.shape[0], zent.shape[0]
     nsym = n + p + q
     for j in range(p):
@@ -234,7 +242,7 @@ def _track(x, nb, rows, nt, n, hlo, hhi):
 def _dormand_prince(y0, k0, nb, h, steps, nt, u, m, w, dpa, dpb, y, hlo, hhi):
     """``steps`` Dormand-Prince 5 steps (``integrator.dormand_prince``) into ``y`` (2n, B),
     and the hull of the stage points in the first ``nt`` states of ``rows`` (0 or all)."""
-    K, tmp, rows = w[17], w[18], m[M_JAC_IDX]
+    K, tmp, rows = w[W_K], w[W_TMP], m[M_JAC_IDX]
     n2 = y0.shape[0]
     n = n2 // 2
     dt = h / steps
@@ -303,11 +311,12 @@ def _finish(t, d, ok, fine, delta, tol, hlo, hhi, rows, cfg, ylo, yhi, hl_out, h
 @njit(**HOT)
 def _solve(y0, nb, u, h, m, w, cfg, dpa, dpb):
     """Step doubling (``integrator.integrate``) and padding of columns ``[0, nb)`` of y0
-    (2n, B): bounds into w[32], w[33] (n, B), the hull into w[34], w[35] (r, B), the
-    convergence into w[36] (B,). Compacts the context columns of the boxes it repeats."""
+    (2n, B): bounds into w[W_YLO], w[W_YHI] (n, B), the hull into w[W_HL], w[W_HH] (r, B),
+    the convergence into w[W_CONV] (B,). Compacts the context columns of the boxes it
+    repeats."""
     ys, us, k0, coarse, fine, tol, hlo, hhi, pos = (
-        w[19], w[20], w[21], w[22], w[23], w[24], w[25], w[26], w[27])
-    own, alpha, c = w[8], w[9], w[14]
+        w[W_YS], w[W_US], w[W_K0], w[W_COARSE], w[W_FINE], w[W_TOL], w[W_HLO], w[W_HHI], w[W_POS])
+    own, alpha, c = w[W_OWN], w[W_ALPHA], w[W_C]
     rows = m[M_JAC_IDX]
     n2, p = y0.shape[0], u.shape[0]
     n = n2 // 2
@@ -334,7 +343,7 @@ def _solve(y0, nb, u, h, m, w, cfg, dpa, dpb):
                 ok &= coarse[i, t] <= tol[i, t] and coarse[n + i, t] <= tol[i, t]
             if ok or last:
                 _finish(t, pos[t], ok, fine, coarse, tol, hlo, hhi, rows, cfg,
-                        w[32], w[33], w[34], w[35], w[36])
+                        w[W_YLO], w[W_YHI], w[W_HL], w[W_HH], w[W_CONV])
                 continue
             for i in range(n2):  # repeat with twice the steps: keep the column
                 ys[i, keep], k0[i, keep], coarse[i, keep] = ys[i, t], k0[i, t], fine[i, t]
@@ -361,14 +370,14 @@ def _level(lo, hi, u, nb, parts, m, w, cfg, dpa, dpb, tlo, thi, fail, elo, ehi, 
     """
     jac_rows, jac_idx, zl, zh = m[M_JAC_ROWS], m[M_JAC_IDX], m[M_ZL], m[M_ZH]
     y0, uc, act, bad, ylo, yhi, hl, hh, conv = (
-        w[28], w[29], w[30], w[31], w[32], w[33], w[34], w[35], w[36])
+        w[W_Y0], w[W_UC], w[W_ACT], w[W_BAD], w[W_YLO], w[W_YHI], w[W_HL], w[W_HH], w[W_CONV])
     n, p = lo.shape[1], u.shape[1]
     f = (m[M_FCODE], m[M_FPAR], m[M_FOUT], m[M_F_ROWS], m[M_DL], m[M_DH])
-    fw = (w[2], w[3], w[4], w[5], w[6], w[7], w[0], w[1])
+    fw = (w[W_FLO], w[W_FHI], w[W_CLO], w[W_CHI], w[W_NLO], w[W_NHI], w[W_FVLO], w[W_FVHI])
     jt = (m[M_JCODE], m[M_JPAR], m[M_JOUT], m[M_DENT], m[M_DPTR], m[M_JAC_ROWS], m[M_DL],
           m[M_DH])
-    jw = (w[10], w[11], w[12], w[13])
-    own, alpha, c = w[8], w[9], w[14]
+    jw = (w[W_JVLO], w[W_JVHI], w[W_ALO], w[W_AHI])
+    own, alpha, c = w[W_OWN], w[W_ALPHA], w[W_C]
     iters, inflate = int(cfg[C_PICARD_ITERS]), cfg[C_PICARD_INFLATE]
     h = cfg[C_TAU] / parts
     na = 0
@@ -450,14 +459,14 @@ def _fallback(t, code, parts, lo, hi, u, m, w, cfg, dpa, dpb, tlo, thi, elo, ehi
     while True:
         if code > 1:  # ReachSystem._singular, then halve or give up
             _bounds(m[M_FCODE], m[M_FPAR], m[M_FOUT], lo[t], hi[t], u[t], m[M_DL], m[M_DH],
-                    w[0], w[1], w[2], w[3])
+                    w[W_FVLO], w[W_FVHI], w[W_FLO], w[W_FHI])
             for i in range(n):
-                if not (np.isfinite(w[2][i]) and np.isfinite(w[3][i])):
+                if not (np.isfinite(w[W_FLO][i]) and np.isfinite(w[W_FHI][i])):
                     return 1
             jt = (m[M_JCODE], m[M_JPAR], m[M_JOUT], m[M_DENT], m[M_DPTR], m[M_JAC_ROWS], m[M_DL],
                   m[M_DH])
-            hopeless = _context(lo[t], hi[t], u[t], jt, (w[10], w[11], w[12], w[13]), w[8], w[9],
-                                w[14], 0)
+            jw = (w[W_JVLO], w[W_JVHI], w[W_ALO], w[W_AHI])
+            hopeless = _context(lo[t], hi[t], u[t], jt, jw, w[W_OWN], w[W_ALPHA], w[W_C], 0)
             if not hopeless and depth < int(cfg[C_SPLITS]):
                 for _k in range(2):
                     parts_of[top], depth_of[top] = 2 * parts, depth + 1
