@@ -154,6 +154,10 @@ class Layout:
         allows no other child group.
     local : tuple of str
         Shape symbols bound anew in each group of this type.
+    most : mapping of str to int
+        The largest size accepted for some of the ``local`` symbols, checked before
+        any data is read: what a small, well-compressed file could otherwise make a
+        decoder build one Python object for, row by row.
     checks : tuple of callable
         ``check(tree) -> message or None`` on the group's tree once read.
     """
@@ -164,6 +168,7 @@ class Layout:
     optional_groups: frozenset[str] = frozenset()
     children: str | None = None
     local: tuple[str, ...] = ()
+    most: Mapping[str, int] = field(default_factory=dict)
     checks: tuple[Callable[[Mapping[str, Any]], str | None], ...] = ()
 
 
@@ -423,7 +428,8 @@ class Reader:
         origin = self.origin.get(m[1]) if m else None
         return f" (as at {origin})" if origin else ""
 
-    def _check_data(self, ds: h5py.Dataset, spec: Data, local: dict[str, int | None]) -> Any:
+    def _check_data(self, ds: h5py.Dataset, spec: Data, local: dict[str, int | None],
+                    most: Mapping[str, int]) -> Any:
         key = ds.name
         if not _dtype_ok(spec.dtype, ds.dtype):
             raise self.fail(key, f"expected a {_DTYPE_NAMES[spec.dtype]} dataset, found "
@@ -435,6 +441,10 @@ class Reader:
             if want != actual:
                 raise self.fail(key, f"shape {ds.shape}: axis {axis} should be {dim} = {want}"
                                      f"{self._from(dim)}")
+        for name, limit in most.items():
+            if (local.get(name) or 0) > limit:
+                raise self.fail(key, f"{name} = {local[name]:,} is more than this hierlt reads "
+                                     f"({limit:,})")
         data = self._data(ds)
         if spec.dtype in ("f", "i") and data.size:
             self._check_range(key, data, spec, local)
@@ -483,7 +493,7 @@ class Reader:
                 if item is None and spec.optional:
                     continue
                 raise self.fail(f"{group.name.rstrip('/')}/{name}", "missing dataset")
-            out[name] = self._check_data(item, spec, scope)
+            out[name] = self._check_data(item, spec, scope, layout.most)
         for name, pattern in layout.groups.items():
             item = members.get(name)
             if not isinstance(item, h5py.Group):

@@ -22,7 +22,7 @@ import numpy as np
 from ..problem.model import MAX_LOOKAHEAD
 from .codec import ENCODING_VERSIONS, Attr, Data, Layout, define
 
-__all__: list[str] = []
+__all__ = ["MAX_STEPS"]
 
 _STR, _INT, _FLOAT, _BOOL, _LIST = Attr("str"), Attr("int"), Attr("float"), Attr("bool"), Attr("list")
 _COUNT = Attr("int", min=0)
@@ -126,13 +126,17 @@ define("hierlt.synth.route", "1.0", Layout(
 _SYMBOLS = {"level": Data("i", ("N", "n"), min=0, max=62), "index": Data("i", ("N", "n"), min=0),
             "depth": Data("i", ("N",), min=0), "valid": Data("b", ("N",)),
             "control": Data("i", ("N",), min=-1, max="M-1")}
+#: The most steps a route's group may have: each is decoded into a Python object (about
+#: 1 KB), and a small file of compressed arrays could declare hundreds of millions. A route
+#: of a million steps would take weeks to refine.
+MAX_STEPS = 1_000_000
 # 2.0: the steps of a route packed in one dataset per field (1.0 had a group per step).
 define("hierlt.synth.steps", "2.0", Layout(
     datasets={"cell": Data("i", ("S", "w"), min=0), "margin": Data("f", ("S",)),
               "start": Data("i", ("S+1",), min=0),
               "lower": Data("f", ("N", "n"), finite=True),
               "upper": Data("f", ("N", "n"), finite=True), **_SYMBOLS},
-    local=("S", "N"), checks=(_starts, _lower_le_upper, _controls_valid)))
+    local=("S", "N"), most={"S": MAX_STEPS}, checks=(_starts, _lower_le_upper, _controls_valid)))
 
 _root("checkpoint", groups={"route": "hierlt.synth.route", "state": "hierlt.checkpoint.state"},
       optional_groups=frozenset({"route", "state"}))
@@ -146,7 +150,7 @@ define("hierlt.checkpoint.state.steps", "2.0", Layout(
     datasets={"start": Data("i", ("S+1",), min=0), "refinements": Data("i", ("S",), min=0),
               "touched": Data("i", ("S",), min=0), "version": Data("i", ("S",), min=0),
               **_SYMBOLS},
-    local=("S", "N"), checks=(_starts, _controls_valid)))
+    local=("S", "N"), most={"S": MAX_STEPS}, checks=(_starts, _controls_valid)))
 
 # -- sim.h5 ----------------------------------------------------------------
 

@@ -13,6 +13,7 @@ import shutil
 import subprocess
 import sys
 import textwrap
+import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
@@ -199,6 +200,23 @@ def test_broken_synth(copy, capped, case: str) -> None:
     path = _edit(copy("synth.h5"), change)
     message = _fails(path, "synth", says)
     assert f"{path}:{key}:" in message, message
+
+
+def test_a_million_steps_in_a_small_file_are_refused(copy, capped) -> None:
+    """Compressed zeros let a small file declare more steps than the decoder should make
+    objects for: refused by the count before any data is read."""
+    from hierlt.artifacts.layouts import MAX_STEPS
+
+    def change(f: h5py.File) -> None:
+        del f[f"{STEP}/cell"]
+        f.create_dataset(f"{STEP}/cell", data=np.zeros((MAX_STEPS + 1, 2), dtype=np.int64),
+                         compression="gzip", shuffle=True)
+
+    path = _edit(copy("synth.h5"), change)
+    assert path.stat().st_size < 5 << 20
+    t0 = time.perf_counter()
+    _fails(path, "synth", f"/{STEP}/cell", "S = 1,000,001 is more than this hierlt reads")
+    assert time.perf_counter() - t0 < 5
 
 
 def test_verify_stops_on_a_broken_synth(made: Path, copy, capped, toy2d_path: Path) -> None:
