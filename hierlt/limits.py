@@ -16,7 +16,6 @@ Examples
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
 import functools
 import math
 import os
@@ -120,9 +119,10 @@ def check_memory(estimate: float, what: str, max_memory: int | None = None) -> N
 
 @functools.cache
 def _malloc_trim() -> Callable[[int], int] | None:
-    """glibc's ``malloc_trim``, or None (another C library, or none found)."""
+    """glibc's ``malloc_trim`` among the symbols this process has loaded, or None (another
+    C library)."""
     try:
-        return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").malloc_trim
+        return ctypes.CDLL(None).malloc_trim
     except (OSError, AttributeError):
         return None
 
