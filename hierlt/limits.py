@@ -123,7 +123,7 @@ def _malloc_trim() -> Callable[[int], int] | None:
     C library)."""
     try:
         return ctypes.CDLL(None).malloc_trim
-    except (OSError, AttributeError):
+    except (OSError, AttributeError, TypeError):  # TypeError: Windows has no dlopen(NULL)
         return None
 
 
