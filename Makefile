@@ -27,7 +27,7 @@ $(STAMP): pyproject.toml
 	@touch $(STAMP)
 
 # The compiled reach engine: one numba kernel for all models, compiled once per machine
-# (about a minute) into numba's cache, here rather than in each test worker; and the
+# (about 30 s) into numba's cache, here rather than in each test worker; and the
 # closed-loop kernels of the office unicycle (about 6 s), which most tests simulate; the two
 # compile at once, one per core.
 $(KERNEL): $(STAMP) hierlt/reach/_kernel.py hierlt/reach/_tapes.py hierlt/dynamics/intervals.py \

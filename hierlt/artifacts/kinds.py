@@ -120,9 +120,16 @@ def _route_set_from(tree: Mapping[str, Any]) -> Any:
 
 # -- synth.h5 and the checkpoints ------------------------------------------
 
-#: The per-symbol arrays of a step, with the dtypes they are stored in.
+#: The per-symbol arrays of a step, with the dtypes they are stored in; the first four are
+#: (N, n), the others (N,). In memory they are float64, bool or int64.
 _SYMBOL_DTYPES = {"lower": np.float64, "upper": np.float64, "level": np.int8,
                   "index": np.int64, "depth": np.int16, "valid": np.bool_, "control": np.int32}
+_WIDE = ("lower", "upper", "level", "index")
+
+
+def _in_memory(dtype: Any) -> Any:
+    """The dtype a stored symbol array is decoded to: float64, bool or int64."""
+    return {"f": np.float64, "b": np.bool_}.get(np.dtype(dtype).kind, np.int64)
 
 
 def steps_tree(steps: Sequence[Any], n: int | None = None, w: int | None = None
@@ -168,7 +175,7 @@ def _pack(steps: Sequence[Mapping[str, Any]], dtypes: Mapping[str, Any], n: int
     for key, dtype in dtypes.items():
         parts: list[np.ndarray] = [np.asarray(st[key], dtype=dtype) for st in steps]
         out[key] = np.concatenate(parts) if parts else \
-            np.zeros((0, n) if key in ("lower", "upper", "level", "index") else 0, dtype=dtype)
+            np.zeros((0, n) if key in _WIDE else 0, dtype=dtype)
     return out
 
 
@@ -178,8 +185,7 @@ def steps_from_tree(tree: Mapping[str, Any]) -> list[Any]:
     from ..synth.partition import StepController
 
     start = np.asarray(tree["start"], np.int64)
-    wide = {key: np.asarray(tree[key], float if key in ("lower", "upper") else
-                            bool if key == "valid" else np.int64) for key in _SYMBOL_DTYPES}
+    wide = {key: np.asarray(tree[key], _in_memory(dtype)) for key, dtype in _SYMBOL_DTYPES.items()}
     out = []
     for k, (cell, margin) in enumerate(zip(np.asarray(tree["cell"]), tree["margin"],
                                            strict=True)):
@@ -268,8 +274,7 @@ def _synth_from(tree: Mapping[str, Any]) -> Any:
 #: The per-step counters of a checkpointed :class:`~hierlt.synth.RefinerState`, and its
 #: per-symbol arrays with the dtypes they are stored in.
 _STATE_COUNTERS = ("refinements", "touched", "version")
-_STATE_ARRAYS = {"level": np.int8, "index": np.int64, "depth": np.int16, "valid": np.bool_,
-                 "control": np.int32}
+_STATE_ARRAYS = {key: _SYMBOL_DTYPES[key] for key in ("level", "index", "depth", "valid", "control")}
 
 
 def _state_tree(state: Any) -> dict[str, Any]:

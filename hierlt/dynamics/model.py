@@ -322,8 +322,7 @@ class Dynamics:
         reference, which its compiled kernel repeats bit for bit."""
         from hierlt.dynamics import trig
 
-        own = {"sin": trig.sin, "cos": trig.cos}
-        return tuple(sp.lambdify(self.symbols, e, modules=[own, np]) for e in self.exprs)
+        return tuple(sp.lambdify(self.symbols, e, modules=[trig.NUMPY, np]) for e in self.exprs)
 
     @property
     def jac_z(self) -> sp.Matrix:

@@ -24,7 +24,7 @@ import inspect
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["TRIG_MAX", "cos", "sin", "sincos", "source"]
+__all__ = ["NUMPY", "TRIG_MAX", "cos", "sin", "sincos", "source"]
 
 #: Largest argument of :func:`sincos`: ``q * _PIO2_1`` is exact for ``|q| < 2**20``.
 TRIG_MAX = 2.0**19
@@ -72,6 +72,11 @@ def sin(x: ArrayLike) -> NDArray[np.float64]:
 def cos(x: ArrayLike) -> NDArray[np.float64]:
     """The kernels' cosine in numpy (see :func:`sin`)."""
     return _numpy(x, 1)
+
+
+#: The functions of this module by sympy name: what the numpy reference's point code uses
+#: in place of numpy's (``Dynamics.point_functions``, read back by the reach kernel's tape).
+NUMPY = {"sin": sin, "cos": cos}
 
 
 def source() -> str:

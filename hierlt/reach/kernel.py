@@ -70,11 +70,10 @@ _FOLD: dict[type, Callable[[float, float], float]] = {
     ast.Div: lambda a, b: a / b, ast.Pow: lambda a, b: a**b,
 }
 #: numpy function -> its number in the kernel (``F_*``: the order of intervals._FUNCS, then sqrt)
-#: (``sin`` and ``cos`` are the kernel's polynomials, :mod:`hierlt.dynamics.trig`, not libm's)
-_NUMPY = {"exp": np.exp, "log": np.log, "sin": trig.sin, "cos": trig.cos, "tan": np.tan,
-          "tanh": np.tanh, "atan": np.arctan, "asin": np.arcsin, "acos": np.arccos,
-          "sinh": np.sinh, "cosh": np.cosh, "asinh": np.arcsinh, "acosh": np.arccosh,
-          "atanh": np.arctanh}
+#: (``sin`` and ``cos`` are the kernel's polynomials, :data:`hierlt.dynamics.trig.NUMPY`)
+_NUMPY = {"exp": np.exp, "log": np.log, "tan": np.tan, "tanh": np.tanh, "atan": np.arctan,
+          "asin": np.arcsin, "acos": np.arccos, "sinh": np.sinh, "cosh": np.cosh,
+          "asinh": np.arcsinh, "acosh": np.arccosh, "atanh": np.arctanh, **trig.NUMPY}
 _FUNCS: dict[Any, int] = {_NUMPY[name]: k for k, name in enumerate(intervals.FUNCTION_NAMES.values())}
 _FUNCS[np.sqrt] = F_SQRT
 
