@@ -97,6 +97,7 @@ def test_the_parent_kills_workers_that_overrun_the_time_limit(toy, monkeypatch, 
     route with status time_limit and its initial partition, and no worker lives on."""
     problem, routes = toy
     monkeypatch.setattr(parallel, "_solve", _hang)
+    monkeypatch.setattr(parallel, "GRACE", 1.0)   # the default 3 s only makes the test wait
     assert not _pool_workers()
     t0 = time.monotonic()
     res = parallel.synthesize_routes(problem, routes, jobs=2, time_limit=2.0,
@@ -122,6 +123,7 @@ def test_a_worker_killed_while_it_sends_its_result_cannot_hang_the_pool(
     first = next(iter(routes.values()))
     routes = {**routes, **{f"queued{k}": first for k in range(2)}}
     monkeypatch.setattr(parallel, "_solve", _half_sent)
+    monkeypatch.setattr(parallel, "GRACE", 1.0)
     t0 = time.monotonic()
     res = parallel.synthesize_routes(problem, routes, jobs=2, time_limit=1.0)
     assert time.monotonic() - t0 < 1.0 + parallel.GRACE + 3.0
