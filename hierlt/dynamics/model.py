@@ -408,46 +408,6 @@ class Dynamics:
             raise InputError(f"steps must be a positive integer, got {steps!r}")
         return self.kernels.flow(z, u, d, float(t), int(steps))
 
-    def flow_within(self, z: Array, u: Array, d: Array, t: float, tol: float,
-                    max_steps: int = 256) -> Array:
-        """Nominal successors (as :meth:`flow`) in as few RK4 steps as their estimated
-        error allows.
-
-        Each row starts with one step and two half steps, and doubles its steps until
-        the last two results agree within ``tol * (1 + |x|)`` in every coordinate (or
-        ``max_steps`` is reached). The finer result is returned: RK4 being of order 4,
-        its error is about a fifteenth of that difference. Rows are independent, so the
-        result does not depend on the batch.
-
-        Parameters
-        ----------
-        z : ndarray, shape (N, n)
-        u : ndarray, shape (N, p)
-        d : ndarray, shape (N, q)
-        t : float
-        tol : float
-            Relative and absolute tolerance of the agreement, positive.
-        max_steps : int
-            The most RK4 steps of a row; its result is returned even if it does not agree.
-
-        Returns
-        -------
-        ndarray, shape (N, n)
-        """
-        z, u, d = self._batch(z, u, d)
-        coarse = self.kernels.flow(z, u, d, float(t), 1)
-        out = self.kernels.flow(z, u, d, float(t), 2)
-        rows, steps = slice(None), 2
-        while steps < max_steps:
-            far = _far(out[rows], coarse, tol)  # NaN is never near: it runs to max_steps
-            if not far.any():
-                break
-            rows = np.arange(len(z))[rows][far]
-            steps *= 2
-            coarse = out[rows]
-            out[rows] = self.kernels.flow(z[rows], u[rows], d[rows], float(t), steps)
-        return out
-
     def rk4_step(self, z: Array, u: Array, d: Array, h: Array | float) -> Array:
         """One classical RK4 step per row, with its own step size (compiled).
 
@@ -478,17 +438,3 @@ class Dynamics:
         return np.array([[entry != 0 for entry in row] for row in jac.tolist()], dtype=bool).reshape(
             self.n, self.n + self.q
         )
-
-
-def _far(fine: Array, coarse: Array, tol: float) -> Array:
-    """Rows (N,) of ``fine`` (N, n) farther than ``tol * (1 + |fine|)`` from ``coarse`` in
-    some coordinate, or NaN (a flat test first: rows are looked at only when one is)."""
-    gap = np.subtract(fine, coarse)
-    np.abs(gap, out=gap)
-    bound = np.abs(fine)
-    bound += 1.0
-    bound *= tol
-    near = gap <= bound
-    if near.all():
-        return np.zeros(len(fine), dtype=bool)
-    return ~near.all(axis=1)

@@ -56,7 +56,7 @@ from .coverage import tube_admissible
 from .partition import PendingCache, StepController, StepPartition, _boxes, step_box
 from .result import RefinerState, RouteResult
 from .steps import route_steps, source_pads
-from .targets import POINT_TOL, Targets
+from .targets import Targets
 
 __all__ = [
     "Layer3",
@@ -202,8 +202,7 @@ class _Refiner:
                 np.where(b, np.minimum(hi + e, step.box_upper), hi + e))
 
     def _centre_successors(self, step: StepPartition, rows: np.ndarray) -> np.ndarray:
-        """Nominal successors of the centres of pending rows under every input, (K, M, n),
-        to the integration error that :meth:`Targets.point_ok` allows them."""
+        """Nominal successors of the centres of pending rows under every input, (K, M, n)."""
         assert self.l3.dynamics is not None
         M = len(self.l3.inputs)
         per = max(1, _CHUNK // M)
@@ -216,8 +215,7 @@ class _Refiner:
             u = np.tile(self.l3.inputs, (K, 1))
             d = np.broadcast_to(self.l3.d_mid, (M * K, len(self.l3.d_mid)))
             self.point_pairs += M * K
-            out[a:a + K] = self.l3.dynamics.flow_within(z, u, d, self.l3.problem.tau,
-                                                        POINT_TOL).reshape(K, M, -1)
+            out[a:a + K] = self.l3.dynamics.flow(z, u, d, self.l3.problem.tau).reshape(K, M, -1)
         return out
 
     def _ahead_of_round(self, step: StepPartition, cand: np.ndarray, idx: np.ndarray,

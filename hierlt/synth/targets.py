@@ -20,11 +20,7 @@ from .coverage import Coverage
 from .partition import StepPartition
 from .steps import Goal, RouteSteps
 
-__all__ = ["Targets", "POINT_TOL"]
-
-#: The integration error, relative and absolute, that :meth:`Targets.point_ok` allows a
-#: nominal successor: the prefilter computes its points to this tolerance.
-POINT_TOL = 1e-6
+__all__ = ["Targets"]
 
 
 class Targets:
@@ -125,9 +121,9 @@ class Targets:
     def point_ok(self, k: int, pts: np.ndarray) -> np.ndarray:
         """Necessary condition for validity: the point (with a margin for its own
         integration error) lies in the next cell and on valid places only."""
-        e = np.abs(pts)  # POINT_TOL * (1 + |pts|), in place: the arrays are (R * M, n)
+        e = np.abs(pts)  # 1e-6 * (1 + |pts|), in place: the arrays are (R * M, n)
         e += 1.0
-        e *= POINT_TOL
+        e *= 1e-6
         return self.ok(k, pts - e, np.add(pts, e, out=e))
 
     def clearance(self, k: int, rlo: np.ndarray, rhi: np.ndarray) -> np.ndarray:

@@ -157,50 +157,6 @@ def test_edge_batches_and_bad_shapes():
     assert issubclass(InputError, ValueError)  # callers that caught ValueError still do
 
 
-def test_flow_within_doubles_the_steps_of_the_rows_that_need_it():
-    """x' = -k x over 0.12 s. With k = 60 two RK4 steps are far off (h k = 3.6): those rows
-    double their steps until two results agree, and end within the tolerance of the exact
-    exp(-k t) x. The slow rows (k = 0.5) stop at two steps. Each row gets the bits it gets
-    alone."""
-    dyn = Dynamics.from_expressions(["x"], ["k"], [], {"x": "-k*x"})
-    z = np.tile(np.linspace(-2.0, 2.0, 9), 2)[:, None]
-    u = np.repeat([0.5, 60.0], 9)[:, None]
-    d = np.zeros((18, 0))
-    tol, slow, fast = 1e-6, slice(0, 9), slice(9, 18)
-    got = dyn.flow_within(z, u, d, 0.12, tol)
-    exact = z * np.exp(-u * 0.12)
-    assert np.all(np.abs(got - exact) <= tol * (1 + np.abs(exact)))
-    assert np.abs(dyn.flow(z, u, d, 0.12, steps=2) - exact)[fast].max() > 1e-2
-    np.testing.assert_array_equal(got[slow], dyn.flow(z[slow], u[slow], d[slow], 0.12, steps=2))
-    for i in range(18):
-        np.testing.assert_array_equal(dyn.flow_within(z[i:i + 1], u[i:i + 1], d[i:i + 1], 0.12, tol),
-                                      got[i:i + 1])
-
-
-def test_flow_within_agrees_with_dop853_on_a_fast_pendulum():
-    """A nonlinear system that needs many steps (x'' = -400 sin x over 0.12 s: about one
-    period), against scipy's DOP853 at tight tolerances."""
-    from scipy.integrate import solve_ivp
-
-    dyn = Dynamics.from_expressions(["x", "y"], [], [], {"x": "y", "y": "-400*sin(x)"})
-    z = np.random.default_rng(3).uniform(-2.0, 2.0, (20, 2))
-    got = dyn.flow_within(z, np.zeros((20, 0)), np.zeros((20, 0)), 0.12, 1e-6)
-    for row, out in zip(z, got, strict=True):
-        ref = solve_ivp(lambda t, s: [s[1], -400 * np.sin(s[0])], (0, 0.12), row,
-                        method="DOP853", rtol=1e-12, atol=1e-12).y[:, -1]
-        assert np.all(np.abs(out - ref) <= 1e-6 * (1 + np.abs(ref))), (row, out, ref)
-
-
-def test_flow_within_stops_at_max_steps():
-    """NaN never agrees: its row stops at max_steps, NaN; a row that needs more than
-    max_steps gets the max_steps result."""
-    dyn = Dynamics.from_expressions(["x"], ["k"], [], {"x": "-k*x"})
-    z, u, d = np.array([[np.nan], [1.0]]), np.array([[1.0], [500.0]]), np.zeros((2, 0))
-    got = dyn.flow_within(z, u, d, 0.12, 1e-6, max_steps=16)
-    assert np.isnan(got[0, 0])
-    np.testing.assert_array_equal(got[1], dyn.flow(z[1:], u[1:], d[1:], 0.12, steps=16)[0])
-
-
 def test_flow_does_not_wrap_periodic_states():
     dyn = MODELS["problem:office"][0]
     z, u, d = np.array([[1.0, 1.0, 3.0]]), np.array([[0.0, 0.3]]), np.zeros((1, 3))
