@@ -221,28 +221,28 @@ class _Refiner:
     def _ahead_of_round(self, step: StepPartition, cand: np.ndarray, idx: np.ndarray,
                         rows: np.ndarray, m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The (row, input) pairs to compute in a round of :meth:`valid_set`: the round's own
-        (``rows[idx]`` with inputs ``m``), and, while the batch is below :data:`_BATCH`, the
-        next untried candidates of the same rows, which later rounds would ask for.
+        (``rows[idx]`` with inputs ``m``, none of them cached), and up to :data:`_BATCH` in
+        all with the next candidates of the same rows that have no box yet, which later
+        rounds may ask for: each row's first such candidate before any row's second, and so
+        on, in the order of the rows.
 
         A reach box does not depend on the batch it is computed in, so this changes no
         decision; it trades a few boxes that may never be needed for fewer, larger batches
         (the engine's cost per box falls steeply with the batch size).
         """
-        r_out, m_out = [rows[idx]], [m]
-        total = len(m)
-        rest = cand[idx].copy()
-        rest[np.arange(len(idx)), m] = False
-        while total < _BATCH and rest.any():
-            has = rest.any(axis=1)
-            sel = np.flatnonzero(has)[: _BATCH - total]
-            nxt = np.argmax(rest[sel], axis=1)
-            rest[sel, nxt] = False
-            rr = rows[idx[sel]]
-            new = ~step.cache.have[nxt, rr]
-            r_out.append(rr[new])
-            m_out.append(nxt[new])
-            total += int(new.sum())
-        return np.concatenate(r_out), np.concatenate(m_out)
+        own = rows[idx]
+        room = _BATCH - len(m)
+        if room <= 0:
+            return own, m
+        need = cand[idx]  # a copy
+        need[np.arange(len(idx)), m] = False
+        need &= ~step.cache.have[:, own].T
+        r, c = np.nonzero(need)  # by row, then by input: each row's candidates in U_a order
+        if len(r) > room:
+            rank = np.arange(len(r)) - np.searchsorted(r, r)  # 0 for a row's first, ...
+            keep = np.lexsort((r, rank))[:room]
+            r, c = r[keep], c[keep]
+        return np.concatenate([own, own[r]]), np.concatenate([m, c])
 
     def valid_set(self, k: int) -> bool:
         """Update V(sigma_k); True if it grew.

@@ -548,3 +548,33 @@ def test_smallest_margin_equals_the_plain_bisection(monkeypatch, name, lookahead
     monkeypatch.setattr(Targets, "min_clearance", both)
     res = refine_route(Layer3(problem), route)
     assert res.success and len(compared) == len(res.steps) and min(compared) > 0
+
+
+@pytest.mark.parametrize(("batch", "extra"), [
+    (2, []),                                          # more than a batch of its own
+    (3, []),                                          # no room: the round's own boxes only
+    (5, [(10, 2), (11, 2)]),                          # the rows' first uncached candidates, by row
+    (6, [(10, 2), (11, 2), (12, 3)]),
+    (7, [(10, 2), (11, 2), (12, 3), (11, 3)]),        # then the second ones
+    (1024, [(10, 2), (11, 2), (12, 3), (11, 3)]),
+])
+def test_a_round_adds_each_rows_next_uncached_candidates_in_turn(monkeypatch, batch, extra):
+    """_ahead_of_round on hand-made candidates: never the round's own input again, never a
+    cached box, each row's first remaining candidate before any row's second, up to
+    _BATCH pairs in all; the candidates are left as they were."""
+    from types import SimpleNamespace
+
+    from hierlt.synth import refine
+
+    monkeypatch.setattr(refine, "_BATCH", batch)
+    have = np.zeros((4, 13), dtype=bool)
+    have[1, 10] = True                                # row 10's input 1 is cached
+    step = SimpleNamespace(cache=SimpleNamespace(have=have))
+    rows = np.array([7, 10, 11, 12])
+    cand = np.array([[1, 1, 1, 1], [1, 1, 1, 0], [0, 1, 1, 1], [1, 0, 0, 1]], dtype=bool)
+    before = cand.copy()
+    idx, m = np.array([1, 2, 3]), np.array([0, 1, 0])
+    r, u = refine._Refiner._ahead_of_round(None, step, cand, idx, rows, m)
+    assert list(zip(r[:3].tolist(), u[:3].tolist(), strict=True)) == [(10, 0), (11, 1), (12, 0)]
+    assert sorted(zip(r[3:].tolist(), u[3:].tolist(), strict=True)) == sorted(extra)
+    np.testing.assert_array_equal(cand, before)
