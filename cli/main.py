@@ -620,12 +620,10 @@ def main() -> None:
     An interrupted run ends within a second of the signal: once its checkpoints are
     written and its workers killed, the process exits at once (:func:`.exits.exit_now`).
     A finished one runs the ``atexit`` functions and skips the interpreter's teardown
-    (:func:`.exits.exit_done`). The process keeps its freed heap for reuse
-    (:func:`hierlt.limits.keep_freed_heap`).
+    (:func:`.exits.exit_done`).
     """
-    from hierlt.limits import interrupt_requested, keep_freed_heap
+    from hierlt.limits import interrupt_requested
 
-    keep_freed_heap()
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, interrupts)
     sys.unraisablehook = quiet_unraisable

@@ -25,8 +25,7 @@ from collections.abc import Callable
 from .errors import BudgetExceeded, InputError
 
 __all__ = ["ENV_MAX_MEMORY", "parse_size", "format_size", "default_max_memory",
-           "check_memory", "release_memory", "keep_freed_heap", "request_interrupt",
-           "interrupt_requested"]
+           "check_memory", "release_memory", "request_interrupt", "interrupt_requested"]
 
 _interrupt = {"requested": False}
 
@@ -126,33 +125,6 @@ def _malloc_trim() -> Callable[[int], int] | None:
         return ctypes.CDLL(None).malloc_trim
     except (OSError, AttributeError, TypeError):  # TypeError: Windows has no dlopen(NULL)
         return None
-
-
-#: glibc's ``mallopt`` parameters (malloc.h) and the values :func:`keep_freed_heap` sets
-_M_TRIM_THRESHOLD, _M_TOP_PAD, _M_MMAP_THRESHOLD = -1, -2, -3
-HEAP_TUNING = {_M_TRIM_THRESHOLD: 128 << 20, _M_TOP_PAD: 16 << 20, _M_MMAP_THRESHOLD: 32 << 20}
-
-
-def keep_freed_heap() -> bool:
-    """Have glibc's allocator keep freed heap memory for reuse (``mallopt``; elsewhere
-    nothing); whether it could.
-
-    The refinement allocates and frees arrays of a few MB thousands of times. With
-    glibc's defaults, freeing them gives the top of the heap back to the system and
-    the next allocation faults in fresh pages: on the 0.1 m maze, 470 k page faults
-    against 210 k, and about a tenth of the refinement's time. Here the heap keeps up
-    to 128 MiB free at its top, grows by 16 MiB at a time, and serves blocks up to
-    32 MiB (the most that glibc's own adaptive threshold reaches); :func:`release_memory`
-    still returns everything at once.
-
-    This changes the whole process, so the library calls it only in processes of its
-    own: the workers of its pool, and the ``hierltl`` command.
-    """
-    try:
-        mallopt = ctypes.CDLL(None).mallopt
-    except (OSError, AttributeError, TypeError):  # TypeError: Windows has no dlopen(NULL)
-        return False
-    return all([bool(mallopt(param, value)) for param, value in HEAP_TUNING.items()])
 
 
 def release_memory() -> bool:

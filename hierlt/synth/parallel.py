@@ -27,7 +27,7 @@ import numpy as np
 
 from ..artifacts.kinds import route_from_tree, route_tree  # the file format's owner
 from ..errors import HierltError
-from ..limits import default_max_memory, keep_freed_heap, release_memory
+from ..limits import default_max_memory, release_memory
 from ..problem import Problem
 from . import schedule
 from .certificate import Certificate, certify
@@ -260,14 +260,12 @@ def _counted() -> Iterator[None]:
 
 
 def _init_worker(parent: int, queue: Any = None, running: Any = None) -> None:
-    """Initializer of the pool's workers: :func:`die_with_parent`, a heap that keeps its
-    freed memory (:func:`~hierlt.limits.keep_freed_heap`), the pool's progress ``queue``
-    (see :data:`_POOL_QUEUE`), its count of routes being solved (``running``, for
-    :func:`share_cores`), and one numba thread per worker until then (the pool's
+    """Initializer of the pool's workers: :func:`die_with_parent`, the pool's progress
+    ``queue`` (see :data:`_POOL_QUEUE`), its count of routes being solved (``running``,
+    for :func:`share_cores`), and one numba thread per worker until then (the pool's
     processes already share the cores)."""
     global _WORKER_QUEUE, _RUNNING, _CORES
     die_with_parent(parent)
-    keep_freed_heap()
     _WORKER_QUEUE, _RUNNING = queue, running
     try:
         import numba

@@ -265,16 +265,13 @@ def test_a_worker_releases_the_refiners_memory_before_the_certificate(monkeypatc
 
 @pytest.mark.timeout(60)
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's malloc_trim")
-@pytest.mark.parametrize("kept", [False, True])
-def test_release_memory_gives_freed_heap_pages_back(kept):
+def test_release_memory_gives_freed_heap_pages_back():
     """200 MB of small objects freed stay in the C heap (RSS barely falls); after
-    release_memory, most of them are gone from the RSS, also from a heap that keeps its
-    freed memory (keep_freed_heap). In a fresh process, under a cap."""
+    release_memory, most of them are gone from the RSS. In a fresh process, under a cap."""
     code = """
 import resource
 resource.setrlimit(resource.RLIMIT_AS, (2 << 30, 2 << 30))
-from hierlt.limits import keep_freed_heap, release_memory
-""" + ("keep_freed_heap()\n" if kept else "") + """
+from hierlt.limits import release_memory
 def rss():
     return int([l for l in open("/proc/self/status") if l.startswith("VmRSS")][0].split()[1]) >> 10
 base = rss()
@@ -293,75 +290,6 @@ print(base, full, freed, rss(), ok)
         pytest.skip("no malloc_trim in this C library")
     assert full - base > 150 and freed - base > 150, out      # freed, still resident
     assert released - base < 50, out
-
-
-#: Page faults of 100 rounds that allocate and free three arrays of 3.6 MB (the pattern of
-#: the refinement's numpy temporaries), printed by a fresh process after ``setup``
-_FAULTS = """
-import resource
-import numpy as np
-{setup}
-def faults():
-    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-x = np.ones(450_000)
-for rounds in (3, 100):
-    f0 = faults()
-    for _ in range(rounds):
-        a = x * 2.0; b = x + 1.0; c = a <= b; del a, b, c
-print(faults() - f0)
-"""
-
-
-def _faults(setup: str) -> int:
-    out = subprocess.run([sys.executable, "-c", _FAULTS.format(setup=setup)],
-                         capture_output=True, text=True, timeout=50, check=True)
-    return int(out.stdout.split()[-1])
-
-
-@pytest.mark.timeout(60)
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's mallopt")
-def test_keep_freed_heap_spares_the_page_faults_of_temporaries():
-    """With glibc's defaults every round gives the heap's top back and faults it in again
-    (about 1,800 faults a round); with keep_freed_heap the rounds reuse the same pages."""
-    plain = _faults("")
-    kept = _faults("from hierlt.limits import keep_freed_heap\nassert keep_freed_heap()")
-    if plain < 10_000:
-        pytest.skip(f"this C library keeps its freed heap already ({plain} faults)")
-    assert kept < 100, (plain, kept)
-
-
-@pytest.mark.timeout(60)
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's mallopt")
-def test_the_command_and_the_pool_workers_keep_their_freed_heap():
-    """``hierltl`` calls keep_freed_heap at its start, and so does the pool's initializer
-    (run in a fresh process as a worker would). Whether a pattern faults depends on the
-    heap's history (an import that frees a large block raises glibc's adaptive
-    thresholds), so the calls are recorded."""
-    def stderr(code: str) -> list[str]:
-        return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                              timeout=50).stderr.split()
-
-    assert stderr(
-        "import sys\nimport hierlt.limits as limits\nsys.argv = ['hierltl', '--help']\n"
-        "limits.keep_freed_heap = lambda: print('kept', file=sys.stderr)\n"
-        "from hierltl_cli.main import main\nmain()") == ["kept"]
-    assert stderr(
-        "import os, sys\nfrom hierlt.synth import parallel\n"
-        "parallel.keep_freed_heap = lambda: print('kept', file=sys.stderr)\n"
-        "parallel._init_worker(os.getppid())") == ["kept"]
-
-
-def test_keep_freed_heap_without_mallopt(monkeypatch):
-    """Another C library, or Windows: nothing to call, nothing fails."""
-    import ctypes
-
-    from hierlt import limits
-
-    def no_dlopen(name):
-        raise TypeError("no dlopen(NULL)")
-
-    monkeypatch.setattr(ctypes, "CDLL", no_dlopen)
-    assert limits.keep_freed_heap() is False
 
 
 def test_release_memory_without_malloc_trim(monkeypatch):
