@@ -578,3 +578,29 @@ def test_a_round_adds_each_rows_next_uncached_candidates_in_turn(monkeypatch, ba
     assert list(zip(r[:3].tolist(), u[:3].tolist(), strict=True)) == [(10, 0), (11, 1), (12, 0)]
     assert sorted(zip(r[3:].tolist(), u[3:].tolist(), strict=True)) == sorted(extra)
     np.testing.assert_array_equal(cand, before)
+
+
+def test_centre_successors_are_the_flow_of_every_centre_under_every_input(monkeypatch):
+    """In chunks of a few rows (the last one partial, the inputs and D's middle cut from one
+    tiling): each row's successors are the flow of its centre under each input, in U_a
+    order, as one direct call computes them."""
+    from hierlt.synth import refine
+    from hierlt.synth.refine import _Refiner
+
+    path = Path(__file__).parents[2] / "problems" / "toy2d.yaml"
+    problem = helpers.cached_problem(path)
+    cells = helpers.cached_routes(path)[1].routes["p1->p2"][:4]
+    R = _Refiner(Layer3(problem), cells)
+    M = len(R.l3.inputs)
+    monkeypatch.setattr(refine, "_CHUNK", 3 * M)
+    step = R.steps[0]
+    step.split(R.l3.config.max_depth, R.l3.config.split)
+    rows = np.arange(len(step.cache.ids))[::-1][:11]          # 11 rows: chunks of 3, 3, 3, 2
+    got = R._centre_successors(step, rows)
+    ids = step.cache.ids[rows]
+    z = np.repeat((step.lower[ids] + step.upper[ids]) / 2, M, axis=0)
+    u = np.concatenate([R.l3.inputs] * len(rows))
+    d = np.repeat(R.l3.d_mid[None], len(z), axis=0)
+    want = R.l3.dynamics.flow(z, u, d, problem.tau).reshape(len(rows), M, -1)
+    np.testing.assert_array_equal(got, want)
+    assert R.point_pairs == len(rows) * M
