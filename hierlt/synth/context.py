@@ -6,6 +6,7 @@ Re-exported by :mod:`hierlt.synth.refine`, where Algorithm 1 uses them.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -14,7 +15,14 @@ from ..errors import InputError
 from ..problem import Problem
 from .rotation import rotation_bound
 
-__all__ = ["Layer3", "check_lookahead", "make_reach", "pads", "reach_steps"]
+__all__ = ["Layer3", "POINT_TOL", "POINT_STEPS", "check_lookahead", "make_reach", "pads",
+           "point_steps", "reach_steps"]
+
+#: The integration error, relative and absolute, that the point prefilter allows a nominal
+#: successor (:meth:`hierlt.synth.targets.Targets.point_ok`)
+POINT_TOL = 1e-6
+#: The most RK4 steps of the prefilter's flow over ``tau`` (:func:`point_steps`)
+POINT_STEPS = 8
 
 
 class Layer3:
@@ -69,6 +77,56 @@ class Layer3:
         self.start_pad = drift
         self.final_pad = self.cell_pad + (drift + self.error if drift.any() else 0.0)
         check_lookahead(problem, drift, self.error)
+
+    @cached_property
+    def point_steps(self) -> int:
+        """RK4 steps of the point prefilter's nominal successors (:func:`point_steps`)."""
+        assert self.dynamics is not None
+        return point_steps(self.dynamics, self.lower, self.upper, self.inputs, self.d_mid,
+                           self.problem.tau)
+
+
+def point_steps(dynamics: Any, lower: np.ndarray, upper: np.ndarray, inputs: np.ndarray,
+                d: np.ndarray, tau: float, probes: int = 16384) -> int:
+    """The RK4 steps over ``tau`` that the point prefilter needs: the fewest of 1, 2 and 4
+    whose nominal successors of fixed probe points agree with those of twice as many
+    steps within ``POINT_TOL / 10 * (1 + |x|)``, else :data:`POINT_STEPS`.
+
+    RK4 being of order 4, the error of ``s`` steps is about 16/15 of that difference: a
+    tenth of the error the point test allows. The probes are the centres of a regular
+    grid over the state space (as many per dimension as ``probes`` allows with every
+    input), at D's middle, so the answer depends on the problem only: every route, job
+    and resume uses the same steps. A NaN never agrees.
+
+    Parameters
+    ----------
+    dynamics : Dynamics
+    lower, upper : ndarray, shape (n,)
+        The state space.
+    inputs : ndarray, shape (M, p)
+    d : ndarray, shape (q,)
+    tau : float
+    probes : int
+        The most probe rows (points times inputs).
+
+    Returns
+    -------
+    int
+    """
+    n, M = len(lower), len(inputs)
+    per = max(1, int((max(1, probes // M)) ** (1.0 / n) + 1e-9))
+    axes = [lo + (np.arange(per) + 0.5) / per * (hi - lo) for lo, hi in zip(lower, upper, strict=True)]
+    pts = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, n)
+    z = np.repeat(pts, M, axis=0)
+    u = np.tile(inputs, (len(pts), 1))
+    dd = np.tile(d, (len(z), 1))
+    coarse = dynamics.flow(z, u, dd, tau, 1)
+    for steps in (1, 2, 4):
+        fine = dynamics.flow(z, u, dd, tau, 2 * steps)
+        if np.all(np.abs(coarse - fine) <= POINT_TOL / 10 * (1.0 + np.abs(fine))):
+            return steps
+        coarse = fine
+    return POINT_STEPS
 
 
 def check_lookahead(problem: Problem, drift: np.ndarray | None = None,

@@ -203,7 +203,8 @@ class _Refiner:
                 np.where(b, np.minimum(hi + e, step.box_upper), hi + e))
 
     def _centre_successors(self, step: StepPartition, rows: np.ndarray) -> np.ndarray:
-        """Nominal successors of the centres of pending rows under every input, (K, M, n)."""
+        """Nominal successors of the centres of pending rows under every input, (K, M, n),
+        in the RK4 steps that the problem needs (:func:`~hierlt.synth.context.point_steps`)."""
         assert self.l3.dynamics is not None
         M = len(self.l3.inputs)
         per = max(1, _CHUNK // M)
@@ -218,7 +219,8 @@ class _Refiner:
             z = np.repeat((step.lower[ids] + step.upper[ids]) / 2, M, axis=0)
             u, d = (t[:M * K] for t in self._tiled)
             self.point_pairs += M * K
-            out[a:a + K] = self.l3.dynamics.flow(z, u, d, self.l3.problem.tau).reshape(K, M, -1)
+            out[a:a + K] = self.l3.dynamics.flow(z, u, d, self.l3.problem.tau,
+                                                 self.l3.point_steps).reshape(K, M, -1)
         return out
 
     def _ahead_of_round(self, step: StepPartition, cand: np.ndarray, idx: np.ndarray,

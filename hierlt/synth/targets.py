@@ -15,7 +15,7 @@ import functools
 import numpy as np
 
 from . import margins
-from .context import Layer3
+from .context import POINT_TOL, Layer3
 from .coverage import Coverage
 from .partition import StepPartition
 from .steps import Goal, RouteSteps
@@ -121,9 +121,9 @@ class Targets:
     def point_ok(self, k: int, pts: np.ndarray) -> np.ndarray:
         """Necessary condition for validity: the point (with a margin for its own
         integration error) lies in the next cell and on valid places only."""
-        e = np.abs(pts)  # 1e-6 * (1 + |pts|), in place: the arrays are (R * M, n)
+        e = np.abs(pts)  # POINT_TOL * (1 + |pts|), in place: the arrays are (R * M, n)
         e += 1.0
-        e *= 1e-6
+        e *= POINT_TOL
         return self.ok(k, pts - e, np.add(pts, e, out=e))
 
     def clearance(self, k: int, rlo: np.ndarray, rhi: np.ndarray) -> np.ndarray:

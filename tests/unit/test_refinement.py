@@ -580,13 +580,15 @@ def test_a_round_adds_each_rows_next_uncached_candidates_in_turn(monkeypatch, ba
     np.testing.assert_array_equal(cand, before)
 
 
-def test_centre_successors_are_the_flow_of_every_centre_under_every_input(monkeypatch):
+@pytest.mark.parametrize("steps", [1, 8])
+def test_centre_successors_are_the_flow_of_every_centre_under_every_input(monkeypatch, steps):
     """In chunks of a few rows (the last one partial, the inputs and D's middle cut from one
     tiling): each row's successors are the flow of its centre under each input, in U_a
-    order, as one direct call computes them."""
+    order, in the problem's point steps, as one direct call computes them."""
     from hierlt.synth import refine
     from hierlt.synth.refine import _Refiner
 
+    monkeypatch.setattr(Layer3, "point_steps", steps)
     path = Path(__file__).parents[2] / "problems" / "toy2d.yaml"
     problem = helpers.cached_problem(path)
     cells = helpers.cached_routes(path)[1].routes["p1->p2"][:4]
@@ -601,6 +603,55 @@ def test_centre_successors_are_the_flow_of_every_centre_under_every_input(monkey
     z = np.repeat((step.lower[ids] + step.upper[ids]) / 2, M, axis=0)
     u = np.concatenate([R.l3.inputs] * len(rows))
     d = np.repeat(R.l3.d_mid[None], len(z), axis=0)
-    want = R.l3.dynamics.flow(z, u, d, problem.tau).reshape(len(rows), M, -1)
+    want = R.l3.dynamics.flow(z, u, d, problem.tau, steps).reshape(len(rows), M, -1)
     np.testing.assert_array_equal(got, want)
     assert R.point_pairs == len(rows) * M
+
+
+def test_point_steps_are_the_fewest_that_agree_with_twice_as_many():
+    """x' = -k x over 0.12 s: with k = 0.5 one RK4 step is within a tenth of the point
+    test's error (its error is k^5 t^5 / 120 x, about 6e-10 x); k = 1 needs 2 steps, k = 2
+    needs 4; with k = 60, 4 steps are far from 8, so it keeps the most. The slowest input
+    does not decide: every probe must agree. NaN never agrees."""
+    from hierlt.dynamics import Dynamics
+    from hierlt.synth.context import POINT_STEPS, point_steps
+
+    dyn = Dynamics.from_expressions(["x"], ["k"], [], {"x": "-k*x"})
+    box = np.array([-2.0]), np.array([2.0])
+    assert point_steps(dyn, *box, np.array([[0.5], [0.25]]), np.zeros(0), 0.12) == 1
+    assert point_steps(dyn, *box, np.array([[0.5], [60.0]]), np.zeros(0), 0.12) == POINT_STEPS
+    assert point_steps(dyn, *box, np.array([[1.0]]), np.zeros(0), 0.12) == 2
+    assert point_steps(dyn, *box, np.array([[2.0]]), np.zeros(0), 0.12) == 4
+
+    class Undefined:
+        def flow(self, z, u, d, t, steps):
+            return np.full(z.shape, np.nan)
+
+    assert point_steps(Undefined(), *box, np.array([[1.0]]), np.zeros(0), 0.12) == POINT_STEPS
+
+
+def test_the_prefilters_points_are_within_the_point_tests_error():
+    """On the 0.1 m maze (1 RK4 step over tau = 0.12 s) the nominal successors of a step's
+    symbols, in the steps point_steps chose, are within the error that the point test
+    allows of the flow in 256 steps."""
+    from hierlt.synth.context import POINT_TOL
+    from hierlt.synth.refine import _Refiner
+
+    path = Path(__file__).parents[2] / "problems" / "maze_0.1.yaml"
+    problem = helpers.cached_problem(path)
+    cells = next(iter(helpers.cached_routes(path)[1].routes.values()))[:3]
+    R = _Refiner(Layer3(problem), cells)
+    assert R.l3.point_steps == 1
+    step = R.steps[0]
+    for _ in range(2):
+        step.split(R.l3.config.max_depth, R.l3.config.split)
+    rows = np.arange(len(step.cache.ids))
+    got = R._centre_successors(step, rows).reshape(-1, R.l3.n)
+    M = len(R.l3.inputs)
+    ids = step.cache.ids[rows]
+    z = np.repeat((step.lower[ids] + step.upper[ids]) / 2, M, axis=0)
+    u = np.concatenate([R.l3.inputs] * len(rows))
+    d = np.repeat(R.l3.d_mid[None], len(z), axis=0)
+    exact = R.l3.dynamics.flow(z, u, d, problem.tau, 256)
+    assert np.all(np.abs(got - exact) <= POINT_TOL * (1 + np.abs(exact)))
+    assert np.abs(got - exact).max() > 0  # one step is not the 256-step flow
