@@ -41,9 +41,9 @@ def symbol_bytes(n: int) -> int:
 
 
 def pending_bytes(n: int, M: int) -> int:
-    """Bytes of the reach cache of one pending symbol with M inputs (lo, hi, pt: M x n
-    floats; have, ok: M flags; ids, seen, live, pthave)."""
-    return 24 * M * n + 2 * M + 18
+    """Bytes of the reach cache of one pending symbol with M inputs (lo, hi: M x n
+    floats; have, ok: M flags; ids, seen, live)."""
+    return 16 * M * n + 2 * M + 17
 
 
 class _Stop(Exception):
@@ -55,7 +55,7 @@ def _nbytes(step: StepPartition) -> int:
     c = step.cache
     return sum(a.nbytes for a in (step.level, step.index, step.lower, step.upper, step.depth,
                                   step.valid, step.control, c.ids, c.lo, c.hi, c.have, c.ok,
-                                  c.seen, c.live, c.pt, c.pthave))
+                                  c.seen, c.live))
 
 
 def iteration_budget(config: Any, steps: int) -> int:

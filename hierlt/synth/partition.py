@@ -49,10 +49,6 @@ class PendingCache:
     seen : ndarray of int, shape (K,)
         Version of the target's valid set they were last checked against.
     live : ndarray of bool, shape (K,)
-    pt : ndarray, shape (K, M, n)
-        Nominal successors of their centres per input (the prefilter; symbol-major,
-        so the rows it reads are one contiguous block), meaningful where ``pthave``.
-    pthave : ndarray of bool, shape (K,)
     """
 
     ids: np.ndarray
@@ -62,8 +58,6 @@ class PendingCache:
     ok: np.ndarray = field(repr=False)
     seen: np.ndarray = field(repr=False)
     live: np.ndarray = field(repr=False)
-    pt: np.ndarray = field(repr=False)
-    pthave: np.ndarray = field(repr=False)
 
     @classmethod
     def empty(cls, ids: np.ndarray, M: int, n: int) -> PendingCache:
@@ -71,7 +65,7 @@ class PendingCache:
         K = len(ids)
         return cls(ids, np.empty((M, K, n)), np.empty((M, K, n)), np.zeros((M, K), dtype=bool),
                    np.ones((M, K), dtype=bool), np.full(K, -1, dtype=np.int64),
-                   np.ones(K, dtype=bool), np.empty((K, M, n)), np.zeros(K, dtype=bool))
+                   np.ones(K, dtype=bool))
 
     def __len__(self) -> int:
         return len(self.ids)
@@ -88,9 +82,7 @@ class PendingCache:
             np.concatenate([self.have[:, stay], new.have], axis=1),
             np.concatenate([self.ok[:, stay], new.ok], axis=1),
             np.concatenate([self.seen[stay], new.seen]),
-            np.concatenate([self.live[stay], new.live]),
-            np.concatenate([self.pt[stay], new.pt]),
-            np.concatenate([self.pthave[stay], new.pthave]))
+            np.concatenate([self.live[stay], new.live]))
 
 
 @dataclass

@@ -266,12 +266,8 @@ class _Refiner:
         if len(rows) == 0:
             return False
         M = len(self.l3.inputs)
-        if self.l3.dynamics is not None:
-            need = rows[~step.cache.pthave[rows]]
-            if len(need):
-                step.cache.pt[need] = self._centre_successors(step, need)
-                step.cache.pthave[need] = True
-            pts = step.cache.pt[rows].reshape(-1, self.l3.n)
+        if self.l3.dynamics is not None:  # computed anew: most rows are checked once
+            pts = self._centre_successors(step, rows).reshape(-1, self.l3.n)
             cand = self.targets.point_ok(k, pts).reshape(len(rows), M)
         else:
             cand = np.ones((len(rows), M), dtype=bool)

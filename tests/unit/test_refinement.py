@@ -655,3 +655,17 @@ def test_the_prefilters_points_are_within_the_point_tests_error():
     exact = R.l3.dynamics.flow(z, u, d, problem.tau, 256)
     assert np.all(np.abs(got - exact) <= POINT_TOL * (1 + np.abs(exact)))
     assert np.abs(got - exact).max() > 0  # one step is not the 256-step flow
+
+
+def test_the_memory_estimates_are_the_bytes_of_a_steps_arrays(line):
+    """symbol_bytes and pending_bytes, which the memory budget multiplies by the children of
+    a split, are exactly the bytes of a step's arrays after splits (_nbytes)."""
+    from hierlt.synth.budget import _nbytes, pending_bytes, symbol_bytes
+    from hierlt.synth.refine import _Refiner
+
+    R = _Refiner(Layer3(line), np.array([[0], [1], [2], [3]]))
+    step = R.steps[0]
+    for _ in range(3):
+        step.split(R.l3.config.max_depth, R.l3.config.split)
+        n, M = R.l3.n, len(R.l3.inputs)
+        assert _nbytes(step) == step.size * symbol_bytes(n) + len(step.cache) * pending_bytes(n, M)
