@@ -41,9 +41,10 @@ def symbol_bytes(n: int) -> int:
 
 
 def pending_bytes(n: int, M: int) -> int:
-    """Bytes of the reach cache of one pending symbol with M inputs (lo, hi: M x n
-    floats; have, ok: M flags; ids, seen, live)."""
-    return 16 * M * n + 2 * M + 17
+    """Bytes of the reach cache of one pending symbol with M inputs, before any box is
+    computed (slot: M int32; have, ok: M flags; ids, seen, live). A computed box adds
+    ``16 * n`` to the pool (:class:`~hierlt.synth.partition.PendingCache`)."""
+    return 6 * M + 17
 
 
 class _Stop(Exception):
@@ -54,8 +55,8 @@ def _nbytes(step: StepPartition) -> int:
     """Bytes of a step's partition arrays and reach cache."""
     c = step.cache
     return sum(a.nbytes for a in (step.level, step.index, step.lower, step.upper, step.depth,
-                                  step.valid, step.control, c.ids, c.lo, c.hi, c.have, c.ok,
-                                  c.seen, c.live))
+                                  step.valid, step.control, c.ids, c.slot, c.have, c.ok,
+                                  c.seen, c.live, c.lo, c.hi))
 
 
 def iteration_budget(config: Any, steps: int) -> int:

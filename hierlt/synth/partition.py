@@ -35,54 +35,88 @@ def step_box(problem: Problem, cell: Sequence[int]) -> tuple[np.ndarray, np.ndar
 class PendingCache:
     """The reach cache of a step's pending symbols (K of them, M inputs, n dimensions).
 
+    A round computes a few of the M boxes of a symbol (about a tenth on the mazes), so the
+    boxes are kept in a pool, in the order they were computed, and ``slot`` tells where.
+
     Attributes
     ----------
     ids : ndarray of int, shape (K,)
         Symbols that were invalid at the last split, the only ones with a reach
         cache; ``live`` tells which of them are still invalid.
-    lo, hi : ndarray, shape (M, K, n)
-        Their reach boxes per input (input-major, so a batch is contiguous),
-        meaningful where ``have``.
+    slot : ndarray of int32, shape (M, K)
+        Where the reach box of each (input, symbol) is in the pool, -1 where none is.
     have : ndarray of bool, shape (M, K)
+        ``slot >= 0``.
     ok : ndarray of bool, shape (M, K)
         Intersample admissibility of each (input, symbol).
     seen : ndarray of int, shape (K,)
         Version of the target's valid set they were last checked against.
     live : ndarray of bool, shape (K,)
+    lo, hi : ndarray, shape (capacity, n)
+        The pool of reach boxes; its first ``count`` rows are in use.
+    count : int
     """
 
     ids: np.ndarray
-    lo: np.ndarray = field(repr=False)
-    hi: np.ndarray = field(repr=False)
+    slot: np.ndarray = field(repr=False)
     have: np.ndarray = field(repr=False)
     ok: np.ndarray = field(repr=False)
     seen: np.ndarray = field(repr=False)
     live: np.ndarray = field(repr=False)
+    lo: np.ndarray = field(repr=False)
+    hi: np.ndarray = field(repr=False)
+    count: int = 0
 
     @classmethod
     def empty(cls, ids: np.ndarray, M: int, n: int) -> PendingCache:
         """A cache of the symbols ``ids`` with nothing computed yet, all live."""
         K = len(ids)
-        return cls(ids, np.empty((M, K, n)), np.empty((M, K, n)), np.zeros((M, K), dtype=bool),
+        return cls(ids, np.full((M, K), -1, dtype=np.int32), np.zeros((M, K), dtype=bool),
                    np.ones((M, K), dtype=bool), np.full(K, -1, dtype=np.int64),
-                   np.ones(K, dtype=bool))
+                   np.ones(K, dtype=bool), np.empty((0, n)), np.empty((0, n)))
 
     def __len__(self) -> int:
         return len(self.ids)
 
+    def boxes(self, m: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The cached reach boxes of inputs ``m`` and rows ``rows`` (L,), where ``have``:
+        bounds (L, n)."""
+        at = self.slot[m, rows]
+        return self.lo[at], self.hi[at]
+
+    def store(self, m: np.ndarray, rows: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> None:
+        """Cache the reach boxes (L, n) of inputs ``m`` and rows ``rows`` (L,), none cached."""
+        end = self.count + len(rows)
+        if end > len(self.lo):  # the pool doubles: a copy per doubling, not per round
+            cap = max(end, 2 * len(self.lo), 1024)
+            for name in ("lo", "hi"):
+                grown = np.empty((cap, self.lo.shape[1]))
+                grown[:self.count] = getattr(self, name)[:self.count]
+                setattr(self, name, grown)
+        self.lo[self.count:end], self.hi[self.count:end] = lo, hi
+        self.slot[m, rows] = np.arange(self.count, end, dtype=np.int32)
+        self.have[m, rows] = True
+        self.count = end
+
     def extend(self, stay: np.ndarray, ids: np.ndarray, new: PendingCache) -> PendingCache:
         """The rows ``stay`` of this cache, renumbered to ``ids``, followed by ``new``
-        (``new`` itself when no row stays: a split leaves none below ``max_depth``)."""
+        (``new`` itself when no row stays: a split leaves none below ``max_depth``); the
+        pool keeps the boxes of the rows that stay."""
         if len(stay) == 0:
             return new
-        return PendingCache(
+        slot = self.slot[:, stay]
+        kept = slot >= 0
+        old = slot[kept]
+        slot[kept] = np.arange(len(old), dtype=np.int32)
+        out = PendingCache(
             np.concatenate([ids, new.ids]),
-            np.concatenate([self.lo[:, stay], new.lo], axis=1),
-            np.concatenate([self.hi[:, stay], new.hi], axis=1),
+            np.concatenate([slot, new.slot], axis=1),
             np.concatenate([self.have[:, stay], new.have], axis=1),
             np.concatenate([self.ok[:, stay], new.ok], axis=1),
             np.concatenate([self.seen[stay], new.seen]),
-            np.concatenate([self.live[stay], new.live]))
+            np.concatenate([self.live[stay], new.live]),
+            self.lo[old], self.hi[old], len(old))
+        return out
 
 
 @dataclass
@@ -183,7 +217,7 @@ class StepPartition:
         first = int(keep.sum())
         kids = np.arange(first, first + nc)
         self.cache = pend.extend(stay, new_id[pend.ids[stay]],
-                                 PendingCache.empty(kids, pend.lo.shape[0], n))
+                                 PendingCache.empty(kids, pend.slot.shape[0], n))
         return len(rows)
 
 

@@ -187,8 +187,7 @@ class _Refiner:
             step.cache.ok[m, rows] = tube_admissible(self.l3.problem, tlo, thi)
         else:
             rlo, rhi = self.l3.reach.reach(lo, hi, u)
-        step.cache.lo[m, rows], step.cache.hi[m, rows] = rlo, rhi
-        step.cache.have[m, rows] = True
+        step.cache.store(m, rows, rlo, rhi)
         self.reach_pairs += len(rows)
 
     def inflated(self, step: StepPartition, lo: np.ndarray, hi: np.ndarray
@@ -310,8 +309,7 @@ class _Refiner:
             ri, mi = np.nonzero(cand & ~passed & step.cache.have[:, rows].T)
             if len(ri):
                 r = rows[ri]
-                ok = self.targets.ok(k, step.cache.lo[mi, r], step.cache.hi[mi, r]) \
-                    & step.cache.ok[mi, r]
+                ok = self.targets.ok(k, *step.cache.boxes(mi, r)) & step.cache.ok[mi, r]
                 passed[ri[ok], mi[ok]] = True
                 cand[ri[~ok], mi[~ok]] = False
             idx = np.flatnonzero(cand.any(axis=1))
@@ -343,7 +341,7 @@ class _Refiner:
             todo = ~step.cache.have[m, r]
             if todo.any():
                 self._compute(step, *self._ahead_of_round(step, cand, idx[todo], rows, m[todo]))
-            rlo, rhi = step.cache.lo[m, r], step.cache.hi[m, r]
+            rlo, rhi = step.cache.boxes(m, r)
             ok = self.targets.ok(k, rlo, rhi) & step.cache.ok[m, r]
             cand[idx, m] = False
             depth = np.full(len(idx), -np.inf)

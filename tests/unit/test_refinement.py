@@ -193,7 +193,7 @@ def test_split_all_and_longest_tile_the_cell():
         assert s.size == n0 * kids
         vol = np.prod(s.upper - s.lower, axis=1).sum()
         assert vol == pytest.approx(np.prod(hi - lo))
-        assert len(s.cache) == s.size and s.cache.lo.shape == (3, s.size, 2)
+        assert len(s.cache) == s.size and s.cache.slot.shape == (3, s.size)
     # longest splits the dimension with the fewest pieces: x (1 piece) before theta (4)
     s = StepPartition.initial((0,), lo, hi, np.array([1, 4]), 1)
     s.split(10, "longest")
@@ -305,7 +305,7 @@ def test_the_batched_search_finds_the_input_of_a_search_one_by_one(toy2d_path, m
             for m in np.flatnonzero(cand[i]).tolist():
                 if not step.cache.have[m, row]:
                     self._compute(step, np.array([row]), np.array([m]))
-                box = step.cache.lo[m, row][None], step.cache.hi[m, row][None]
+                box = step.cache.boxes(np.array([m]), np.array([row]))
                 if self.targets.ok(k, *box)[0] and step.cache.ok[m, row]:
                     choice[i] = m
                     break
@@ -344,11 +344,17 @@ def test_split_renumbers_the_cache_of_symbols_at_max_depth():
     to their new numbers."""
     s = StepPartition.initial((0,), np.zeros(2), np.ones(2), np.array([1, 4]), 2)
     s.depth[:] = [0, 3, 0, 3]  # symbols 1 and 3 are at max_depth 3
-    s.cache.lo[:, :, 0] = np.arange(4.0)
+    m, rows = np.repeat([0, 1], 4), np.tile(np.arange(4), 2)
+    s.cache.store(m[:6], rows[:6], np.c_[rows[:6], m[:6]] * 1.0, np.c_[rows[:6], m[:6]] + 0.5)
     assert s.split(3, "all") == 2 and s.size == 2 + 2 * 4
     kept = s.cache.ids[:2]
     np.testing.assert_array_equal(s.lower[kept], [[0.0, 0.25], [0.0, 0.75]])
-    np.testing.assert_array_equal(s.cache.lo[:, :2, 0], [[1.0, 3.0]] * 2)
+    # symbol 1 had boxes for both inputs, symbol 3 for input 0 only (6 of the 8 stored)
+    np.testing.assert_array_equal(s.cache.have[:, :2], [[True, True], [True, False]])
+    lo, hi = s.cache.boxes(np.array([0, 0, 1]), np.array([0, 1, 0]))
+    np.testing.assert_array_equal(lo, [[1.0, 0.0], [3.0, 0.0], [1.0, 1.0]])
+    np.testing.assert_array_equal(hi, lo + 0.5)
+    assert s.cache.count == 3                                 # the pool kept only those
     assert len(s.cache) == 2 + 8 and not s.cache.have[:, 2:].any()
 
 
@@ -668,4 +674,29 @@ def test_the_memory_estimates_are_the_bytes_of_a_steps_arrays(line):
     for _ in range(3):
         step.split(R.l3.config.max_depth, R.l3.config.split)
         n, M = R.l3.n, len(R.l3.inputs)
-        assert _nbytes(step) == step.size * symbol_bytes(n) + len(step.cache) * pending_bytes(n, M)
+        pool = step.cache.lo.nbytes + step.cache.hi.nbytes
+        assert _nbytes(step) == (step.size * symbol_bytes(n) + len(step.cache) * pending_bytes(n, M)
+                                 + pool)
+        assert pool == 0                                      # a split's children: no box yet
+        rows = np.arange(len(step.cache))
+        R._compute(step, rows, np.zeros(len(rows), dtype=np.int64))
+        assert step.cache.lo.nbytes >= len(rows) * 8 * n     # the pool grew by their boxes
+
+
+def test_the_reach_cache_keeps_its_boxes_when_its_pool_grows():
+    """The pool of boxes doubles as it fills: every box stored before a growth is read back
+    as it was, at its (input, row)."""
+    from hierlt.synth.partition import PendingCache
+
+    M, K, n = 3, 1500, 2
+    cache = PendingCache.empty(np.arange(K), M, n)
+    rng = np.random.default_rng(0)
+    pairs = rng.permutation(M * K)
+    m, rows = pairs % M, pairs // M
+    lo = rng.normal(size=(M * K, n))
+    for a, b in ((0, 700), (700, 1800), (1800, M * K)):   # grows past 1,024 and 2,048
+        cache.store(m[a:b], rows[a:b], lo[a:b], lo[a:b] + 1.0)
+    assert cache.count == M * K and cache.have.all()
+    got_lo, got_hi = cache.boxes(m, rows)
+    np.testing.assert_array_equal(got_lo, lo)
+    np.testing.assert_array_equal(got_hi, lo + 1.0)
