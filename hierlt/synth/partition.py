@@ -31,6 +31,11 @@ def step_box(problem: Problem, cell: Sequence[int]) -> tuple[np.ndarray, np.ndar
     return lo, hi
 
 
+def _slots(M: int, K: int) -> type:
+    """The integer type of the slots of M inputs of K symbols: a slot per pair at most."""
+    return np.int32 if M * K < 2**31 else np.int64
+
+
 @dataclass
 class PendingCache:
     """The reach cache of a step's pending symbols (K of them, M inputs, n dimensions).
@@ -43,7 +48,7 @@ class PendingCache:
     ids : ndarray of int, shape (K,)
         Symbols that were invalid at the last split, the only ones with a reach
         cache; ``live`` tells which of them are still invalid.
-    slot : ndarray of int32, shape (M, K)
+    slot : ndarray of int32 (int64 from 2**31 pairs), shape (M, K)
         Where the reach box of each (input, symbol) is in the pool, -1 where none is.
     have : ndarray of bool, shape (M, K)
         ``slot >= 0``.
@@ -71,7 +76,7 @@ class PendingCache:
     def empty(cls, ids: np.ndarray, M: int, n: int) -> PendingCache:
         """A cache of the symbols ``ids`` with nothing computed yet, all live."""
         K = len(ids)
-        return cls(ids, np.full((M, K), -1, dtype=np.int32), np.zeros((M, K), dtype=bool),
+        return cls(ids, np.full((M, K), -1, dtype=_slots(M, K)), np.zeros((M, K), dtype=bool),
                    np.ones((M, K), dtype=bool), np.full(K, -1, dtype=np.int64),
                    np.ones(K, dtype=bool), np.empty((0, n)), np.empty((0, n)))
 
@@ -84,17 +89,27 @@ class PendingCache:
         at = self.slot[m, rows]
         return self.lo[at], self.hi[at]
 
+    def _capacity(self, boxes: int) -> int:
+        """The pool's rows once ``boxes`` more are stored: it doubles, a copy per doubling."""
+        end = self.count + boxes
+        return len(self.lo) if end <= len(self.lo) else max(end, 2 * len(self.lo), 1024)
+
+    def growth(self, boxes: int) -> int:
+        """Bytes that storing ``boxes`` more boxes allocates (the new pool, 0 when they fit)."""
+        cap = self._capacity(boxes)
+        return 0 if cap == len(self.lo) else 2 * cap * self.lo.shape[1] * self.lo.itemsize
+
     def store(self, m: np.ndarray, rows: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> None:
         """Cache the reach boxes (L, n) of inputs ``m`` and rows ``rows`` (L,), none cached."""
         end = self.count + len(rows)
-        if end > len(self.lo):  # the pool doubles: a copy per doubling, not per round
-            cap = max(end, 2 * len(self.lo), 1024)
+        cap = self._capacity(len(rows))
+        if cap > len(self.lo):
             for name in ("lo", "hi"):
                 grown = np.empty((cap, self.lo.shape[1]))
                 grown[:self.count] = getattr(self, name)[:self.count]
                 setattr(self, name, grown)
         self.lo[self.count:end], self.hi[self.count:end] = lo, hi
-        self.slot[m, rows] = np.arange(self.count, end, dtype=np.int32)
+        self.slot[m, rows] = np.arange(self.count, end, dtype=self.slot.dtype)
         self.have[m, rows] = True
         self.count = end
 
@@ -107,10 +122,11 @@ class PendingCache:
         slot = self.slot[:, stay]
         kept = slot >= 0
         old = slot[kept]
-        slot[kept] = np.arange(len(old), dtype=np.int32)
+        slot[kept] = np.arange(len(old), dtype=slot.dtype)
         out = PendingCache(
             np.concatenate([ids, new.ids]),
-            np.concatenate([slot, new.slot], axis=1),
+            np.concatenate([slot, new.slot], axis=1,
+                           dtype=_slots(len(slot), len(ids) + len(new.ids))),
             np.concatenate([self.have[:, stay], new.have], axis=1),
             np.concatenate([self.ok[:, stay], new.ok], axis=1),
             np.concatenate([self.seen[stay], new.seen]),

@@ -175,7 +175,7 @@ class _Refiner:
     def _compute(self, step: StepPartition, rows: np.ndarray, m: np.ndarray) -> None:
         """Fill the reach cache of pending rows ``rows`` for inputs ``m`` (one each)."""
         for a in range(0, len(rows), _CHUNK):
-            self.check()
+            self.check(step.cache.growth(len(rows[a:a + _CHUNK])))
             self._compute_chunk(step, rows[a:a + _CHUNK], m[a:a + _CHUNK])
 
     def _compute_chunk(self, step: StepPartition, rows: np.ndarray, m: np.ndarray) -> None:

@@ -700,3 +700,34 @@ def test_the_reach_cache_keeps_its_boxes_when_its_pool_grows():
     got_lo, got_hi = cache.boxes(m, rows)
     np.testing.assert_array_equal(got_lo, lo)
     np.testing.assert_array_equal(got_hi, lo + 1.0)
+
+
+def test_the_reach_cache_counts_its_growth_and_indexes_any_size(monkeypatch):
+    """growth is what the next store allocates (0 while the pool has room), and the route
+    checks it against the memory budget before a chunk of reach boxes; past 2**31 (input,
+    symbol) pairs the slots are int64."""
+    from hierlt.synth import partition, refine
+    from hierlt.synth.partition import PendingCache
+    from hierlt.synth.refine import _Refiner
+
+    cache = PendingCache.empty(np.arange(10), 4, 3)
+    assert cache.slot.dtype == np.int32
+    assert cache.growth(1) == 2 * 1024 * 3 * 8
+    cache.store(np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64), np.zeros((1, 3)),
+                np.ones((1, 3)))
+    assert cache.growth(1023) == 0 and cache.growth(1024) == 2 * 2048 * 3 * 8
+    assert partition._slots(2**16, 2**15) is np.int64
+    path = Path(__file__).parents[2] / "problems" / "toy2d.yaml"
+    problem = helpers.cached_problem(path)
+    cells = helpers.cached_routes(path)[1].routes["p1->p2"][:3]
+    R = _Refiner(Layer3(problem), cells)
+    step = R.steps[0]
+    rows = np.arange(len(step.cache))
+    monkeypatch.setattr(refine, "rss_bytes", lambda: 10**9)
+    R.max_memory = 10**9 + step.cache.growth(len(rows)) - 1      # one byte short of the pool
+    with pytest.raises(refine._Stop, match="memory budget"):
+        R._compute(step, rows, np.zeros(len(rows), dtype=np.int64))
+    assert step.cache.count == 0
+    R.max_memory += 1
+    R._compute(step, rows, np.zeros(len(rows), dtype=np.int64))
+    assert step.cache.count == len(rows)
