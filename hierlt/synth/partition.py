@@ -123,7 +123,7 @@ class PendingCache:
         kept = slot >= 0
         old = slot[kept]
         slot[kept] = np.arange(len(old), dtype=slot.dtype)
-        out = PendingCache(
+        return PendingCache(
             np.concatenate([ids, new.ids]),
             np.concatenate([slot, new.slot], axis=1,
                            dtype=_slots(len(slot), len(ids) + len(new.ids))),
@@ -132,7 +132,6 @@ class PendingCache:
             np.concatenate([self.seen[stay], new.seen]),
             np.concatenate([self.live[stay], new.live]),
             self.lo[old], self.hi[old], len(old))
-        return out
 
 
 @dataclass
