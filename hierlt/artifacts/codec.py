@@ -39,7 +39,7 @@ import numpy as np
 from ..errors import ArtifactError
 
 __all__ = ["TYPE_PREFIX", "ENCODING_VERSIONS", "MAX_READ_BYTES", "Attr", "Data", "Layout",
-           "Codec", "define", "register", "lookup", "encode", "decode_tree", "major", "older",
+           "Codec", "define", "register", "lookup", "encode", "decode_tree", "major", "unreadable",
            "Budget", "Reader"]
 
 TYPE_PREFIX = "hierlt."
@@ -63,12 +63,17 @@ _WRITER = {"plan": "plan", "route": "route", "synth": "synthesize", "sim": "simu
            "checkpoint": "synthesize"}
 
 
-def older(etype: str, version: str, reads: str) -> str:
-    """The message for a group or file (``etype`` its kind) of an older, unreadable major
-    version."""
-    stage = f"`hierltl {_WRITER[etype]}`" if etype in _WRITER else "the stage that wrote it"
-    return (f"written by an older hierlt ({etype} encoding-version {version}; this hierlt "
-            f"reads {major(reads)}.x): rerun {stage}")
+def unreadable(etype: str, version: str, reads: str | None) -> str | None:
+    """Why a group or file of kind ``etype`` at ``version`` is not for a reader of version
+    ``reads`` (None: a kind it does not know), or None when the majors agree."""
+    if reads is None or major(version) > major(reads):
+        return (f"written by a newer hierlt ({etype} encoding-version {version}; this hierlt "
+                f"reads up to {reads or '?'})")
+    if major(version) < major(reads):
+        stage = f"`hierltl {_WRITER[etype]}`" if etype in _WRITER else "the stage that wrote it"
+        return (f"written by an older hierlt ({etype} encoding-version {version}; this hierlt "
+                f"reads {major(reads)}.x): rerun {stage}")
+    return None
 
 
 def major(version: object) -> int:
@@ -346,11 +351,9 @@ class Reader:
         if codec is None:
             raise self.fail(group.name, f"unknown encoding-type {etype!r} (written by a newer "
                                         f"hierlt, or not a hierlt group)")
-        if major(version) > major(codec.version):
-            raise self.fail(group.name, f"written by a newer hierlt ({etype} encoding-version "
-                                        f"{version}; this hierlt reads up to {codec.version})")
-        if major(version) < major(codec.version):
-            raise self.fail(group.name, older(etype, version, codec.version))
+        why = unreadable(etype, version, codec.version)
+        if why is not None:
+            raise self.fail(group.name, why)
         if codec.layout is None:
             return self._generic(group)
         return self._group(group, codec.layout)

@@ -179,21 +179,23 @@ def _pack(steps: Sequence[Mapping[str, Any]], dtypes: Mapping[str, Any], n: int
     return out
 
 
+def _unpack(tree: Mapping[str, Any], dtypes: Mapping[str, Any]) -> list[dict[str, np.ndarray]]:
+    """Inverse of :func:`_pack`: per step, its rows ``start[k]:start[k+1]`` of each field
+    of ``dtypes``, decoded to float64, bool or int64 (views of one array per field)."""
+    start = np.asarray(tree["start"], np.int64)
+    fields = {key: np.asarray(tree[key], _in_memory(dtype)) for key, dtype in dtypes.items()}
+    return [{key: a[start[k]:start[k + 1]] for key, a in fields.items()}
+            for k in range(len(start) - 1)]
+
+
 def steps_from_tree(tree: Mapping[str, Any]) -> list[Any]:
     """Inverse of :func:`steps_tree`: the list of :class:`~hierlt.synth.StepController`
     (their arrays are views of the group's datasets)."""
     from ..synth.partition import StepController
 
-    start = np.asarray(tree["start"], np.int64)
-    wide = {key: np.asarray(tree[key], _in_memory(dtype)) for key, dtype in _SYMBOL_DTYPES.items()}
-    out = []
-    for k, (cell, margin) in enumerate(zip(np.asarray(tree["cell"]), tree["margin"],
-                                           strict=True)):
-        rows = slice(int(start[k]), int(start[k + 1]))
-        out.append(StepController(tuple(int(c) for c in cell),
-                                  **{key: wide[key][rows] for key in _SYMBOL_DTYPES},
-                                  margin=float(margin)))
-    return out
+    return [StepController(tuple(int(c) for c in cell), **symbols, margin=float(margin))
+            for cell, margin, symbols in zip(np.asarray(tree["cell"]), tree["margin"],
+                                             _unpack(tree, _SYMBOL_DTYPES), strict=True)]
 
 
 def route_tree(r: Any, cert: Any = None, n: int | None = None) -> dict[str, Any]:
@@ -294,10 +296,8 @@ def _state_from(tree: Mapping[str, Any]) -> Any:
     from ..synth.result import RefinerState
 
     g = tree["steps"]
-    start = np.asarray(g["start"], np.int64)
-    steps = [{**{key: g[key][start[k]:start[k + 1]] for key in _STATE_ARRAYS},
-              **{key: int(g[key][k]) for key in _STATE_COUNTERS}}
-             for k in range(len(start) - 1)]
+    steps = [{**symbols, **{key: int(g[key][k]) for key in _STATE_COUNTERS}}
+             for k, symbols in enumerate(_unpack(g, _STATE_ARRAYS))]
     return RefinerState(np.asarray(tree["route"]), int(tree["k"]), int(tree["iterations"]),
                         int(tree["clock"]), int(tree["reach_pairs"]), float(tree["seconds"]),
                         steps)

@@ -461,12 +461,9 @@ def _root(path: Path, f: h5py.File, kind: str | None) -> tuple[str, dict[str, An
     if kind is not None and found in ENCODING_VERSIONS and found != kind:
         raise ArtifactError(f"{path}: expected a {kind} artifact, found {found}")
     version = str(attrs.get("encoding-version", "?"))
-    if found not in ENCODING_VERSIONS or codec.major(version) > codec.major(ENCODING_VERSIONS[found]):
-        raise ArtifactError(f"{path}: written by a newer hierlt ({found} encoding-version "
-                            f"{version}; this hierlt reads up to "
-                            f"{ENCODING_VERSIONS.get(found, '?')})")
-    if codec.major(version) < codec.major(ENCODING_VERSIONS[found]):
-        raise ArtifactError(f"{path}: {codec.older(found, version, ENCODING_VERSIONS[found])}")
+    why = codec.unreadable(found, version, ENCODING_VERSIONS.get(found))
+    if why is not None:
+        raise ArtifactError(f"{path}: {why}")
     schema = str(attrs.get("schema-version", SCHEMA_VERSION))
     if codec.major(schema) > codec.major(SCHEMA_VERSION):
         raise ArtifactError(f"{path}: written by a newer hierlt (schema-version {schema}; this "

@@ -180,6 +180,14 @@ def _overlap(level: np.ndarray, index: np.ndarray) -> int | None:
     return None
 
 
+def _grid_boxes(blo: np.ndarray, bhi: np.ndarray, pieces: np.ndarray, index: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """The float boxes (K, n) of grid indices ``index`` among ``pieces`` per dimension of
+    the boxes ``[blo, bhi]`` ((n,) or (K, n)), the last piece closed on ``bhi`` exactly."""
+    w = (bhi - blo) / pieces
+    return blo + index * w, np.where(index + 1 == pieces, bhi, blo + (index + 1) * w)
+
+
 def _tiling(problem: Problem, k: int, step: StepController,
             box: tuple[np.ndarray, np.ndarray]) -> tuple[str, int] | None:
     """Why the symbols of step ``k`` do not tile its box exactly on the dyadic grid."""
@@ -195,9 +203,7 @@ def _tiling(problem: Problem, k: int, step: StepController,
     out = np.flatnonzero(((index < 0) | (index >= pieces)).any(axis=1))
     if out.size:
         return f"step {k}, symbol {out[0]}: grid index outside its cell", int(out[0])
-    w = (box[1] - box[0]) / pieces
-    lo = box[0] + index * w
-    hi = np.where(index + 1 == pieces, box[1], box[0] + (index + 1) * w)
+    lo, hi = _grid_boxes(box[0], box[1], pieces, index)
     moved = np.flatnonzero(((lo != step.lower) | (hi != step.upper)).any(axis=1))
     if moved.size:
         return (f"step {k}, symbol {moved[0]}: its box is not the grid box of its level and "
@@ -278,10 +284,8 @@ def _stack_well_formed(problem: Problem, cells: Any, steps: Sequence[StepControl
     if ((index < 0) | (index >= pieces)).any():      # trips the guard of the volume's int64
         return False
     boxes = [step_box(problem, c) for c in cells]
-    blo, bhi = np.array([b[0] for b in boxes])[sid], np.array([b[1] for b in boxes])[sid]
-    w = (bhi - blo) / pieces                      # as _tiling, row by row: the same bits
-    lo = blo + index * w
-    hi = np.where(index + 1 == pieces, bhi, blo + (index + 1) * w)
+    blo, bhi = (np.array([b[i] for b in boxes])[sid] for i in (0, 1))
+    lo, hi = _grid_boxes(blo, bhi, pieces, index)   # the bits of _tiling, step by step
     if ((lo != np.concatenate([st.lower for st in steps]))
             | (hi != np.concatenate([st.upper for st in steps]))).any():
         return False

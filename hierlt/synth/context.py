@@ -13,6 +13,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..problem import Problem
+from .budget import _CHUNK
 from .rotation import rotation_bound
 
 __all__ = ["Layer3", "POINT_TOL", "POINT_STEPS", "check_lookahead", "make_reach", "pads",
@@ -77,6 +78,14 @@ class Layer3:
         self.start_pad = drift
         self.final_pad = self.cell_pad + (drift + self.error if drift.any() else 0.0)
         check_lookahead(problem, drift, self.error)
+
+    @cached_property
+    def point_inputs(self) -> tuple[np.ndarray, np.ndarray]:
+        """Every input, then D's middle, for each of the most centres the prefilter flows
+        at once (``_CHUNK // M``): shapes (per * M, p) and (per * M, q), in the order of
+        the centres repeated M times; a chunk of K centres takes their first K * M rows."""
+        per = max(1, _CHUNK // len(self.inputs))
+        return np.tile(self.inputs, (per, 1)), np.tile(self.d_mid, (per * len(self.inputs), 1))
 
     @cached_property
     def point_steps(self) -> int:

@@ -114,7 +114,6 @@ class _Refiner:
         self._stats: dict[int, tuple[int, int, bool]] = {}  # see stats()
         self._sums = [0, 0]  # symbols and valid symbols in _stats
         self._dirty: set[int] = set(range(len(self.steps)))
-        self._tiled: tuple[np.ndarray, np.ndarray] | None = None  # see _centre_successors
 
     def stats(self, j: int) -> tuple[int, int, bool]:
         """Step ``j``'s symbol count, valid count and whether it has a symbol to split.
@@ -207,16 +206,13 @@ class _Refiner:
         assert self.l3.dynamics is not None
         M = len(self.l3.inputs)
         per = max(1, _CHUNK // M)
-        if self._tiled is None:  # every input for each of ``per`` rows, and D's middle
-            self._tiled = (np.tile(self.l3.inputs, (per, 1)),
-                           np.tile(self.l3.d_mid, (per * M, 1)))
         out = np.empty((len(rows), M, self.l3.n))
         for a in range(0, len(rows), per):
             self.check()
             ids = step.cache.ids[rows[a:a + per]]
             K = len(ids)
             z = np.repeat((step.lower[ids] + step.upper[ids]) / 2, M, axis=0)
-            u, d = (t[:M * K] for t in self._tiled)
+            u, d = (t[:M * K] for t in self.l3.point_inputs)
             self.point_pairs += M * K
             out[a:a + K] = self.l3.dynamics.flow(z, u, d, self.l3.problem.tau,
                                                  self.l3.point_steps).reshape(K, M, -1)

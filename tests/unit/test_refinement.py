@@ -586,6 +586,16 @@ def test_a_round_adds_each_rows_next_uncached_candidates_in_turn(monkeypatch, ba
     np.testing.assert_array_equal(cand, before)
 
 
+def _direct_flow(R, step, rows: np.ndarray, steps: int) -> np.ndarray:
+    """The flow of the centres of a step's pending ``rows`` under every input, in one
+    call: shape (len(rows) * M, n), each centre's inputs in U_a order."""
+    M, ids = len(R.l3.inputs), step.cache.ids[rows]
+    z = np.repeat((step.lower[ids] + step.upper[ids]) / 2, M, axis=0)
+    u = np.concatenate([R.l3.inputs] * len(rows))
+    d = np.repeat(R.l3.d_mid[None], len(z), axis=0)
+    return R.l3.dynamics.flow(z, u, d, R.l3.problem.tau, steps)
+
+
 @pytest.mark.parametrize("steps", [1, 8])
 def test_centre_successors_are_the_flow_of_every_centre_under_every_input(monkeypatch, steps):
     """In chunks of a few rows (the last one partial, the inputs and D's middle cut from one
@@ -605,11 +615,7 @@ def test_centre_successors_are_the_flow_of_every_centre_under_every_input(monkey
     step.split(R.l3.config.max_depth, R.l3.config.split)
     rows = np.arange(len(step.cache.ids))[::-1][:11]          # 11 rows: chunks of 3, 3, 3, 2
     got = R._centre_successors(step, rows)
-    ids = step.cache.ids[rows]
-    z = np.repeat((step.lower[ids] + step.upper[ids]) / 2, M, axis=0)
-    u = np.concatenate([R.l3.inputs] * len(rows))
-    d = np.repeat(R.l3.d_mid[None], len(z), axis=0)
-    want = R.l3.dynamics.flow(z, u, d, problem.tau, steps).reshape(len(rows), M, -1)
+    want = _direct_flow(R, step, rows, steps).reshape(len(rows), M, -1)
     np.testing.assert_array_equal(got, want)
     assert R.point_pairs == len(rows) * M
 
@@ -653,12 +659,7 @@ def test_the_prefilters_points_are_within_the_point_tests_error():
         step.split(R.l3.config.max_depth, R.l3.config.split)
     rows = np.arange(len(step.cache.ids))
     got = R._centre_successors(step, rows).reshape(-1, R.l3.n)
-    M = len(R.l3.inputs)
-    ids = step.cache.ids[rows]
-    z = np.repeat((step.lower[ids] + step.upper[ids]) / 2, M, axis=0)
-    u = np.concatenate([R.l3.inputs] * len(rows))
-    d = np.repeat(R.l3.d_mid[None], len(z), axis=0)
-    exact = R.l3.dynamics.flow(z, u, d, problem.tau, 256)
+    exact = _direct_flow(R, step, rows, 256)
     assert np.all(np.abs(got - exact) <= POINT_TOL * (1 + np.abs(exact)))
     assert np.abs(got - exact).max() > 0  # one step is not the 256-step flow
 
