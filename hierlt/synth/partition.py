@@ -176,8 +176,6 @@ class StepPartition:
     control: np.ndarray
     cache: PendingCache
     version: int = 0
-    refinements: int = 0
-    touched: int = 0
 
     @classmethod
     def initial(cls, cell: Sequence[int], lo: np.ndarray, hi: np.ndarray,

@@ -111,9 +111,16 @@ class _Refiner:
         self.reach_pairs = 0
         self.point_pairs = 0
         self.clock = 0
-        self._stats: dict[int, tuple[int, int, bool]] = {}  # see stats()
-        self._sums = [0, 0]  # symbols and valid symbols in _stats
-        self._dirty: set[int] = set(range(len(self.steps)))
+        r = len(self.steps)
+        # Per step, current for every step not in _dirty (see stats()): its symbols and
+        # valid symbols, and whether it has a pending symbol below max_depth to split.
+        self._counts = np.zeros((r, 2), dtype=np.int64)
+        self._splittable = np.zeros(r, dtype=bool)
+        self._dirty: set[int] = set(range(r))
+        # Per step, for pick(): how often it was split, and the clock when it was last
+        # started or split.
+        self.refinements = np.zeros(r, dtype=np.int64)
+        self.touched = np.zeros(r, dtype=np.int64)
 
     def stats(self, j: int) -> tuple[int, int, bool]:
         """Step ``j``'s symbol count, valid count and whether it has a symbol to split.
@@ -127,24 +134,27 @@ class _Refiner:
         if j in self._dirty:
             s = self.steps[j]
             live = s.cache.live & (s.depth[s.cache.ids] < self.l3.config.max_depth)
-            size, valid, _ = self._stats.get(j, (0, 0, False))
-            self._stats[j] = (s.size, int(s.valid.sum()), bool(live.any()))
-            self._sums[0] += self._stats[j][0] - size
-            self._sums[1] += self._stats[j][1] - valid
+            self._counts[j] = s.size, int(s.valid.sum())
+            self._splittable[j] = live.any()
             self._dirty.discard(j)
-        return self._stats[j]
+        return int(self._counts[j, 0]), int(self._counts[j, 1]), bool(self._splittable[j])
 
     def _changed(self, j: int) -> None:
         """Step ``j``'s partition or valid set changed: its counts and its coverage are stale."""
         self._dirty.add(j)
         self.targets.forget(j)
 
-    def totals(self) -> tuple[int, int]:
-        """Symbols and valid symbols over all steps (kept as sums: a route of 500 steps
-        asked for them at every iteration)."""
+    def _fresh(self) -> None:
+        """Bring the counts of every changed step up to date (:meth:`stats`)."""
         for j in list(self._dirty):
             self.stats(j)
-        return self._sums[0], self._sums[1]
+
+    def totals(self) -> tuple[int, int]:
+        """Symbols and valid symbols over all steps (from the cached counts: a route of 500
+        steps asked for them at every iteration)."""
+        self._fresh()
+        symbols, valid = self._counts.sum(axis=0)
+        return int(symbols), int(valid)
 
     def check(self, extra: int = 0) -> None:
         """Raise :class:`_Stop` past the deadline, or when the resident memory plus
@@ -362,8 +372,9 @@ class _Refiner:
 
     def snapshot(self, k: int, iterations: int, seconds: float) -> RefinerState:
         steps = [{"level": st.level.astype(np.int8), "index": st.index, "depth": st.depth,
-                  "valid": st.valid, "control": st.control, "refinements": st.refinements,
-                  "touched": st.touched, "version": st.version} for st in self.steps]
+                  "valid": st.valid, "control": st.control,
+                  "refinements": int(self.refinements[j]), "touched": int(self.touched[j]),
+                  "version": st.version} for j, st in enumerate(self.steps)]
         return RefinerState(self.route, k, iterations, self.clock, self.reach_pairs, seconds,
                             steps)
 
@@ -382,7 +393,7 @@ class _Refiner:
             step.depth = np.asarray(saved["depth"], dtype=np.int64)
             step.valid = np.asarray(saved["valid"], dtype=bool).copy()
             step.control = np.asarray(saved["control"], dtype=np.int64).copy()
-            step.refinements, step.touched = int(saved["refinements"]), int(saved["touched"])
+            self.refinements[j], self.touched[j] = int(saved["refinements"]), int(saved["touched"])
             step.version = int(saved["version"])
             step.cache = PendingCache.empty(np.flatnonzero(~step.valid), M, n)
         for l, step in enumerate(self.steps):
@@ -421,16 +432,15 @@ class _Refiner:
         return None
 
     def pick(self, k: int) -> int | None:
-        """The oldest among the least refined steps k..r-1 that still have invalid symbols."""
-        best, key = None, None
-        for j in range(k, len(self.steps)):
-            if not self.stats(j)[2]:
-                continue
-            s = self.steps[j]
-            cand = (s.refinements, s.touched)
-            if key is None or cand < key:
-                best, key = j, cand
-        return best
+        """The oldest among the least refined steps k..r-1 that still have invalid symbols
+        (the first of equals), from per-step arrays: a loop over the steps at every
+        iteration was quadratic in the route's length."""
+        self._fresh()
+        cand = np.flatnonzero(self._splittable[k:])
+        if len(cand) == 0:
+            return None
+        first = np.lexsort((self.touched[k:][cand], self.refinements[k:][cand]))[0]
+        return k + int(cand[first])
 
     def report(self, progress: Callable[[Progress], None] | None, iterations: int, k: int,
                t0: float) -> None:
@@ -443,7 +453,7 @@ class _Refiner:
     def start(self, k: int) -> None:
         """Begin step ``k`` of the outer loop: mark it touched and compute its valid set."""
         self.clock += 1
-        self.steps[k].touched = self.clock
+        self.touched[k] = self.clock
         self.valid_set(k)
 
     def refine_some(self, k: int) -> tuple[str, str] | None:
@@ -461,10 +471,10 @@ class _Refiner:
         self.check(self.split_bytes(j))
         step = self.steps[j]
         step.split(self.l3.config.max_depth, self.l3.config.split)
-        step.refinements += 1
+        self.refinements[j] += 1
         self._changed(j)
         self.clock += 1
-        step.touched = self.clock
+        self.touched[j] = self.clock
         grown = {j}
         for l in range(j, k - 1, -1):  # a step changes only if the step it leads to grew
             if (l == j or not grown.isdisjoint(self.plan.ahead(l))) and self.valid_set(l) \

@@ -236,6 +236,11 @@ def test_restore_on_a_refiner_that_has_worked(line):
     before = [used.targets.coverage(k).invalid.total for k in range(3)]
     assert fresh.restore(snaps[0]) == used.restore(snaps[0])
     assert fresh.totals() == used.totals()
+    for R in (fresh, used):  # pick()'s counters come back too, from the last snapshot
+        R.restore(snaps[-1])
+        for key in ("refinements", "touched"):
+            saved = [s[key] for s in snaps[-1].steps]
+            assert getattr(R, key).tolist() == saved and any(saved)
     after = [used.targets.coverage(k).invalid.total for k in range(3)]
     assert after == [fresh.targets.coverage(k).invalid.total for k in range(3)] != before
 
