@@ -1,7 +1,9 @@
 """HDF5 artifacts: one owner of the file format.
 
-- :mod:`~hierlt.artifacts.store`: atomic writes, orphan cleanup, content
-  hashes, versions and the metadata-only reads of staleness checks;
+- :mod:`~hierlt.artifacts.store`: atomic writes, orphan cleanup, versions, the
+  content hash of each file and the metadata-only reads of staleness checks;
+- :mod:`~hierlt.artifacts.digest`: that content hash, the same bytes from a payload
+  tree and from a file;
 - :mod:`~hierlt.artifacts.codec`: the registry of group encodings and the
   reader that dispatches on each group's ``encoding-type`` and checks its
   declared layout before reading data;

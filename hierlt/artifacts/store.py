@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import hashlib
 import json
 import os
 import secrets
@@ -43,7 +42,7 @@ import h5py
 import numpy as np
 
 from ..errors import ArtifactError
-from . import codec
+from . import codec, digest
 
 __all__ = ["SCHEMA_VERSION", "ENCODING_VERSIONS", "VOLATILE", "MAX_READ_BYTES", "Meta", "Artifact",
            "write", "read", "read_head", "read_meta", "load", "decode", "is_newer", "summary",
@@ -55,13 +54,10 @@ SCHEMA_VERSION = "1.0"
 ENCODING_VERSIONS = codec.ENCODING_VERSIONS
 #: Default limit on the bytes a read may allocate for datasets (see :func:`read`).
 MAX_READ_BYTES = codec.MAX_READ_BYTES
-#: Attribute names left out of the content hash, wherever they are. They measure how a
-#: result was obtained, not the result: timings, and work counters that depend on caches
-#: (a resumed synthesis recomputes fewer reach pairs than a clean run).
-VOLATILE = frozenset({"seconds", "reach_pairs"})
+#: Attribute names left out of the content hash (:mod:`hierlt.artifacts.digest`).
+VOLATILE = digest.VOLATILE
 _TYPE_PREFIX = codec.TYPE_PREFIX
-_ENCODING_KEYS = ("encoding-type", "encoding-version")
-_CHUNK_BYTES = 8 << 20
+_ENCODING_KEYS = digest.ENCODING_KEYS
 
 
 def _package_version() -> str:
@@ -121,45 +117,9 @@ class Artifact:
 
 
 # ---------------------------------------------------------------------------
-# Content hash: the same byte stream from a payload tree and from a file
+# Content hash (hierlt.artifacts.digest): the same byte stream from a payload tree
+# and from a file
 # ---------------------------------------------------------------------------
-
-def _is_str_array(value: np.ndarray) -> bool:
-    return value.dtype.kind == "U" or (value.dtype.kind == "O" and all(
-        isinstance(v, str) for v in value.flat))
-
-
-def _canonical(value: Any) -> bytes:
-    if isinstance(value, np.generic):
-        value = value.item()
-    return json.dumps(value, sort_keys=True, default=str).encode()
-
-
-def _hash_strings(h: Any, values: Any) -> None:
-    for v in values:
-        b = v if isinstance(v, bytes) else str(v).encode()
-        h.update(len(b).to_bytes(8, "little"))
-        h.update(b)
-
-
-def _hash_array(h: Any, value: np.ndarray) -> None:
-    if _is_str_array(value):
-        h.update(f"str{value.shape}".encode())
-        _hash_strings(h, value.flat)
-    else:
-        arr = np.ascontiguousarray(value)
-        h.update(f"{arr.dtype.str}{arr.shape}".encode())
-        h.update(arr.tobytes())
-
-
-def _leaves(tree: Mapping[str, Any], prefix: str = "") -> Iterator[tuple[str, Any]]:
-    for key in sorted(tree):
-        value = tree[key]
-        if isinstance(value, Mapping):
-            yield from _leaves(value, f"{prefix}{key}/")
-        elif key not in _ENCODING_KEYS and not (prefix == "" and key in PROVENANCE):
-            yield f"{prefix}{key}", value
-
 
 def content_hash(tree: Mapping[str, Any]) -> str:
     """sha256 of a payload tree: names, dtypes, shapes and values of every leaf.
@@ -170,61 +130,7 @@ def content_hash(tree: Mapping[str, Any]) -> str:
     their UTF-8 text, whatever their numpy dtype. :func:`file_content_hash`
     computes the same value from a file.
     """
-    h = hashlib.sha256()
-    for name, value in _leaves(tree):
-        if name.rsplit("/", 1)[-1] in VOLATILE:
-            continue
-        h.update(name.encode())
-        if isinstance(value, np.ndarray):
-            _hash_array(h, value)
-        else:
-            h.update(_canonical(list(value) if isinstance(value, tuple) else value))
-    return h.hexdigest()
-
-
-def _file_leaves(group: h5py.Group, prefix: str = "") -> Iterator[tuple[str, Any]]:
-    names: dict[str, Any] = {}
-    attrs = dict(group.attrs.items())
-    for key, value in attrs.items():
-        if key.endswith(".json") or key in _ENCODING_KEYS or (prefix == "" and key in PROVENANCE):
-            continue
-        names[key] = json.loads(value) if attrs.get(f"{key}.json", False) else value
-    for key in group:
-        item = group.get(key)
-        if not isinstance(item, h5py.Group | h5py.Dataset):
-            raise KeyError(f"unreadable link {group.name.rstrip('/')}/{key}")
-        names[key] = item
-    for key in sorted(names):
-        value = names[key]
-        if isinstance(value, h5py.Group):
-            yield from _file_leaves(value, f"{prefix}{key}/")
-        else:
-            yield f"{prefix}{key}", value
-
-
-def _blocks(ds: h5py.Dataset) -> Iterator[Any]:
-    """A dataset's values in row blocks of about ``_CHUNK_BYTES`` (one read if small)."""
-    shape = ds.shape
-    nbytes = ds.size * ds.dtype.itemsize
-    if not shape or nbytes <= _CHUNK_BYTES:
-        yield ds[()]
-        return
-    step = max(1, _CHUNK_BYTES * shape[0] // nbytes)
-    for start in range(0, shape[0], step):
-        yield ds[start:start + step]
-
-
-def _hash_dataset(h: Any, ds: h5py.Dataset) -> None:
-    dt = ds.dtype
-    info = h5py.check_string_dtype(dt)
-    if (info is not None and info.length is None) or dt.kind == "O":
-        h.update(f"str{ds.shape}".encode())
-        for block in _blocks(ds):
-            _hash_strings(h, np.ravel(block))
-        return
-    h.update(f"{dt.str}{ds.shape}".encode())
-    for block in _blocks(ds):
-        h.update(np.ascontiguousarray(block).reshape(-1).view(np.uint8))
+    return digest.tree_hash(tree, PROVENANCE)
 
 
 def file_content_hash(path: str | Path) -> str:
@@ -236,19 +142,8 @@ def file_content_hash(path: str | Path) -> str:
         The file cannot be read.
     """
     path = Path(path)
-    h = hashlib.sha256()
-    budget = codec.Budget(str(path), None)
     with _open(path) as f:
-        for name, value in _file_leaves(f):
-            if name.rsplit("/", 1)[-1] in VOLATILE:
-                continue
-            h.update(name.encode())
-            if isinstance(value, h5py.Dataset):
-                budget.charge(value, f"/{name}")
-                _hash_dataset(h, value)
-            else:
-                h.update(_canonical(value))
-    return h.hexdigest()
+        return digest.group_hash(f, PROVENANCE, codec.Budget(str(path), None))
 
 
 def verify_content(path: str | Path, kind: str | None = None) -> str:
@@ -292,7 +187,7 @@ def _write_tree(group: h5py.Group, tree: Mapping[str, Any], kind: str,
             _write_tree(group.create_group(key, track_order=True), value, f"{kind}.{key}",
                         copies, f"{at}{key}/")
         elif isinstance(value, np.ndarray):
-            if _is_str_array(value):
+            if digest.is_str_array(value):
                 # str arrays, including empty object arrays, which h5py cannot type by itself
                 value = value.astype(h5py.string_dtype())
             # gzip level 1 after the byte shuffle: the office's synth.h5 in 0.39 s against
@@ -369,7 +264,8 @@ def _copied(group: h5py.Group, key: str, tree: Mapping[str, Any], source: Path, 
     holds ``tree`` there (its content-sha256 is that of ``{name: tree}``;
     the hash leaves out the :data:`VOLATILE` leaves, which are set from ``tree``). False,
     and nothing copied, if it does not or cannot be read."""
-    volatile = [(leaf, v) for leaf, v in _leaves(tree) if leaf.rpartition("/")[2] in VOLATILE]
+    volatile = [(leaf, v) for leaf, v in digest.leaves(tree, PROVENANCE)
+                if leaf.rpartition("/")[2] in VOLATILE]
     if any(isinstance(v, np.ndarray) for _, v in volatile):
         return False
     try:
@@ -413,7 +309,7 @@ def write(path: str | Path, payload: Mapping[str, Any], meta: Meta, *,
     path.parent.mkdir(parents=True, exist_ok=True)
     _remove_orphans(path)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}-{secrets.token_hex(4)}")
-    digest = content_hash(payload)
+    sha = content_hash(payload)
     try:
         with h5py.File(tmp, "w", track_order=True) as f:
             _write_tree(f, payload, meta.kind,
@@ -424,7 +320,7 @@ def write(path: str | Path, payload: Mapping[str, Any], meta: Meta, *,
             f.attrs["schema-version"] = SCHEMA_VERSION
             for name, attr in Meta.attr_names().items():
                 f.attrs[attr] = getattr(meta, name)
-            f.attrs["content-sha256"] = digest
+            f.attrs["content-sha256"] = sha
             f.attrs["created"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
             f.flush()
             os.fsync(f.id.get_vfd_handle())
