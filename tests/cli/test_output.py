@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 import hierltl_cli.main as cli_main
+import hierltl_cli.views as views
 from hierlt.errors import SynthesisFailed
 from hierltl_cli.options import parse_size
 
@@ -20,11 +21,11 @@ pytestmark = pytest.mark.timeout(120)
 
 def test_a_long_list_of_cells_names_the_first_few_and_the_count() -> None:
     route = np.array([[i, 0] for i in range(300)])
-    text = cli_main._cells(route, range(298))
+    text = views.cells_text(route, range(298))
     assert text.startswith("[0, 0], [1, 0], [2, 0], [3, 0], [4, 0] and 293 more (298 in all")
     assert "[5, 0]" not in text and "empty_steps in synth.h5" in text
-    assert cli_main._cells(route, [7, 9]) == "[7, 0], [9, 0]"
-    assert cli_main._cells(route, []) == "none"
+    assert views.cells_text(route, [7, 9]) == "[7, 0], [9, 0]"
+    assert views.cells_text(route, []) == "none"
 
 
 def test_failed_synthesis_message_is_short() -> None:
@@ -38,7 +39,7 @@ def test_failed_synthesis_message_is_short() -> None:
 
     res = type("Res", (), {"routes": {"a->b": Route()}, "certificates": {}})()
     with pytest.raises(SynthesisFailed) as e:
-        cli_main._raise_if_failed(res)
+        views.raise_if_failed(res)
     assert len(str(e.value)) < 400 and "298 in all" in str(e.value)  # not 298 cells
 
 
@@ -102,7 +103,7 @@ def test_parse_size_rejects(text: str) -> None:
 
 
 def test_a_long_route_is_shown_by_its_ends_and_count():
-    _route_text = cli_main._route_text
+    _route_text = views.route_text
     short = np.array([[0, i] for i in range(24)])
     assert _route_text(short).count("(") == 24
     long = np.array([[0, i] for i in range(303)])
@@ -136,7 +137,7 @@ def test_the_progress_bar_runs_no_thread_so_the_pool_can_fork(capsys) -> None:
     from hierlt.synth import Progress
 
     before = {t.ident for t in threading.enumerate()}
-    bar, update = cli_main._progress_display(quiet=False, force=True)
+    bar, update = views.progress_display(quiet=False, force=True)
     assert bar is not None and update is not None
     with bar:
         update("p1->p2", Progress(3, 0, 5, 100, 25, 1000, 0.5))
