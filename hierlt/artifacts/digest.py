@@ -74,19 +74,29 @@ def leaves(tree: Mapping[str, Any], skip: frozenset[str], prefix: str = ""
             yield f"{prefix}{key}", value
 
 
-def tree_hash(tree: Mapping[str, Any], skip: frozenset[str]) -> str:
-    """sha256 of a payload tree: names, dtypes, shapes and values of every leaf (see the
-    module), as hex."""
+def _digest(items: Iterator[tuple[str, Any]], value_bytes: Any) -> str:
+    """The stream of both hashes: each leaf's path, then ``value_bytes(h, path, value)``;
+    the :data:`VOLATILE` leaves left out."""
     h = hashlib.sha256()
-    for name, value in leaves(tree, skip):
+    for name, value in items:
         if name.rsplit("/", 1)[-1] in VOLATILE:
             continue
         h.update(name.encode())
-        if isinstance(value, np.ndarray):
-            _hash_array(h, value)
-        else:
-            h.update(_canonical(list(value) if isinstance(value, tuple) else value))
+        value_bytes(h, name, value)
     return h.hexdigest()
+
+
+def _tree_value(h: Any, name: str, value: Any) -> None:
+    if isinstance(value, np.ndarray):
+        _hash_array(h, value)
+    else:
+        h.update(_canonical(list(value) if isinstance(value, tuple) else value))
+
+
+def tree_hash(tree: Mapping[str, Any], skip: frozenset[str]) -> str:
+    """sha256 of a payload tree: names, dtypes, shapes and values of every leaf (see the
+    module), as hex."""
+    return _digest(leaves(tree, skip), _tree_value)
 
 
 def _file_leaves(group: h5py.Group, skip: frozenset[str], prefix: str = ""
@@ -146,14 +156,11 @@ def group_hash(root: h5py.Group, skip: frozenset[str], budget: codec.Budget) -> 
     ArtifactError
         From ``budget``: the datasets exceed it.
     """
-    h = hashlib.sha256()
-    for name, value in _file_leaves(root, skip):
-        if name.rsplit("/", 1)[-1] in VOLATILE:
-            continue
-        h.update(name.encode())
+    def file_value(h: Any, name: str, value: Any) -> None:
         if isinstance(value, h5py.Dataset):
             budget.charge(value, f"/{name}")
             _hash_dataset(h, value)
         else:
             h.update(_canonical(value))
-    return h.hexdigest()
+
+    return _digest(_file_leaves(root, skip), file_value)

@@ -289,6 +289,9 @@ def test_content_hash() -> None:
     d = _payload()
     d["cost"] = 3.25
     assert content_hash(d) != content_hash(a)                                # value
+    e = _payload()
+    e["plan"]["weight"] = e["plan"].pop("weights")
+    assert content_hash(e) != content_hash(a)                                # name
 
 
 def test_file_content_hash_equals_the_payload_hash(written) -> None:
