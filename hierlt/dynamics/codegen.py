@@ -121,8 +121,13 @@ def load_module(source: str, tag: str) -> ModuleType:
 
 
 # ------------------------------------------------------------ point kernels
-#: Below this many rows a batch runs on the calling thread.
+#: Below this many rows a batch runs on the calling thread; for the point flow, rows of
+#: :data:`PARALLEL_STEPS` RK4 steps: a flow of fewer steps needs as many times more rows,
+#: since the work, not the rows, must outweigh handing a block to a thread (about 0.1 ms
+#: on this 2-core machine: 5,288 rows of one step took 240 to 250 us on two threads
+#: against 165 to 173 us on one, and of eight steps 474 to 505 us against 795 to 827 us).
 PARALLEL_MIN_ROWS = 4096
+PARALLEL_STEPS = 8
 _THREADS: dict[int, ThreadPoolExecutor] = {}
 _THREADS_LOCK = threading.Lock()
 
@@ -440,7 +445,9 @@ class PointKernels:
         z, u, d = (np.ascontiguousarray(a, dtype=np.float64) for a in (z, u, d))
         N, kernel, steps = len(z), self.module.rk4, int(steps)
         out, ok = np.empty_like(z), np.empty(N, dtype=bool)
-        if sum(in_blocks(lambda a, b: kernel(z, u, d, hs, hstride, steps, out, ok, a, b), N)):
+        rows_from = PARALLEL_MIN_ROWS * max(1, PARALLEL_STEPS // steps)
+        if sum(in_blocks(lambda a, b: kernel(z, u, d, hs, hstride, steps, out, ok, a, b), N,
+                         rows_from)):
             # rows with a sine or cosine argument beyond TRIG_MAX (or NaN): libm's
             rows = np.flatnonzero(~ok)
             h = hs if hstride == 0 else np.ascontiguousarray(hs[rows])

@@ -199,9 +199,10 @@ def test_generator_handles_functions_the_parser_rejects_today():
 
 
 def test_large_batches_run_on_numbas_thread_count(monkeypatch):
-    """A batch of PARALLEL_MIN_ROWS rows or more is split over numba.get_num_threads()
-    threads, the caller's and the others of a pool (one in a pool worker: none started),
-    a smaller one runs on the caller's."""
+    """A batch of PARALLEL_MIN_ROWS rows or more (of PARALLEL_STEPS RK4 steps; of one step,
+    eight times as many) is split over numba.get_num_threads() threads, the caller's and
+    the others of a pool (one in a pool worker: none started), a smaller one runs on the
+    caller's."""
     import numba
 
     import hierlt.dynamics.codegen as codegen
@@ -222,6 +223,14 @@ def test_large_batches_run_on_numbas_thread_count(monkeypatch):
             np.testing.assert_array_equal(dyn.flow(z, u, d, tau), one)
             dyn.flow(z[:-1], u[:-1], d[:-1], tau)                  # below the threshold
             assert asked == [1]  # one pool thread: the caller runs the first block
+            # one RK4 step a row: eight times the rows for the same work
+            dyn.flow(z, u, d, tau, 1)
+            dyn.rk4_step(z, u, d, tau / 8)
+            assert asked == [1]
+            big = [np.tile(a, (8, 1)) for a in (z, u, d)]
+            np.testing.assert_array_equal(dyn.rk4_step(*big, tau / 8), np.tile(
+                dyn.rk4_step(z, u, d, tau / 8), (8, 1)))
+            assert asked == [1, 1]
     finally:
         numba.set_num_threads(before)
 
